@@ -1,0 +1,529 @@
+"""The virtual CANopen device: object dictionary, object store and the CiA 301 services.
+
+Threading: frames are handled on the python-can Notifier thread, the application calls
+:meth:`CanopenDevice.process`, :meth:`~CanopenDevice.set_value` and friends from its own
+thread; one re-entrant lock serialises both. Every frame handler runs guarded: an exception
+is logged and counted (:attr:`DeviceStats.handler_errors`) and the node goes on.
+Callbacks given by the application (veto, write listeners, reset hooks, state listeners)
+run with the lock held, on whichever thread caused them: they must be quick and not block.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from os import PathLike
+from types import TracebackType
+
+import can
+import canopen
+
+from sva.node.emcy import (
+    EMCY_COB_ID_INDEX,
+    EMCY_INHIBIT_INDEX,
+    ActiveError,
+    EmcyCode,
+    EmcyProducer,
+    ErrorRegister,
+)
+from sva.node.errors import NodeError, NotRunningError, SdoAbort
+from sva.node.heartbeat import (
+    CONSUMER_INDEX,
+    PRODUCER_INDEX,
+    HeartbeatConsumer,
+    HeartbeatProducer,
+)
+from sva.node.nmt import NMT_COB_ID, NmtSlave, NmtState, StateListener
+from sva.node.objects import ObjectStore, Origin, WriteVeto
+from sva.node.od import (
+    APPLICATION_RANGE,
+    COMMUNICATION_RANGE,
+    DeviceDictionary,
+    Entry,
+    Value,
+    load_object_dictionary,
+)
+from sva.node.pdo import PdoService
+from sva.node.sdo import SdoService
+from sva.node.storage import ParameterStorage
+from sva.node.sync import SYNC_INDEX, SyncConsumer, check_cob_id
+
+logger = logging.getLogger(__name__)
+
+ERROR_BEHAVIOUR_INDEX = 0x1029
+#: 0x1029 sub 1 values (CiA 301).
+BEHAVIOUR_PRE_OPERATIONAL = 0
+BEHAVIOUR_NO_CHANGE = 1
+BEHAVIOUR_STOPPED = 2
+
+#: Status byte bits of a CiA 443 process channel (documented in the EDS comments).
+STATUS_INVALID = 0x01
+STATUS_SUBSTITUTED = 0x02
+STATUS_ABOVE_UPPER = 0x04
+STATUS_BELOW_LOWER = 0x08
+
+Handler = Callable[[int, bytes, float], None]
+#: ``(index, subindex, value)`` after a remote (SDO or RPDO) write was stored.
+WriteListener = Callable[[int, int, Value], None]
+
+
+@dataclass
+class DeviceStats:
+    """Counters of the device (read them with :attr:`CanopenDevice.stats`)."""
+
+    frames_received: int = 0
+    frames_ignored: int = 0
+    handler_errors: int = 0
+    tx_errors: int = 0
+    bus_errors: int = 0
+    sdo_dropped: int = 0
+    rpdo_refused: int = 0
+    rpdo_length_errors: int = 0
+    tpdo_sent: int = 0
+    emcy_overflows: int = 0
+    observer_errors: int = 0
+
+
+class _Dispatcher(can.Listener):
+    """Routes received frames by COB-ID to guarded handlers."""
+
+    def __init__(self, device: CanopenDevice) -> None:
+        self._device = device
+        self._handlers: dict[int, tuple[Handler, ...]] = {}
+        self._lock = threading.Lock()
+
+    def subscribe(self, can_id: int, handler: Handler) -> None:
+        with self._lock:
+            current = self._handlers.get(can_id, ())
+            if handler not in current:
+                self._handlers = {**self._handlers, can_id: (*current, handler)}
+
+    def unsubscribe(self, can_id: int, handler: Handler) -> None:
+        with self._lock:
+            current = tuple(h for h in self._handlers.get(can_id, ()) if h != handler)
+            handlers = dict(self._handlers)
+            if current:
+                handlers[can_id] = current
+            else:
+                handlers.pop(can_id, None)
+            self._handlers = handlers
+
+    def clear(self) -> None:
+        with self._lock:
+            self._handlers = {}
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._device._on_frame(msg, self._handlers.get(msg.arbitration_id, ()))
+
+    def on_error(self, exc: Exception) -> None:
+        self._device._on_bus_error(exc)
+
+
+class CanopenDevice:
+    """A CANopen device (CiA 301 slave, CiA 443 objects) on a python-can bus.
+
+    :param bus: the bus to use; the device does not shut it down.
+    :param node_id: 1..127.
+    :param eds_path: the EDS (normally ``eds/sva.eds``).
+    :param clock: monotonic time source in seconds, used for events raised from the
+        Notifier thread and as the default ``now`` of :meth:`process`.
+    :param parameter_file: optional JSON file for the parameters saved with 0x1010.
+    :param use_notifier: if False, no Notifier is started: feed received frames to
+        :attr:`listener` yourself (e.g. from a redundancy layer).
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        node_id: int,
+        eds_path: str | PathLike[str],
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        parameter_file: str | PathLike[str] | None = None,
+        use_notifier: bool = True,
+    ) -> None:
+        if not 1 <= node_id <= 127:
+            raise ValueError(f"node-ID must be 1..127, not {node_id}")
+        self.bus = bus
+        self.node_id = node_id
+        self._clock = clock
+        self._use_notifier = use_notifier
+        self._lock = threading.RLock()
+        self._running = False
+        self._notifier: can.Notifier | None = None
+        self._dispatcher = _Dispatcher(self)
+        self._stats = DeviceStats()
+        self._write_listeners: list[WriteListener] = []
+        self._reset_hooks: list[Callable[[], None]] = []
+
+        self.dictionary: DeviceDictionary = load_object_dictionary(eds_path, node_id)
+        self._store = ObjectStore(self.dictionary)
+        self._storage = ParameterStorage(self._store, parameter_file)
+        self._store.reload(range(0x10000), self._storage.saved)  # power-on values
+        self._network = canopen.Network(bus)  # used to send (and by LocalNode's SDO server)
+
+        self._nmt = NmtSlave(
+            node_id,
+            self._send,
+            reset_node=self._reset_node,
+            reset_communication=self._reset_communication,
+        )
+        self._nmt.add_listener(self._on_state_change)
+        self._sdo = SdoService(node_id, self._store, self._network, self._sdo_served)
+        self._heartbeat = HeartbeatProducer(node_id, self._send)
+        self._consumer = HeartbeatConsumer(self._on_heartbeat_timeout, self._on_heartbeat_back)
+        self._emcy = EmcyProducer(self._store, self._send, self._emcy_allowed)
+        self._sync = SyncConsumer(self._on_sync, clock)
+        self._pdo = PdoService(
+            self._store,
+            self._send,
+            raise_error=lambda code, reg, data: self._emcy.raise_error(
+                code, reg, data, now=self._clock()
+            ),
+            clear_error=lambda code: self._emcy.clear_error(code, now=self._clock()),
+            subscribe=lambda cob: self._dispatcher.subscribe(cob, self._pdo.on_rpdo),
+            unsubscribe=lambda cob: self._dispatcher.unsubscribe(cob, self._pdo.on_rpdo),
+        )
+        self._store.add_check((SYNC_INDEX,), lambda entry, value: check_cob_id(int(value)))
+        self._store.add_check((CONSUMER_INDEX,), self._check_consumer_entry)
+        self._store.add_observer(self._on_object_written)
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def start(self) -> None:
+        """Connect to the bus, send the boot-up message and enter PRE-OPERATIONAL."""
+        with self._lock:
+            if self._running:
+                raise NodeError("device already started")
+            self._running = True
+            self._dispatcher.clear()
+            self._dispatcher.subscribe(NMT_COB_ID, self._nmt.on_command)
+            self._dispatcher.subscribe(self._sdo.rx_cobid, self._sdo.on_request)
+            if self._use_notifier:
+                self._notifier = can.Notifier(self.bus, [self._dispatcher], timeout=0.1)
+            self._configure_services(self._clock())
+            self._nmt.boot()
+            self._heartbeat.restart(self._clock())
+
+    def stop(self) -> None:
+        """Stop all services and listeners; the bus stays open. Safe to call twice."""
+        with self._lock:
+            if not self._running:
+                return
+            self._running = False
+            self._dispatcher.clear()
+            self._heartbeat.stop()
+            notifier, self._notifier = self._notifier, None
+            self._pdo.set_operational(False)
+            self._nmt.halt()
+        if notifier is not None:
+            notifier.stop(timeout=2.0)
+
+    def __enter__(self) -> CanopenDevice:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._running
+
+    @property
+    def listener(self) -> can.Listener:
+        """The receiver of the device, for ``use_notifier=False``."""
+        return self._dispatcher
+
+    @property
+    def nmt_state(self) -> NmtState:
+        return self._nmt.state
+
+    @property
+    def stats(self) -> DeviceStats:
+        with self._lock:
+            stats = DeviceStats(**vars(self._stats))
+            stats.sdo_dropped = self._sdo.dropped
+            stats.rpdo_refused = self._pdo.rpdo_refused
+            stats.rpdo_length_errors = self._pdo.rpdo_length_errors
+            stats.tpdo_sent = self._pdo.tpdo_sent
+            stats.emcy_overflows = self._emcy.overflows
+            stats.observer_errors = self._store.observer_errors
+            return stats
+
+    # -- periodic ------------------------------------------------------------------------
+    def process(self, now: float | None = None) -> None:
+        """Run the timers (heartbeat, heartbeat consumer, EMCY inhibit, TPDO timers)."""
+        with self._lock:
+            if not self._running:
+                return
+            if now is None:
+                now = self._clock()
+            state = self._nmt.state
+            self._heartbeat.process(now, state)
+            self._consumer.process(now)
+            self._emcy.process(now)
+            self._pdo.process(now)
+
+    # -- values --------------------------------------------------------------------------
+    def set_value(self, index: int, subindex: int, value: Value) -> None:
+        """Publish a value (no access or limit check): TPDOs mapping it see the change."""
+        with self._lock:
+            self._store.set(index, subindex, value, Origin.APPLICATION)
+
+    def get_value(self, index: int, subindex: int = 0) -> Value:
+        """The present value of an object."""
+        with self._lock:
+            try:
+                return self._store.value(index, subindex)
+            except SdoAbort as exc:
+                raise NodeError(f"no object 0x{index:04X}:{subindex:02X}") from exc
+
+    def entry(self, index: int, subindex: int = 0) -> Entry:
+        try:
+            return self.dictionary.entry(index, subindex)
+        except SdoAbort as exc:
+            raise NodeError(f"no object 0x{index:04X}:{subindex:02X}") from exc
+
+    def publish_channel(
+        self,
+        index: int,
+        channel: int,
+        value: float,
+        *,
+        invalid: bool = False,
+        substituted: bool = False,
+    ) -> int:
+        """Set a CiA 443 channel value and its status byte; return the status.
+
+        Bits 2/3 (above upper / below lower limit) come from the channel's limit objects.
+        """
+        base = 8 * (channel - 1)
+        with self._lock:
+            upper = float(self._store.value(index, base + 4))
+            lower = float(self._store.value(index, base + 5))
+            status = (STATUS_INVALID if invalid else 0) | (STATUS_SUBSTITUTED if substituted else 0)
+            if value > upper:
+                status |= STATUS_ABOVE_UPPER
+            if value < lower:
+                status |= STATUS_BELOW_LOWER
+            self._store.set(index, base + 1, float(value), Origin.APPLICATION)
+            self._store.set(index, base + 3, status, Origin.APPLICATION)
+            return status
+
+    # -- errors --------------------------------------------------------------------------
+    def raise_error(
+        self,
+        code: int,
+        register_bits: int = ErrorRegister.GENERIC,
+        manufacturer_bytes: bytes = b"",
+    ) -> bool:
+        """Make an EMCY error active (frame, 0x1001, 0x1003); False if already active."""
+        with self._lock:
+            return self._emcy.raise_error(
+                code, register_bits, manufacturer_bytes, now=self._clock()
+            )
+
+    def clear_error(self, code: int) -> bool:
+        """Clear an active error; the last one to clear sends the 0x0000 reset frame."""
+        with self._lock:
+            return self._emcy.clear_error(code, now=self._clock())
+
+    @property
+    def active_errors(self) -> dict[int, ActiveError]:
+        with self._lock:
+            return self._emcy.active_errors
+
+    # -- application hooks ---------------------------------------------------------------
+    def set_write_veto(self, veto: WriteVeto | None) -> None:
+        """``veto(index, subindex, value)`` returns an abort code (e.g. 0x08000022) to refuse
+        a remote write (SDO or RPDO), or None to accept it. It runs after all other checks."""
+        with self._lock:
+            self._store.set_veto(veto)
+
+    def add_write_listener(self, listener: WriteListener) -> None:
+        """Called after a remote write was stored (e.g. a command in 0x2000)."""
+        with self._lock:
+            self._write_listeners.append(listener)
+
+    def remove_write_listener(self, listener: WriteListener) -> None:
+        with self._lock:
+            if listener in self._write_listeners:
+                self._write_listeners.remove(listener)
+
+    def add_reset_hook(self, hook: Callable[[], None]) -> None:
+        """Called on NMT reset node, after the application objects were reloaded."""
+        with self._lock:
+            self._reset_hooks.append(hook)
+
+    def add_state_listener(self, listener: StateListener) -> None:
+        """``listener(old, new)`` on every NMT state change."""
+        with self._lock:
+            self._nmt.add_listener(listener)
+
+    # -- frames --------------------------------------------------------------------------
+    def _on_frame(self, msg: can.Message, handlers: tuple[Handler, ...]) -> None:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+            with self._lock:
+                self._stats.frames_ignored += 1
+            return
+        with self._lock:
+            if not self._running:
+                return
+            self._stats.frames_received += 1
+            data = bytes(msg.data)
+            for handler in handlers:
+                try:
+                    handler(msg.arbitration_id, data, msg.timestamp)
+                except Exception:
+                    self._stats.handler_errors += 1
+                    logger.exception(
+                        "Handler failed for frame 0x%03X %s", msg.arbitration_id, data.hex()
+                    )
+
+    def _on_bus_error(self, exc: Exception) -> None:
+        with self._lock:
+            self._stats.bus_errors += 1
+            running = self._running
+        logger.error("Bus receive error: %s", exc)
+        if running:
+            time.sleep(0.01)  # a dead bus raises at once: do not spin
+
+    def _send(self, can_id: int, data: bytes) -> None:
+        try:
+            self._network.send_message(can_id, data)
+        except Exception as exc:  # can.CanError, or a bus shut down under us
+            self._stats.tx_errors += 1
+            logger.warning("Cannot send 0x%03X: %s", can_id, exc)
+
+    # -- service glue --------------------------------------------------------------------
+    def _sdo_served(self) -> bool:
+        return self._nmt.state in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
+
+    def _emcy_allowed(self) -> bool:
+        return self._running and self._nmt.state in (
+            NmtState.PRE_OPERATIONAL,
+            NmtState.OPERATIONAL,
+        )
+
+    def _configure_services(self, now: float) -> None:
+        self._heartbeat.configure(int(self._store.value(PRODUCER_INDEX)), now)
+        self._configure_consumer()
+        self._configure_sync()
+        self._emcy.configure()
+        self._pdo.configure_all()
+
+    def _configure_sync(self) -> None:
+        old = self._sync.cob_id
+        self._dispatcher.unsubscribe(old, self._sync.on_message)
+        self._sync.configure(int(self._store.value(SYNC_INDEX)))
+        self._dispatcher.subscribe(self._sync.cob_id, self._sync.on_message)
+
+    def _consumer_entries(self) -> dict[int, int]:
+        entries: dict[int, int] = {}
+        for entry in self.dictionary.entries_in(range(CONSUMER_INDEX, CONSUMER_INDEX + 1)):
+            if entry.subindex > 0:
+                entries[entry.subindex] = int(self._store.value(CONSUMER_INDEX, entry.subindex))
+        return entries
+
+    def _configure_consumer(self) -> None:
+        for cob in self._consumer.cob_ids:
+            self._dispatcher.unsubscribe(cob, self._on_heartbeat_frame)
+        self._consumer.configure(self._consumer_entries().values())
+        for cob in self._consumer.cob_ids:
+            self._dispatcher.subscribe(cob, self._on_heartbeat_frame)
+
+    def _check_consumer_entry(self, entry: Entry, value: Value) -> int | None:
+        if entry.subindex == 0:
+            return None
+        return HeartbeatConsumer.check_entry(int(value), entry.subindex, self._consumer_entries())
+
+    def _on_object_written(self, index: int, subindex: int, value: Value, origin: Origin) -> None:
+        now = self._clock()
+        if index in self._pdo.parameter_indices:
+            self._pdo.on_parameter_written(index)
+            if self._pdo.operational:
+                self._pdo.process(now)
+        elif index == PRODUCER_INDEX:
+            self._heartbeat.configure(int(value), now)
+        elif index == CONSUMER_INDEX:
+            self._configure_consumer()
+        elif index == SYNC_INDEX:
+            self._configure_sync()
+        elif index in (EMCY_COB_ID_INDEX, EMCY_INHIBIT_INDEX):
+            self._emcy.configure()
+        if self._running:
+            self._pdo.on_value_changed(index, subindex, now)
+        if origin.remote:
+            for listener in list(self._write_listeners):
+                try:
+                    listener(index, subindex, value)
+                except Exception:
+                    self._stats.handler_errors += 1
+                    logger.exception("Write listener failed for 0x%04X:%02X", index, subindex)
+
+    def _on_state_change(self, old: NmtState, new: NmtState) -> None:
+        operational = new == NmtState.OPERATIONAL
+        if operational != self._pdo.operational:
+            self._pdo.set_operational(operational)
+            if operational:
+                self._pdo.process(self._clock())
+
+    def _on_sync(self, counter: int | None, now: float) -> None:
+        self._pdo.on_sync(now)
+
+    def _on_heartbeat_frame(self, can_id: int, data: bytes, timestamp: float) -> None:
+        self._consumer.on_heartbeat(can_id, data, self._clock())
+
+    def _on_heartbeat_timeout(self, node_id: int) -> None:
+        now = self._clock()
+        self._emcy.raise_error(
+            EmcyCode.HEARTBEAT, ErrorRegister.COMMUNICATION, bytes([node_id]), now=now
+        )
+        behaviour = int(self._store.value(ERROR_BEHAVIOUR_INDEX, 1))
+        if behaviour == BEHAVIOUR_PRE_OPERATIONAL and self._nmt.state == NmtState.OPERATIONAL:
+            self._nmt.set_state(NmtState.PRE_OPERATIONAL)
+        elif behaviour == BEHAVIOUR_STOPPED:
+            self._nmt.set_state(NmtState.STOPPED)
+
+    def _on_heartbeat_back(self, node_id: int) -> None:
+        if not self._consumer.any_timed_out:
+            self._emcy.clear_error(EmcyCode.HEARTBEAT, now=self._clock())
+
+    # -- resets --------------------------------------------------------------------------
+    def _reset_node(self) -> None:
+        logger.info("Node %d: reset node", self.node_id)
+        self._store.reload(APPLICATION_RANGE, self._storage.saved)
+        self._emcy.forget(lambda code: True)
+        for hook in list(self._reset_hooks):
+            try:
+                hook()
+            except Exception:
+                self._stats.handler_errors += 1
+                logger.exception("Reset hook failed")
+        self._reset_communication()
+
+    def _reset_communication(self) -> None:
+        logger.info("Node %d: reset communication", self.node_id)
+        now = self._clock()
+        self._sdo.reset()
+        self._store.reload(COMMUNICATION_RANGE, self._storage.saved)
+        # Communication errors belong to the communication objects that were just reset.
+        self._emcy.forget(lambda code: code & 0xF000 == 0x8000)
+        self._emcy.reset_communication()
+        self._configure_services(now)
+        self._nmt.boot()
+        self._heartbeat.restart(now)
+
+
+def require_running(device: CanopenDevice) -> None:
+    """Raise :class:`NotRunningError` unless ``device`` is started."""
+    if not device.running:
+        raise NotRunningError("device not started")

@@ -1,0 +1,253 @@
+"""Object dictionary: the EDS loaded with :func:`canopen.import_od`, plus typed helpers.
+
+canopen 2.4.1 parses ``LowLimit``/``HighLimit`` with ``int()``, so REAL32 limits such as
+``0.05`` are silently dropped; :func:`load_object_dictionary` re-reads them from the EDS.
+ARRAY objects in canopen answer any sub-index 1..255 (they are synthesised from sub 1);
+:meth:`DeviceDictionary.entry` only accepts the sub-indices the EDS defines.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from collections.abc import Iterator
+from configparser import RawConfigParser
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+
+import canopen
+from canopen.objectdictionary import (
+    ODArray,
+    ODRecord,
+    ODVariable,
+    datatypes,
+)
+
+from sva.node.errors import AbortCode, ObjectDictionaryError, SdoAbort
+
+logger = logging.getLogger(__name__)
+
+#: A decoded object value.
+Value = int | float | str | bytes
+#: A numeric limit (LowLimit / HighLimit).
+Limit = int | float
+
+COMMUNICATION_RANGE = range(0x1000, 0x2000)
+APPLICATION_RANGE = range(0x2000, 0xA000)
+
+_SUB_SECTION = re.compile(r"^([0-9A-Fa-f]{4})[Ss]ub([0-9A-Fa-f]+)$")
+_TOP_SECTION = re.compile(r"^([0-9A-Fa-f]{4})$")
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One sub-object (or a plain VAR object, sub-index 0) of the dictionary."""
+
+    index: int
+    subindex: int
+    var: ODVariable
+    low: Limit | None = None
+    high: Limit | None = None
+
+    @property
+    def name(self) -> str:
+        return self.var.qualname
+
+    @property
+    def data_type(self) -> int:
+        return int(self.var.data_type or 0)
+
+    @property
+    def is_numeric(self) -> bool:
+        return self.data_type in datatypes.NUMBER_TYPES
+
+    @property
+    def is_float(self) -> bool:
+        return self.data_type in datatypes.FLOAT_TYPES
+
+    @property
+    def size(self) -> int | None:
+        """Size in bytes of a fixed-size type, ``None`` for strings and domains."""
+        if self.var.fixed_size:
+            return len(self.var) // 8
+        return None
+
+    @property
+    def bit_length(self) -> int:
+        return len(self.var)
+
+    @property
+    def readable(self) -> bool:
+        return self.var.readable
+
+    @property
+    def writable(self) -> bool:
+        return self.var.writable
+
+    @property
+    def mappable(self) -> bool:
+        return bool(self.var.pdo_mappable)
+
+    def decode(self, data: bytes) -> Value:
+        """Decode raw object data; raise :class:`SdoAbort` if the length is wrong."""
+        size = self.size
+        if size is not None and len(data) != size:
+            code = AbortCode.LENGTH_TOO_HIGH if len(data) > size else AbortCode.LENGTH_TOO_LOW
+            raise SdoAbort(code, f"{len(data)} bytes for a {size}-byte object")
+        try:
+            value = self.var.decode_raw(bytes(data))
+        except Exception as exc:  # canopen raises its own ObjectDictionaryError
+            raise SdoAbort(AbortCode.TYPE_MISMATCH, str(exc)) from exc
+        if isinstance(value, bytearray):
+            value = bytes(value)
+        return value
+
+    def encode(self, value: Value) -> bytes:
+        """Encode a value to raw object data; raise :class:`ObjectDictionaryError`."""
+        if isinstance(value, bool):
+            value = int(value)
+        if self.data_type in datatypes.INTEGER_TYPES and isinstance(value, float):
+            if not value.is_integer():
+                raise ObjectDictionaryError(f"{self.name}: {value!r} is not an integer")
+            value = int(value)
+        try:
+            data = self.var.encode_raw(value)
+        except Exception as exc:
+            raise ObjectDictionaryError(f"{self.name}: cannot encode {value!r}: {exc}") from exc
+        return bytes(data)
+
+    def check_limits(self, value: Value) -> int | None:
+        """Return the abort code if ``value`` is outside LowLimit/HighLimit, else ``None``."""
+        if not self.is_numeric or isinstance(value, (str, bytes)):
+            return None
+        if isinstance(value, float) and math.isnan(value):
+            if self.low is not None or self.high is not None:
+                return AbortCode.INVALID_VALUE
+            return None
+        if self.high is not None and value > self.high:
+            return AbortCode.VALUE_TOO_HIGH
+        if self.low is not None and value < self.low:
+            return AbortCode.VALUE_TOO_LOW
+        return None
+
+    def default_bytes(self) -> bytes:
+        """The power-on value: ParameterValue, else DefaultValue, else zero."""
+        for candidate in (self.var.value, self.var.default):
+            if candidate is not None:
+                return self.encode(candidate)
+        size = self.size
+        return bytes(size) if size is not None else b""
+
+
+class DeviceDictionary:
+    """The object dictionary of one device (a node-ID resolved EDS)."""
+
+    def __init__(
+        self,
+        od: canopen.ObjectDictionary,
+        limits: dict[tuple[int, int], tuple[Limit | None, Limit | None]] | None = None,
+    ) -> None:
+        self.od = od
+        self._entries: dict[tuple[int, int], Entry] = {}
+        limits = limits or {}
+        for var in _iter_od_variables(od):
+            key = (var.index, var.subindex)
+            low, high = limits.get(key, (var.min, var.max))
+            self._entries[key] = Entry(var.index, var.subindex, var, low, high)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._entries
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def has_index(self, index: int) -> bool:
+        return index in self.od
+
+    def entry(self, index: int, subindex: int = 0) -> Entry:
+        """Look an entry up; raise :class:`SdoAbort` 0x06020000 / 0x06090011 if absent."""
+        found = self._entries.get((index, subindex))
+        if found is not None:
+            return found
+        if index not in self.od:
+            raise SdoAbort(AbortCode.NO_OBJECT, f"0x{index:04X}")
+        raise SdoAbort(AbortCode.NO_SUBINDEX, f"0x{index:04X}:{subindex:02X}")
+
+    def entries(self) -> Iterator[Entry]:
+        """All entries, sorted by (index, sub-index)."""
+        for key in sorted(self._entries):
+            yield self._entries[key]
+
+    def entries_in(self, indices: range) -> Iterator[Entry]:
+        for entry in self.entries():
+            if entry.index in indices:
+                yield entry
+
+
+def _iter_od_variables(od: canopen.ObjectDictionary) -> Iterator[ODVariable]:
+    for index in sorted(od.indices):
+        obj = od.indices[index]
+        if isinstance(obj, ODVariable):
+            yield obj
+        elif isinstance(obj, (ODRecord, ODArray)):
+            for sub in sorted(obj.subindices):
+                yield obj.subindices[sub]
+
+
+def _parse_limit(text: str, data_type: int) -> Limit | None:
+    text = text.strip()
+    if not text or "$NODEID" in text.upper():
+        return None
+    try:
+        if data_type in datatypes.FLOAT_TYPES:
+            return float(text)
+        number = int(text, 0)
+    except ValueError:
+        logger.warning("Ignoring unparsable limit %r", text)
+        return None
+    if data_type in datatypes.SIGNED_TYPES:
+        bits = ODVariable.STRUCT_TYPES[data_type].size * 8
+        if number >= 1 << (bits - 1):
+            number -= 1 << bits
+    return number
+
+
+def _read_limits(path: Path) -> dict[tuple[int, int], tuple[Limit | None, Limit | None]]:
+    eds = RawConfigParser(inline_comment_prefixes=(";",))
+    eds.optionxform = str  # type: ignore[assignment,method-assign]
+    with path.open(encoding="ascii", errors="replace") as fp:
+        eds.read_file(fp)
+    limits: dict[tuple[int, int], tuple[Limit | None, Limit | None]] = {}
+    for section in eds.sections():
+        match = _SUB_SECTION.match(section)
+        if match:
+            key = (int(match.group(1), 16), int(match.group(2), 16))
+        elif _TOP_SECTION.match(section):
+            key = (int(section, 16), 0)
+        else:
+            continue
+        if not (eds.has_option(section, "LowLimit") or eds.has_option(section, "HighLimit")):
+            continue
+        data_type = int(eds.get(section, "DataType", fallback="0"), 0)
+        low = _parse_limit(eds.get(section, "LowLimit", fallback=""), data_type)
+        high = _parse_limit(eds.get(section, "HighLimit", fallback=""), data_type)
+        limits[key] = (low, high)
+    return limits
+
+
+def load_object_dictionary(
+    eds_path: str | PathLike[str], node_id: int | None = None
+) -> DeviceDictionary:
+    """Load an EDS with :func:`canopen.import_od`, resolving ``$NODEID`` with ``node_id``."""
+    path = Path(eds_path)
+    if not path.is_file():
+        raise ObjectDictionaryError(f"EDS not found: {path}")
+    try:
+        od = canopen.import_od(str(path), node_id)
+    except Exception as exc:
+        raise ObjectDictionaryError(f"cannot import {path}: {exc}") from exc
+    dictionary = DeviceDictionary(od, _read_limits(path))
+    logger.debug("Loaded %s: %d objects, %d entries", path, len(od), len(dictionary))
+    return dictionary

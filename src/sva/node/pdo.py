@@ -1,0 +1,386 @@
+"""PDO service (CiA 301): TPDO transmission and RPDO reception from the live dictionary.
+
+Communication (0x1400+n / 0x1800+n) and mapping (0x1600+n / 0x1A00+n) parameters are read
+from the object store and re-read whenever an SDO write (or a reset) changes them.
+
+Writes to PDO parameters are checked as CiA 301 asks (the abort codes follow CANopenNode
+where CiA 301 leaves the choice open):
+
+* COB-ID (sub 1): the CAN-ID may change only while the PDO is invalid (bit 31 = 1), a valid
+  PDO may not use a restricted CAN-ID, 29-bit IDs are not supported -> 0x06090030.
+* transmission type (sub 2): TPDO 0-240, 254, 255 (252/253 RTR-only are not supported),
+  RPDO 0-240, 254, 255; others -> 0x06090030.
+* inhibit time (sub 3, TPDO): only while the PDO is invalid -> 0x06090030.
+* mapping sub 0: only while the PDO is invalid -> 0x06010000; every entry 1..n must be
+  mappable (0x06040041) and together at most 64 bits (0x06040042).
+* mapping entries: only while the PDO is invalid and sub 0 = 0 -> 0x06010000; the object must
+  exist, be PDO-mappable, readable (TPDO) / writable (RPDO) and the length must be its own
+  -> 0x06040041.
+
+Transmission types: 0 acyclic synchronous (on SYNC, when the mapped data changed since the
+last transmission), 1-240 every n-th SYNC, 254/255 event-driven: change of state of the
+mapped data (subject to the inhibit time, sub 3 in 100 us) and the event timer (sub 5, ms).
+TPDOs are sent only in OPERATIONAL; on entering OPERATIONAL every TPDO sends once (at the
+first SYNC for the synchronous types). RPDOs are processed only in OPERATIONAL, through the
+same validation as an SDO download, all objects or none; a frame shorter than the mapping
+raises EMCY 0x8210, a longer one EMCY 0x8220, and is not applied; the error clears with the
+next RPDO of the right length.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from sva.node.emcy import EmcyCode, ErrorRegister
+from sva.node.errors import AbortCode, SdoAbort
+from sva.node.objects import ObjectStore, Origin
+from sva.node.od import Entry, Value
+
+logger = logging.getLogger(__name__)
+
+RPDO_COMM_BASE = 0x1400
+RPDO_MAP_BASE = 0x1600
+TPDO_COMM_BASE = 0x1800
+TPDO_MAP_BASE = 0x1A00
+COB_ID_INVALID = 1 << 31
+COB_ID_EXTENDED = 1 << 29
+MAX_PDO_BITS = 64
+MAX_SYNC_TYPE = 240
+EVENT_TYPES = (254, 255)
+
+Send = Callable[[int, bytes], None]
+Subscribe = Callable[[int], None]
+
+
+def is_restricted_can_id(can_id: int) -> bool:
+    """CiA 301 restricted CAN-IDs (NMT, SYNC/EMCY range, TIME, SDO, heartbeat, LSS...)."""
+    return (
+        can_id <= 0x07F
+        or 0x101 <= can_id <= 0x180
+        or 0x581 <= can_id <= 0x5FF
+        or 0x601 <= can_id <= 0x67F
+        or 0x6E0 <= can_id <= 0x6FF
+        or can_id >= 0x701
+    )
+
+
+def decode_mapping(value: int) -> tuple[int, int, int]:
+    """Mapping entry -> (index, sub-index, bit length)."""
+    return (value >> 16) & 0xFFFF, (value >> 8) & 0xFF, value & 0xFF
+
+
+@dataclass
+class _Pdo:
+    number: int  # 1..4
+    is_tpdo: bool
+    comm_index: int
+    map_index: int
+    cob_id: int = 0
+    valid: bool = False
+    tx_type: int = 255
+    inhibit: float = 0.0
+    event_timer: float = 0.0
+    mapped: list[Entry] = field(default_factory=list)
+    # TPDO run-time state
+    last_tx: float | None = None
+    last_payload: bytes | None = None
+    pending: bool = False
+    sync_count: int = 0
+    # RPDO run-time state
+    sync_buffer: bytes | None = None
+
+    @property
+    def name(self) -> str:
+        return f"{'TPDO' if self.is_tpdo else 'RPDO'}{self.number}"
+
+    @property
+    def length(self) -> int:
+        return sum(entry.bit_length for entry in self.mapped) // 8
+
+    @property
+    def event_driven(self) -> bool:
+        return self.tx_type in EVENT_TYPES
+
+    @property
+    def active(self) -> bool:
+        return self.valid and bool(self.mapped)
+
+
+class PdoService:
+    """The TPDOs and RPDOs of the device."""
+
+    def __init__(
+        self,
+        store: ObjectStore,
+        send: Send,
+        *,
+        raise_error: Callable[[int, int, bytes], object],
+        clear_error: Callable[[int], object],
+        subscribe: Subscribe,
+        unsubscribe: Subscribe,
+        count: int = 4,
+    ) -> None:
+        self._store = store
+        self._send = send
+        self._raise_error = raise_error
+        self._clear_error = clear_error
+        self._subscribe = subscribe
+        self._unsubscribe = unsubscribe
+        self.operational = False
+        self.tpdos = [
+            _Pdo(n + 1, True, TPDO_COMM_BASE + n, TPDO_MAP_BASE + n)
+            for n in range(count)
+            if store.dictionary.has_index(TPDO_COMM_BASE + n)
+        ]
+        self.rpdos = [
+            _Pdo(n + 1, False, RPDO_COMM_BASE + n, RPDO_MAP_BASE + n)
+            for n in range(count)
+            if store.dictionary.has_index(RPDO_COMM_BASE + n)
+        ]
+        self._by_index: dict[int, _Pdo] = {}
+        for pdo in self.tpdos + self.rpdos:
+            self._by_index[pdo.comm_index] = pdo
+            self._by_index[pdo.map_index] = pdo
+        self._rpdo_by_cob: dict[int, _Pdo] = {}
+        self._tpdo_by_object: dict[tuple[int, int], list[_Pdo]] = {}
+        #: RPDOs refused by validation (limits, veto, ...).
+        self.rpdo_refused = 0
+        #: RPDOs with a wrong length.
+        self.rpdo_length_errors = 0
+        self.tpdo_sent = 0
+        store.add_check(self._by_index, self._check_write)
+
+    # -- configuration -------------------------------------------------------------------
+    @property
+    def parameter_indices(self) -> frozenset[int]:
+        return frozenset(self._by_index)
+
+    def configure_all(self) -> None:
+        for pdo in self.tpdos + self.rpdos:
+            self._load(pdo)
+        self._rebuild_indexes()
+
+    def on_parameter_written(self, index: int) -> None:
+        pdo = self._by_index.get(index)
+        if pdo is None:
+            return
+        self._load(pdo)
+        self._rebuild_indexes()
+        if pdo.is_tpdo and self.operational:
+            pdo.last_payload = None
+            pdo.pending = pdo.event_driven
+            pdo.sync_count = 0
+
+    def _load(self, pdo: _Pdo) -> None:
+        value = self._store.value
+        cob = int(value(pdo.comm_index, 1))
+        pdo.cob_id = cob & 0x7FF
+        pdo.valid = not cob & COB_ID_INVALID
+        pdo.tx_type = int(value(pdo.comm_index, 2))
+        if pdo.is_tpdo:
+            pdo.inhibit = self._optional(pdo.comm_index, 3) * 100e-6
+            pdo.event_timer = self._optional(pdo.comm_index, 5) / 1000.0
+        mapped: list[Entry] = []
+        for sub in range(1, int(value(pdo.map_index, 0)) + 1):
+            index, subindex, _bits = decode_mapping(int(value(pdo.map_index, sub)))
+            try:
+                mapped.append(self._store.entry(index, subindex))
+            except SdoAbort:
+                logger.error("%s maps missing object 0x%04X:%02X", pdo.name, index, subindex)
+                mapped = []
+                break
+        pdo.mapped = mapped
+        pdo.sync_buffer = None
+
+    def _optional(self, index: int, subindex: int) -> int:
+        if (index, subindex) in self._store.dictionary:
+            return int(self._store.value(index, subindex))
+        return 0
+
+    def _rebuild_indexes(self) -> None:
+        wanted = {pdo.cob_id: pdo for pdo in self.rpdos if pdo.valid}
+        for cob in set(self._rpdo_by_cob) - set(wanted):
+            self._unsubscribe(cob)
+        for cob in set(wanted) - set(self._rpdo_by_cob):
+            self._subscribe(cob)
+        self._rpdo_by_cob = wanted
+        by_object: dict[tuple[int, int], list[_Pdo]] = {}
+        for pdo in self.tpdos:
+            for entry in pdo.mapped:
+                by_object.setdefault((entry.index, entry.subindex), []).append(pdo)
+        self._tpdo_by_object = by_object
+
+    @property
+    def rpdo_cob_ids(self) -> set[int]:
+        return set(self._rpdo_by_cob)
+
+    # -- write checks --------------------------------------------------------------------
+    def _check_write(self, entry: Entry, value: Value) -> int | None:
+        pdo = self._by_index[entry.index]
+        assert isinstance(value, int)
+        valid = not int(self._store.value(pdo.comm_index, 1)) & COB_ID_INVALID
+        if entry.index == pdo.comm_index:
+            return self._check_comm(pdo, entry.subindex, value, valid)
+        return self._check_mapping(pdo, entry.subindex, value, valid)
+
+    def _check_comm(self, pdo: _Pdo, subindex: int, value: int, valid: bool) -> int | None:
+        if subindex == 1:
+            if value & COB_ID_EXTENDED or value & 0x1FFFF800:
+                return AbortCode.INVALID_VALUE
+            new_valid = not value & COB_ID_INVALID
+            old_id = int(self._store.value(pdo.comm_index, 1)) & 0x7FF
+            if valid and new_valid and value & 0x7FF != old_id:
+                return AbortCode.INVALID_VALUE
+            if new_valid and is_restricted_can_id(value & 0x7FF):
+                return AbortCode.INVALID_VALUE
+        elif subindex == 2:
+            if not (value <= MAX_SYNC_TYPE or value in EVENT_TYPES):
+                return AbortCode.INVALID_VALUE
+        elif subindex == 3 and valid:
+            return AbortCode.INVALID_VALUE
+        return None
+
+    def _check_mapping(self, pdo: _Pdo, subindex: int, value: int, valid: bool) -> int | None:
+        if valid:
+            return AbortCode.UNSUPPORTED_ACCESS
+        if subindex == 0:
+            bits = 0
+            for sub in range(1, value + 1):
+                mapping = int(self._store.value(pdo.map_index, sub))
+                code = self._check_mapping_entry(pdo, mapping)
+                if code is not None or mapping == 0:
+                    return code or AbortCode.NOT_MAPPABLE
+                bits += mapping & 0xFF
+            if bits > MAX_PDO_BITS:
+                return AbortCode.PDO_LENGTH_EXCEEDED
+            return None
+        if int(self._store.value(pdo.map_index, 0)) != 0:
+            return AbortCode.UNSUPPORTED_ACCESS
+        if value == 0:
+            return None
+        return self._check_mapping_entry(pdo, value)
+
+    def _check_mapping_entry(self, pdo: _Pdo, mapping: int) -> int | None:
+        if mapping == 0:
+            return None
+        index, subindex, bits = decode_mapping(mapping)
+        if (index, subindex) not in self._store.dictionary:
+            return AbortCode.NOT_MAPPABLE
+        entry = self._store.entry(index, subindex)
+        usable = entry.readable if pdo.is_tpdo else entry.writable
+        if not entry.mappable or not usable or entry.size is None or bits != entry.bit_length:
+            return AbortCode.NOT_MAPPABLE
+        return None
+
+    # -- NMT -----------------------------------------------------------------------------
+    def set_operational(self, operational: bool) -> None:
+        self.operational = operational
+        for pdo in self.tpdos:
+            pdo.last_payload = None
+            pdo.last_tx = None
+            pdo.sync_count = 0
+            pdo.pending = operational and pdo.event_driven
+        for pdo in self.rpdos:
+            pdo.sync_buffer = None
+
+    # -- TPDO ----------------------------------------------------------------------------
+    def on_value_changed(self, index: int, subindex: int, now: float) -> None:
+        pdos = self._tpdo_by_object.get((index, subindex))
+        if not pdos or not self.operational:
+            return
+        for pdo in pdos:
+            if pdo.active and pdo.event_driven:
+                pdo.pending = True
+                self._try_event_send(pdo, now)
+
+    def on_sync(self, now: float) -> None:
+        if not self.operational:
+            return
+        for rpdo in self.rpdos:
+            if rpdo.sync_buffer is not None:
+                data, rpdo.sync_buffer = rpdo.sync_buffer, None
+                self._apply_rpdo(rpdo, data)
+        for pdo in self.tpdos:
+            if not pdo.active or pdo.event_driven:
+                continue
+            payload = self._payload(pdo)
+            if pdo.tx_type == 0:
+                if payload != pdo.last_payload:
+                    self._transmit(pdo, payload, now)
+            else:
+                pdo.sync_count += 1
+                if pdo.sync_count >= pdo.tx_type:
+                    pdo.sync_count = 0
+                    self._transmit(pdo, payload, now)
+
+    def process(self, now: float) -> None:
+        if not self.operational:
+            return
+        for pdo in self.tpdos:
+            if not (pdo.active and pdo.event_driven):
+                continue
+            if pdo.pending:
+                self._try_event_send(pdo, now)
+            if (
+                pdo.event_timer > 0
+                and pdo.last_tx is not None
+                and now - pdo.last_tx >= pdo.event_timer
+                and self._inhibit_elapsed(pdo, now)
+            ):
+                self._transmit(pdo, self._payload(pdo), now)
+
+    def _try_event_send(self, pdo: _Pdo, now: float) -> None:
+        if not self._inhibit_elapsed(pdo, now):
+            return
+        pdo.pending = False
+        payload = self._payload(pdo)
+        if payload != pdo.last_payload:
+            self._transmit(pdo, payload, now)
+
+    @staticmethod
+    def _inhibit_elapsed(pdo: _Pdo, now: float) -> bool:
+        return pdo.last_tx is None or now - pdo.last_tx >= pdo.inhibit
+
+    def _payload(self, pdo: _Pdo) -> bytes:
+        return b"".join(self._store.raw(e.index, e.subindex) for e in pdo.mapped)
+
+    def _transmit(self, pdo: _Pdo, payload: bytes, now: float) -> None:
+        pdo.last_tx = now
+        pdo.last_payload = payload
+        pdo.pending = False
+        self.tpdo_sent += 1
+        self._send(pdo.cob_id, payload)
+
+    # -- RPDO ----------------------------------------------------------------------------
+    def on_rpdo(self, can_id: int, data: bytes, timestamp: float) -> None:
+        pdo = self._rpdo_by_cob.get(can_id)
+        if pdo is None or not self.operational:
+            return
+        length = pdo.length
+        if len(data) != length:
+            self.rpdo_length_errors += 1
+            code = EmcyCode.PDO_LENGTH if len(data) < length else EmcyCode.PDO_LENGTH_EXCEEDED
+            logger.warning("%s: %d bytes received, %d mapped", pdo.name, len(data), length)
+            self._raise_error(code, ErrorRegister.COMMUNICATION, bytes([pdo.number, len(data)]))
+            return
+        self._clear_error(EmcyCode.PDO_LENGTH)
+        self._clear_error(EmcyCode.PDO_LENGTH_EXCEEDED)
+        if pdo.tx_type <= MAX_SYNC_TYPE:
+            pdo.sync_buffer = bytes(data)
+        else:
+            self._apply_rpdo(pdo, bytes(data))
+
+    def _apply_rpdo(self, pdo: _Pdo, data: bytes) -> None:
+        writes = []
+        offset = 0
+        for entry in pdo.mapped:
+            size = entry.bit_length // 8
+            writes.append((entry.index, entry.subindex, data[offset : offset + size]))
+            offset += size
+        try:
+            self._store.download_many(writes, Origin.RPDO)
+        except SdoAbort as exc:
+            self.rpdo_refused += 1
+            logger.warning("%s not applied: %s", pdo.name, exc)

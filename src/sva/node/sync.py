@@ -1,0 +1,50 @@
+"""SYNC consumer (CiA 301): COB-ID from 0x1005.
+
+This device only consumes SYNC; a write setting bit 30 ("device generates SYNC") or bit 29
+(29-bit CAN-ID) is refused with 0x06090030.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+from sva.node.errors import AbortCode
+
+logger = logging.getLogger(__name__)
+
+SYNC_INDEX = 0x1005
+GENERATE_BIT = 1 << 30
+EXTENDED_BIT = 1 << 29
+
+#: Called for each SYNC: ``(counter or None, now)``.
+SyncHandler = Callable[["int | None", float], None]
+
+
+def check_cob_id(value: int) -> int | None:
+    """Validate a write of 0x1005."""
+    if value & (GENERATE_BIT | EXTENDED_BIT) or value & 0x1FFFF800:
+        return AbortCode.INVALID_VALUE
+    return None
+
+
+class SyncConsumer:
+    def __init__(self, on_sync: SyncHandler, clock: Callable[[], float]) -> None:
+        self._on_sync = on_sync
+        self._clock = clock
+        self.cob_id = 0x80
+        #: SYNC frames with a DLC other than 0 or 1.
+        self.bad_length = 0
+        self.received = 0
+
+    def configure(self, value: int) -> None:
+        self.cob_id = value & 0x7FF
+
+    def on_message(self, can_id: int, data: bytes, timestamp: float) -> None:
+        if len(data) > 1:
+            self.bad_length += 1
+            logger.debug("Ignoring SYNC with DLC %d", len(data))
+            return
+        self.received += 1
+        counter = data[0] if data else None
+        self._on_sync(counter, self._clock())
