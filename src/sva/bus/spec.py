@@ -264,7 +264,7 @@ def resolve_bus_spec(
                 channel = DEFAULT_VIRTUAL_CHANNEL
             elif name in ("remote", "socketcan"):
                 raise BusSpecError(f"interface {name!r} needs a channel (-c)")
-            return BusSpec(name, None, _effective_bitrate(name, bitrate), source="arguments")
+            return BusSpec(name, channel, _effective_bitrate(name, bitrate), source="arguments")
         result = _spec_for(name, channel, bitrate, allow_remote_host, f"{name}:{channel}")
         return dataclasses.replace(result, source="arguments")
 
