@@ -1,0 +1,192 @@
+"""Fixtures: a device and a canopen master on separate python-can virtual buses."""
+
+from __future__ import annotations
+
+import itertools
+import struct
+import threading
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+import canopen
+import pytest
+from can.interfaces import virtual
+from canopen.sdo.exceptions import SdoAbortedError
+
+from sva.node.device import CanopenDevice
+
+EDS = Path(__file__).resolve().parents[2] / "eds" / "sva.eds"
+NODE_ID = 5
+TIMEOUT = 3.0
+_channel_numbers = itertools.count()
+
+
+class FakeClock:
+    """A monotonic clock the test moves by hand."""
+
+    def __init__(self, start: float = 1000.0) -> None:
+        self.now = start
+        self._lock = threading.Lock()
+
+    def __call__(self) -> float:
+        with self._lock:
+            return self.now
+
+    def advance(self, seconds: float) -> float:
+        with self._lock:
+            self.now += seconds
+            return self.now
+
+
+class FrameLog(can.Listener):
+    """Every frame the master sees, with waits that time out instead of sleeping."""
+
+    def __init__(self) -> None:
+        self._frames: list[can.Message] = []
+        self._cond = threading.Condition()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._cond:
+            self._frames.append(msg)
+            self._cond.notify_all()
+
+    def frames(self, can_id: int | None = None) -> list[can.Message]:
+        with self._cond:
+            return [m for m in self._frames if can_id is None or m.arbitration_id == can_id]
+
+    def data(self, can_id: int) -> list[bytes]:
+        return [bytes(m.data) for m in self.frames(can_id)]
+
+    def clear(self) -> None:
+        with self._cond:
+            self._frames.clear()
+
+    def wait_for(
+        self, predicate: Callable[[list[can.Message]], bool], timeout: float = TIMEOUT
+    ) -> list[can.Message]:
+        with self._cond:
+            if not self._cond.wait_for(lambda: predicate(self._frames), timeout):
+                ids = [hex(m.arbitration_id) for m in self._frames]
+                raise AssertionError(f"condition not met within {timeout} s; frames: {ids}")
+            return list(self._frames)
+
+    def wait_count(self, can_id: int, count: int, timeout: float = TIMEOUT) -> list[bytes]:
+        self.wait_for(
+            lambda frames: sum(m.arbitration_id == can_id for m in frames) >= count, timeout
+        )
+        return self.data(can_id)
+
+
+def wait_until(condition: Callable[[], bool], timeout: float = TIMEOUT) -> None:
+    """Poll ``condition`` (waiting on an Event, not sleeping) until true or fail."""
+    event = threading.Event()
+    waited = 0.0
+    while not condition():
+        if waited >= timeout:
+            raise AssertionError("condition not met in time")
+        event.wait(0.002)
+        waited += 0.002
+
+
+@dataclass
+class Rig:
+    device: CanopenDevice
+    network: canopen.Network
+    node: canopen.RemoteNode
+    log: FrameLog
+    clock: FakeClock
+    expected_handler_errors: int = 0
+
+    def send(self, can_id: int, data: bytes) -> None:
+        self.network.send_message(can_id, data)
+
+    def nmt(self, command: int, node_id: int = NODE_ID) -> None:
+        self.send(0x000, bytes([command, node_id]))
+
+    def tick(self, seconds: float) -> float:
+        """Advance the fake clock and run the device timers."""
+        now = self.clock.advance(seconds)
+        self.device.process(now)
+        return now
+
+    def download(self, index: int, subindex: int, data: bytes) -> int | None:
+        """SDO download; the abort code, or None when accepted."""
+        try:
+            self.node.sdo.download(index, subindex, data)
+        except SdoAbortedError as exc:
+            return int(exc.code)
+        return None
+
+    def upload(self, index: int, subindex: int = 0) -> bytes:
+        return bytes(self.node.sdo.upload(index, subindex))
+
+    def upload_abort(self, index: int, subindex: int = 0) -> int | None:
+        try:
+            self.node.sdo.upload(index, subindex)
+        except SdoAbortedError as exc:
+            return int(exc.code)
+        return None
+
+    def write_u32(self, index: int, subindex: int, value: int) -> int | None:
+        return self.download(index, subindex, struct.pack("<L", value))
+
+    def start_operational(self) -> None:
+        self.nmt(0x01)
+        wait_until(lambda: self.device.nmt_state == 0x05)
+
+
+@pytest.fixture
+def bus_factory(request: pytest.FixtureRequest) -> Iterator[Callable[[], can.BusABC]]:
+    """Buses on one virtual channel unique to the test; all shut down, leaks fail the test."""
+    channel = f"sva-node-{next(_channel_numbers)}-{request.node.name}"
+    buses: list[can.BusABC] = []
+
+    def make() -> can.BusABC:
+        bus = can.Bus(interface="virtual", channel=channel)
+        buses.append(bus)
+        return bus
+
+    yield make
+    for bus in buses:
+        bus.shutdown()
+    assert channel not in virtual.channels, "a bus on the test channel was not shut down"
+
+
+def make_rig(
+    bus_factory: Callable[[], can.BusABC], *, start: bool = True, **device_kwargs: object
+) -> Iterator[Rig]:
+    clock = FakeClock()
+    device_bus = bus_factory()
+    master_bus = bus_factory()
+    log = FrameLog()
+    network = canopen.Network(master_bus)
+    network.listeners.append(log)
+    network.NOTIFIER_CYCLE = 0.02  # quicker disconnect
+    network.connect()
+    node = canopen.RemoteNode(NODE_ID, str(EDS))
+    network.add_node(node)
+    node.sdo.RESPONSE_TIMEOUT = TIMEOUT
+    device = CanopenDevice(device_bus, NODE_ID, EDS, clock=clock, **device_kwargs)  # type: ignore[arg-type]
+    rig = Rig(device, network, node, log, clock)
+    try:
+        if start:
+            device.start()
+            log.wait_count(0x700 + NODE_ID, 1)
+        yield rig
+    finally:
+        device.stop()
+        network.disconnect()
+        assert device.stats.handler_errors == rig.expected_handler_errors, device.stats
+
+
+@pytest.fixture
+def rig(bus_factory: Callable[[], can.BusABC]) -> Iterator[Rig]:
+    yield from make_rig(bus_factory)
+
+
+@pytest.fixture
+def idle_rig(bus_factory: Callable[[], can.BusABC]) -> Iterator[Rig]:
+    """Like ``rig`` but the device is not started."""
+    yield from make_rig(bus_factory, start=False)
