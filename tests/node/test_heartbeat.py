@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import struct
 import threading
 import time
@@ -69,7 +70,7 @@ def test_real_clock_intervals(bus_factory) -> None:
         rig.log.clear()
         frames = rig.log.wait_for(lambda f: sum(m.arbitration_id == HB for m in f) >= 6)
         stamps = [m.timestamp for m in frames if m.arbitration_id == HB]
-        gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+        gaps = [b - a for a, b in itertools.pairwise(stamps)]
         assert all(0.01 < gap < 0.5 for gap in gaps), gaps
         set_period(rig, 0)
         count = len(rig.log.frames(HB))

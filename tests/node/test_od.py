@@ -11,7 +11,8 @@ from sva.node.od import load_object_dictionary
 
 from .conftest import EDS, NODE_ID
 
-U8, U16, U32, R32 = datatypes.UNSIGNED8, datatypes.UNSIGNED16, datatypes.UNSIGNED32, datatypes.REAL32
+U8, U16 = datatypes.UNSIGNED8, datatypes.UNSIGNED16
+U32, R32 = datatypes.UNSIGNED32, datatypes.REAL32
 
 
 @pytest.fixture(scope="module")
@@ -100,7 +101,9 @@ def test_object_kinds(od) -> None:
         assert 8 in od[0x1A00 + n].subindices
 
 
-@pytest.mark.parametrize(("index", "channels"), [(0x6100, 4), (0x6101, 1), (0x6103, 3), (0x6105, 3)])
+@pytest.mark.parametrize(
+    ("index", "channels"), [(0x6100, 4), (0x6101, 1), (0x6103, 3), (0x6105, 3)]
+)
 def test_cia443_channels(od, index, channels) -> None:
     record = od[index]
     assert var(od, index, 0).default == 8 * channels
