@@ -1,0 +1,356 @@
+"""Typed, validated configuration of the actuator: every physical number lives here, once.
+
+Units are SI unless a field name says otherwise (``_deg``, ``_rpm``, ``_bar``, ``_cm3``, ``_ms``).
+All dataclasses are frozen; ``validate`` runs in ``__post_init__`` so an invalid object can never
+exist.  YAML files are loaded with :mod:`sva.config.loader`, which reports the key and the line.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
+BAR = 1.0e5  # Pa per bar
+
+
+def _positive(obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not value > 0.0:
+            raise ValueError(f"{name} must be > 0 (got {value!r})")
+
+
+def _non_negative(obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if value < 0.0:
+            raise ValueError(f"{name} must be >= 0 (got {value!r})")
+
+
+def _fraction(obj: object, *names: str) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not 0.0 < value <= 1.0:
+            raise ValueError(f"{name} must be in (0, 1] (got {value!r})")
+
+
+# --------------------------------------------------------------------------------------------
+# Plant (the "Real Twin")
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class MotorParams:
+    """PMSM with its speed loop: first-order speed response, speed and torque limits."""
+
+    time_constant: float = 0.05  # s, speed-loop response
+    max_speed_rpm: float = 3000.0
+    torque_constant: float = 0.2  # Nm/A
+    inertia: float = 2.0e-4  # kg m^2, motor + pump rotor
+    viscous: float = 1.0e-5  # Nm/(rad/s)
+
+    def __post_init__(self) -> None:
+        _positive(self, "time_constant", "max_speed_rpm", "torque_constant", "inertia")
+        _non_negative(self, "viscous")
+
+
+@dataclass(frozen=True, slots=True)
+class PumpParams:
+    """Fixed-displacement bidirectional pump P1 with laminar internal leakage.
+
+    Delivered flow ``Q = D*omega - G_leak*dp``: the volumetric efficiency falls with pressure and
+    rises with speed.  ``G_leak`` is set so that the efficiency is ``eta_ref`` at ``dp_ref_bar`` and
+    ``speed_ref_rpm`` (the paper's 87.7 % at the scenario-1 opening load).
+    """
+
+    displacement_cm3: float = 0.25  # cm^3/rev
+    eta_ref: float = 0.877
+    dp_ref_bar: float = 29.2
+    speed_ref_rpm: float = 3000.0
+    eta_hm: float = 0.9  # hydro-mechanical efficiency (motor torque only)
+
+    def __post_init__(self) -> None:
+        _positive(self, "displacement_cm3", "dp_ref_bar", "speed_ref_rpm")
+        _fraction(self, "eta_ref", "eta_hm")
+
+    @property
+    def displacement(self) -> float:
+        """D in m^3/rad."""
+        return self.displacement_cm3 * 1e-6 / (2.0 * math.pi)
+
+    @property
+    def leak_conductance(self) -> float:
+        """G_leak in m^3/(s Pa)."""
+        return (1.0 - self.eta_ref) * self.displacement * self.speed_ref_rpm * RPM / (
+            self.dp_ref_bar * BAR)
+
+
+@dataclass(frozen=True, slots=True)
+class CylinderParams:
+    """Double-acting cylinder A1 (equal areas) and its chamber/line volumes."""
+
+    area: float = 1.0e-3  # m^2
+    stroke: float = 0.1  # m, between the mechanical end stops
+    dead_volume: float = 1.0e-4  # m^3 per chamber (lines, ~0.1 l)
+    bulk_modulus: float = 1.4e9  # Pa
+    piston_mass: float = 3.0  # kg, piston + rack
+    viscous: float = 200.0  # N/(m/s), seals
+
+    def __post_init__(self) -> None:
+        _positive(self, "area", "stroke", "dead_volume", "bulk_modulus", "piston_mass")
+        _non_negative(self, "viscous")
+
+
+@dataclass(frozen=True, slots=True)
+class KinematicsParams:
+    """Linear-to-rotary conversion and the valve travel.
+
+    ``angle_min_deg``/``angle_max_deg`` are the mechanical stops at the ends of the cylinder
+    stroke; the valve's own travel (0 closed .. 90 open) lies inside them.
+    """
+
+    kind: Literal["rack_pinion", "scotch_yoke"] = "rack_pinion"
+    angle_min_deg: float = -1.0
+    angle_max_deg: float = 91.0
+    valve_inertia: float = 0.05  # kg m^2, stem + ball
+
+    def __post_init__(self) -> None:
+        if not self.angle_max_deg > self.angle_min_deg:
+            raise ValueError("angle_max_deg must be > angle_min_deg")
+        if self.kind == "scotch_yoke" and self.angle_max_deg - self.angle_min_deg >= 150.0:
+            raise ValueError("scotch_yoke travel must be < 150 deg")
+        _positive(self, "valve_inertia")
+
+
+@dataclass(frozen=True, slots=True)
+class LoadParams:
+    """Resistive torque of the process valve (positive process torque tends to close)."""
+
+    coulomb: float = 150.0  # Nm, running friction
+    viscous: float = 20.0  # Nm/(rad/s)
+    breakaway_ratio: float = 1.3  # static / running friction after a long rest
+    dwell_time_constant: float = 0.5  # s: static friction grows with time at rest
+    seat_factor: float = 0.5  # extra friction at the seats, fraction of coulomb
+    seat_width_deg: float = 5.0  # the seat effect fades to zero over this many degrees
+    process_torque: float = 30.0  # Nm, constant, towards closed
+
+    def __post_init__(self) -> None:
+        _non_negative(self, "coulomb", "viscous", "seat_factor")
+        _positive(self, "seat_width_deg", "dwell_time_constant")
+        if self.breakaway_ratio < 1.0:
+            raise ValueError("breakaway_ratio must be >= 1")
+
+
+@dataclass(frozen=True, slots=True)
+class FailSafeParams:
+    """Spring package, its cylinder, the ESD vent and the damping orifice."""
+
+    spring_area: float = 2.0e-3  # m^2
+    spring_stroke: float = 0.055  # m
+    spring_force_min: float = 10000.0  # N, at the relaxed end stop
+    spring_force_max: float = 16000.0  # N, fully compressed
+    dead_volume: float = 2.0e-5  # m^3
+    orifice_area: float = 4.0e-7  # m^2, damping orifice (ESD closing speed)
+    orifice_cd: float = 0.7
+    orifice_transition_bar: float = 1.0  # laminar below this
+    vent_conductance: float = 1.0e-9  # m^3/(s Pa), ESD vent of the opening chamber
+    preload_margin_bar: float = 3.0  # spring considered preloaded above p(full) + margin
+    oil_density: float = 870.0  # kg/m^3
+
+    def __post_init__(self) -> None:
+        _positive(self, "spring_area", "spring_stroke", "spring_force_min", "dead_volume",
+                  "orifice_area", "orifice_cd", "orifice_transition_bar", "vent_conductance",
+                  "oil_density")
+        if self.spring_force_max <= self.spring_force_min:
+            raise ValueError("spring_force_max must be > spring_force_min")
+        _non_negative(self, "preload_margin_bar")
+
+
+@dataclass(frozen=True, slots=True)
+class EnvironmentParams:
+    """Water depth sets the compensator (ambient) pressure; valves relative to it."""
+
+    depth: float = 2000.0  # m
+    seawater_density: float = 1025.0
+    atmosphere_bar: float = 1.013
+    relief_bar: float = 150.0  # relief valve, above compensator
+    cavitation_margin_bar: float = 0.5  # anti-cavitation check valves crack below compensator
+    oil_temperature: float = 4.0  # degC
+
+    def __post_init__(self) -> None:
+        _non_negative(self, "depth", "cavitation_margin_bar")
+        _positive(self, "seawater_density", "relief_bar")
+
+    @property
+    def compensator_pressure(self) -> float:
+        """Absolute ambient pressure at depth, Pa."""
+        return self.atmosphere_bar * BAR + self.seawater_density * 9.80665 * self.depth
+
+
+@dataclass(frozen=True, slots=True)
+class PlantParams:
+    motor: MotorParams = field(default_factory=MotorParams)
+    pump: PumpParams = field(default_factory=PumpParams)
+    cylinder: CylinderParams = field(default_factory=CylinderParams)
+    kinematics: KinematicsParams = field(default_factory=KinematicsParams)
+    load: LoadParams = field(default_factory=LoadParams)
+    failsafe: FailSafeParams = field(default_factory=FailSafeParams)
+    environment: EnvironmentParams = field(default_factory=EnvironmentParams)
+
+    def __post_init__(self) -> None:
+        fs = self.failsafe
+        if fs.spring_area * fs.spring_stroke < self.cylinder.area * self.cylinder.stroke:
+            raise ValueError("failsafe.spring_area * spring_stroke must be >= the cylinder's "
+                             "swept volume, or ESD cannot close the valve")
+
+
+# --------------------------------------------------------------------------------------------
+# Sensors
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class SensorParams:
+    """An analogue 0-10 V sensor: ``range_lo..range_hi`` maps to 0..10 V, then an ADC."""
+
+    range_lo: float
+    range_hi: float
+    noise_std: float  # engineering units, white
+    adc_bits: int = 12
+
+    def __post_init__(self) -> None:
+        if not self.range_hi > self.range_lo:
+            raise ValueError("range_hi must be > range_lo")
+        _non_negative(self, "noise_std")
+        if not 4 <= self.adc_bits <= 24:
+            raise ValueError("adc_bits must be in 4..24")
+
+    @property
+    def quantum(self) -> float:
+        return (self.range_hi - self.range_lo) / (2**self.adc_bits - 1)
+
+
+@dataclass(frozen=True, slots=True)
+class SensorSet:
+    position: SensorParams = field(
+        default_factory=lambda: SensorParams(-30.0, 120.0, 0.03, 14))  # deg
+    torque: SensorParams = field(
+        default_factory=lambda: SensorParams(-1000.0, 1000.0, 1.5, 14))  # Nm
+    pressure: SensorParams = field(
+        default_factory=lambda: SensorParams(0.0, 500.0, 0.05, 14))  # bar abs
+    motor_speed_noise_rpm: float = 1.0
+    motor_current_noise: float = 0.01  # A
+
+    def __post_init__(self) -> None:
+        _non_negative(self, "motor_speed_noise_rpm", "motor_current_noise")
+
+
+# --------------------------------------------------------------------------------------------
+# Controller, twin, estimators, detectors
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class ControllerParams:
+    """Position controller with a speed profile and end-of-stroke detection."""
+
+    period: float = 0.01  # s, control loop (100 Hz)
+    plant_substeps: int = 2  # plant integration steps per control period
+    open_target_deg: float = 90.0
+    close_target_deg: float = 0.0
+    max_speed_rpm: float = 3000.0
+    creep_speed_rpm: float = 900.0  # above the leakage-equivalent speed, or the valve stalls
+    slow_zone_deg: float = 6.0  # decelerate linearly inside this distance to the target
+    accel_rpm_per_s: float = 20000.0
+    eos_tolerance_deg: float = 0.3  # end of stroke when |error| falls below this
+    stroke_timeout: float = 60.0  # s
+    preload_speed_rpm: float = 3000.0
+    preload_timeout: float = 60.0  # s
+    esd_timeout: float = 30.0  # s
+    init_time: float = 0.5  # s, self-test duration
+    closed_tolerance_deg: float = 1.5  # "valve closed" for ESD/initialisation
+
+    def __post_init__(self) -> None:
+        _positive(self, "period", "max_speed_rpm", "creep_speed_rpm", "slow_zone_deg",
+                  "accel_rpm_per_s", "eos_tolerance_deg", "stroke_timeout", "preload_speed_rpm",
+                  "preload_timeout", "esd_timeout", "closed_tolerance_deg")
+        _non_negative(self, "init_time")
+        if self.plant_substeps < 1:
+            raise ValueError("plant_substeps must be >= 1")
+        if self.creep_speed_rpm > self.max_speed_rpm:
+            raise ValueError("creep_speed_rpm must be <= max_speed_rpm")
+        if not self.close_target_deg < self.open_target_deg:
+            raise ValueError("close_target_deg must be < open_target_deg")
+
+
+@dataclass(frozen=True, slots=True)
+class TwinParams:
+    """Nominal (design) values the digital twin starts from; estimated ones are updated."""
+
+    eta_open_init: float = 0.72
+    eta_close_init: float = 0.72
+    coulomb_init: float = 100.0  # Nm
+    process_torque_init: float = 0.0  # Nm
+    speed_ref_rpm: float = 3000.0  # the efficiencies are referred to this speed
+    anchor_time_constant: float = 2.0  # s, averaging of the sensor while at rest
+
+    def __post_init__(self) -> None:
+        _fraction(self, "eta_open_init", "eta_close_init")
+        _non_negative(self, "coulomb_init")
+        _positive(self, "speed_ref_rpm", "anchor_time_constant")
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorParams:
+    """Kalman-filter parameter estimation (paper eq. 5-13)."""
+
+    window: float = 1.0  # s, observation window tiling each stroke
+    min_window: float = 0.3  # s, shorter tail windows are discarded
+    eta_var_init: float = 0.01  # (fraction)^2
+    eta_q: float = 1.0e-9  # random-walk variance per window
+    eta_r_floor: float = 1.0e-6  # lower bound of the observation variance
+    friction_var_init: float = 2500.0  # Nm^2
+    friction_q: float = 0.01  # Nm^2 per window
+    friction_r_floor: float = 0.25  # Nm^2
+    min_speed_rpm: float = 300.0  # no torque observation below this motor speed
+    settle_time: float = 0.5  # s after the start of motion before torque is observed
+
+    def __post_init__(self) -> None:
+        _positive(self, "window", "min_window", "eta_var_init", "eta_r_floor",
+                  "friction_var_init", "friction_r_floor")
+        _non_negative(self, "eta_q", "friction_q", "min_speed_rpm", "settle_time")
+        if self.min_window > self.window:
+            raise ValueError("min_window must be <= window")
+
+
+@dataclass(frozen=True, slots=True)
+class DetectorParams:
+    """Sensor fault detection and the redundancy manager's switching rules."""
+
+    stuck_window: float = 0.3  # s
+    stuck_min_motion_deg: float = 1.0  # twin motion over the window that arms the detector
+    stuck_threshold_deg: float = 0.05  # max-min below this while moving = stuck
+    stuck_torque_threshold: float = 0.5  # Nm
+    stuck_torque_min_change: float = 15.0  # Nm of twin torque change that arms it
+    range_margin_deg: float = 5.0  # valid position: [stop_min - m, stop_max + m]
+    torque_valid_abs: float = 800.0  # |torque| above this is out of range
+    range_debounce: int = 3  # consecutive samples
+    recovery_time: float = 5.0  # s healthy before switching back to the sensor
+
+    def __post_init__(self) -> None:
+        _positive(self, "stuck_window", "stuck_min_motion_deg", "stuck_threshold_deg",
+                  "stuck_torque_threshold", "stuck_torque_min_change", "torque_valid_abs",
+                  "recovery_time")
+        _non_negative(self, "range_margin_deg")
+        if self.range_debounce < 1:
+            raise ValueError("range_debounce must be >= 1")
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorConfig:
+    """Everything that defines one simulated actuator."""
+
+    plant: PlantParams = field(default_factory=PlantParams)
+    sensors: SensorSet = field(default_factory=SensorSet)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    twin: TwinParams = field(default_factory=TwinParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    detector: DetectorParams = field(default_factory=DetectorParams)
+    seed: int = 1
+    start_preloaded: bool = True  # start in S4 (closed, spring preloaded) instead of S1 (off)

@@ -1,0 +1,77 @@
+"""Position controller: speed profile, end-of-stroke detection, valve-block outputs per state.
+
+The motor speed command comes from the position error (feedback = the redundancy manager's
+position: the sensor while healthy, the twin once the sensor is declared faulty): full speed far
+from the target, a linear slow-down inside ``slow_zone_deg``, never below the creep speed (the
+pump's leakage would stall the valve) and with a ramp limit.  The stroke ends when the error falls
+inside ``eos_tolerance_deg`` or changes sign.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sva.config.schema import RPM, ControllerParams
+from sva.control.types import State
+from sva.plant.model import PlantInput
+
+S = State
+
+_HOLD = PlantInput(omega_cmd=0.0, blocking_open=False, solenoid_energised=True)
+_RELEASED = PlantInput(omega_cmd=0.0, blocking_open=False, solenoid_energised=False)
+_OFF = PlantInput(omega_cmd=0.0, blocking_open=False, solenoid_energised=False, powered=False)
+
+
+@dataclass(frozen=True, slots=True)
+class ControlOutput:
+    plant: PlantInput
+    reached: bool  # end of stroke detected this period
+
+
+class PositionController:
+    """Stateful only in the ramp of the speed command."""
+
+    def __init__(self, params: ControllerParams, max_speed_rpm: float | None = None) -> None:
+        self.params = params
+        self.max_speed = (max_speed_rpm or params.max_speed_rpm) * RPM
+        self.creep = params.creep_speed_rpm * RPM
+        self.ramp = params.accel_rpm_per_s * RPM * params.period
+        self.command = 0.0  # rad/s, last speed command
+        self._start_sign = 0.0
+
+    def set_max_speed(self, rpm: float) -> None:
+        self.max_speed = rpm * RPM
+        self.creep = min(self.params.creep_speed_rpm, rpm) * RPM
+
+    def start_stroke(self, target: float, position: float) -> None:
+        self._start_sign = 1.0 if target > position else -1.0
+
+    def profile(self, error_deg: float) -> float:
+        """Unramped speed command (rad/s) for a position error in degrees."""
+        p = self.params
+        mag = self.max_speed * min(1.0, abs(error_deg) / p.slow_zone_deg)
+        mag = max(mag, self.creep)
+        return mag if error_deg > 0.0 else -mag
+
+    def update(self, state: State, target: float, position: float) -> ControlOutput:
+        """One control period: the plant input for ``state`` and whether the stroke ended."""
+        p = self.params
+        if state in (S.S9_CLOSING, S.S10_OPENING):
+            error = target - position
+            reached = abs(error) <= p.eos_tolerance_deg or error * self._start_sign < 0.0
+            if reached:
+                self.command = 0.0
+                return ControlOutput(_HOLD, True)
+            want = self.profile(error)
+            step = max(-self.ramp, min(self.ramp, want - self.command))
+            self.command += step
+            return ControlOutput(PlantInput(omega_cmd=self.command, blocking_open=True), False)
+        self.command = 0.0
+        if state == S.S3_PRELOADING:
+            return ControlOutput(PlantInput(omega_cmd=p.preload_speed_rpm * RPM, preload=True),
+                                 False)
+        if state in (S.S2_INITIALISING, S.S7_ESD, S.S8_SAFE):
+            return ControlOutput(_RELEASED, False)
+        if state == S.S1_OFF:
+            return ControlOutput(_OFF, False)
+        return ControlOutput(_HOLD, False)

@@ -1,0 +1,80 @@
+"""Sensor fault detectors. Each returns a :class:`Verdict` per sample: FAULT, OK or UNKNOWN.
+
+OK is positive evidence that the sensor works (used to switch back from the twin); UNKNOWN means
+the detector cannot tell from this sample.
+
+* :class:`StuckAtDetector` - the paper's detector (after Liu et al.): over a sliding window the
+  signal is flat (its range is below a few ADC quanta: a live transmitter always shows its noise),
+  or it does not follow a motion the twin says is happening.
+* :class:`OutOfRangeDetector` - the reading is outside the physically possible range (0 V / open
+  circuit reads the bottom of the range) for ``debounce`` consecutive samples.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from enum import IntEnum
+
+
+class Verdict(IntEnum):
+    OK = 0
+    UNKNOWN = 1
+    FAULT = 2
+
+
+class StuckAtDetector:
+    """Flat-line or no-motion detection over a sliding time window."""
+
+    def __init__(self, window: float, flat_threshold: float, *, min_motion: float = 0.0,
+                 follow_ratio: float = 0.2) -> None:
+        """``flat_threshold``: max-min below this is a flat line (engineering units).
+
+        ``min_motion`` > 0 enables the motion check: when the reference (twin) moves by at least
+        that much over the window, the sensor must move by ``follow_ratio`` of it.
+        """
+        self.window = window
+        self.flat_threshold = flat_threshold
+        self.min_motion = min_motion
+        self.follow_ratio = follow_ratio
+        self._buf: deque[tuple[float, float, float]] = deque()
+
+    def reset(self) -> None:
+        self._buf.clear()
+
+    def update(self, t: float, value: float, reference: float = 0.0) -> Verdict:
+        buf = self._buf
+        buf.append((t, value, reference))
+        while t - buf[0][0] > self.window + 1e-9:
+            buf.popleft()
+        if t - buf[0][0] < self.window - 1e-9:
+            return Verdict.UNKNOWN  # window not full yet
+        values = [b[1] for b in buf]
+        spread = max(values) - min(values)
+        if spread <= self.flat_threshold:
+            return Verdict.FAULT
+        if self.min_motion > 0.0:
+            ref_motion = abs(buf[-1][2] - buf[0][2])
+            if ref_motion >= self.min_motion:
+                moved = abs(buf[-1][1] - buf[0][1])
+                return Verdict.FAULT if moved < self.follow_ratio * ref_motion else Verdict.OK
+        return Verdict.OK
+
+
+class OutOfRangeDetector:
+    """Reading outside [lo, hi] for ``debounce`` consecutive samples."""
+
+    def __init__(self, lo: float, hi: float, debounce: int) -> None:
+        self.lo = lo
+        self.hi = hi
+        self.debounce = debounce
+        self._count = 0
+
+    def reset(self) -> None:
+        self._count = 0
+
+    def update(self, t: float, value: float, reference: float = 0.0) -> Verdict:
+        if self.lo <= value <= self.hi:
+            self._count = 0
+            return Verdict.OK
+        self._count += 1
+        return Verdict.FAULT if self._count >= self.debounce else Verdict.UNKNOWN

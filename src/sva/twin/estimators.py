@@ -1,0 +1,211 @@
+"""Kalman-filter parameter estimation for the twin (paper section 6, eq. 5-13), with filterpy.
+
+Parameters are random-walk states (eq. 7-8): F = I, process noise Q per update.
+
+Volumetric efficiency (one filter for opening, one for closing; 1 state)
+    The observation is eq. 11 integrated over an observation window of length T that tiles the
+    stroke from its start to its end (windows of ``window`` s, the last one shorter)::
+
+        eta_obs = 1 - (D * integral|omega| dt - A * |dx| - V_c) / (D * omega_ref * T)
+
+    i.e. the leaked volume over the window referred to the pump's reference speed; V_c is the
+    volume the twin's own model says went into compressing the oil (start of a stroke), so that
+    the observation is consistent with the model it feeds.  At constant
+    reference speed this is exactly eq. 11, A*dx/dt / (D*omega).  dx comes from the position
+    sensor (so estimation freezes when that sensor is faulty), omega from the drive (always
+    available).  Because the windows tile the whole stroke, the twin's integrated position over a
+    stroke matches the plant's when the estimate equals the mean of the observations.  The
+    observation variance R follows from the sensor's noise and quantisation over the window.
+
+Load friction (2 states: Coulomb friction and process torque)
+    Observation: the mean measured stem torque over a window of steady motion minus the viscous
+    term, with H = [sign(omega_v), 1]; opening and closing together make both states observable.
+
+Each filter keeps its prior (after predict) and posterior (after update) and the last innovation
+y and its variance S: what a fault detector or a master wants to see.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+
+@dataclass(frozen=True, slots=True)
+class EstimateRecord:
+    """One filter update: time, observation z, innovation y with variance S, posterior x, P."""
+
+    t: float
+    z: float
+    y: float
+    s: float
+    x: tuple[float, ...]
+    p_diag: tuple[float, ...]
+
+
+class RandomWalkKF:
+    """A filterpy KalmanFilter with F = I holding parameters as random-walk states.
+
+    Shapes: x (n, 1), P (n, n), Q (n, n), H (1, n), R (1, 1); observations are scalar.
+    """
+
+    def __init__(self, x0: np.ndarray, p0: np.ndarray, q: np.ndarray) -> None:
+        n = len(x0)
+        self.kf = KalmanFilter(dim_x=n, dim_z=1)
+        self.kf.x = np.asarray(x0, dtype=float).reshape(n, 1)
+        self.kf.P = np.asarray(p0, dtype=float)
+        self.kf.F = np.eye(n)
+        self.kf.Q = np.asarray(q, dtype=float)
+        self.history: list[EstimateRecord] = []
+        self.frozen = False
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.kf.x[:, 0]
+
+    @property
+    def variance(self) -> np.ndarray:
+        return np.diag(self.kf.P)
+
+    def update(self, t: float, z: float, h: np.ndarray, r: float) -> EstimateRecord:
+        """Predict (eq. 9, P + Q) then update with observation z (eq. 10, 12, 13)."""
+        kf = self.kf
+        kf.predict()
+        kf.update(np.array([[z]]), R=np.array([[r]]), H=np.asarray(h, dtype=float).reshape(1, -1))
+        rec = EstimateRecord(t, z, float(kf.y[0, 0]), float(kf.S[0, 0]),
+                             tuple(float(v) for v in kf.x[:, 0]),
+                             tuple(float(v) for v in np.diag(kf.P)))
+        self.history.append(rec)
+        return rec
+
+
+class EfficiencyEstimator:
+    """Open or close volumetric efficiency from windows that tile each stroke."""
+
+    def __init__(self, eta0: float, var0: float, q: float, r_floor: float, *, window: float,
+                 min_window: float, disp: float, area: float, omega_ref: float,
+                 sigma_dx: float) -> None:
+        self.filter = RandomWalkKF(np.array([eta0]), np.array([[var0]]), np.array([[q]]))
+        self.window = window
+        self.min_window = min_window
+        self.disp = disp
+        self.area = area
+        self.omega_ref = omega_ref
+        self.r_floor = r_floor
+        self.sigma_dx = sigma_dx  # m, std of a displacement measured from two sensor samples
+        self._active = False
+        self._t0 = 0.0
+        self._x0 = 0.0
+        self._swept = 0.0  # integral of |omega| dt
+        self._a0 = 0.0
+
+    @property
+    def eta(self) -> float:
+        return float(self.filter.x[0])
+
+    @property
+    def variance(self) -> float:
+        return float(self.filter.variance[0])
+
+    def observation(self, dx: float, swept: float, duration: float,
+                    absorbed: float = 0.0) -> tuple[float, float]:
+        """(eta_obs, R) for a window: piston travel dx (m), integral |omega| (rad), T (s),
+        and the volume (m^3) the twin absorbed in compression."""
+        ref = self.disp * self.omega_ref * duration
+        z = 1.0 - (self.disp * swept - self.area * abs(dx) - absorbed) / ref
+        r = max((self.area * self.sigma_dx / ref) ** 2, self.r_floor)
+        return z, r
+
+    def begin(self, t: float, x: float, absorbed: float = 0.0) -> None:
+        self._active = True
+        self._t0, self._x0, self._swept, self._a0 = t, x, 0.0, absorbed
+
+    def abort(self) -> None:
+        self._active = False
+
+    def sample(self, t: float, x: float, omega: float, dt: float, healthy: bool,
+               absorbed: float = 0.0) -> None:
+        """Called every control period while in the causal state (S10 for open, S9 for close).
+
+        ``absorbed`` is the twin's cumulative compression volume (m^3)."""
+        if not healthy:
+            self._active = False
+            self.filter.frozen = True
+            return
+        self.filter.frozen = False
+        if not self._active:
+            self.begin(t, x, absorbed)
+            return
+        self._swept += abs(omega) * dt
+        if t - self._t0 >= self.window - 1e-9:
+            self._close(t, x, absorbed)
+            self.begin(t, x, absorbed)
+
+    def finish(self, t: float, x: float, healthy: bool, absorbed: float = 0.0) -> None:
+        """The stroke ended at (t, x): use the tail window if long enough."""
+        if self._active and healthy and t - self._t0 >= self.min_window:
+            self._close(t, x, absorbed)
+        self._active = False
+
+    def _close(self, t: float, x: float, absorbed: float) -> None:
+        duration = t - self._t0
+        z, r = self.observation(x - self._x0, self._swept, duration, absorbed - self._a0)
+        self.filter.update(t, z, np.array([1.0]), r)
+
+
+class FrictionEstimator:
+    """Coulomb friction and process torque of the valve load from the torque sensor."""
+
+    def __init__(self, coulomb0: float, process0: float, var0: float, q: float,
+                 r_floor: float, *, window: float, sigma_torque: float) -> None:
+        self.filter = RandomWalkKF(np.array([coulomb0, process0]), np.eye(2) * var0,
+                                   np.eye(2) * q)
+        self.window = window
+        self.r_floor = r_floor
+        self.sigma = sigma_torque
+        self._sum = 0.0
+        self._n = 0
+        self._t0 = 0.0
+        self._sign = 0.0
+
+    @property
+    def coulomb(self) -> float:
+        return float(self.filter.x[0])
+
+    @property
+    def process_torque(self) -> float:
+        return float(self.filter.x[1])
+
+    def reset_window(self) -> None:
+        self._n = 0
+        self._sum = 0.0
+
+    def sample(self, t: float, torque: float, direction: float, viscous_torque: float,
+               healthy: bool, valid: bool) -> None:
+        """Accumulate a sample of (measured torque - viscous term) while moving steadily."""
+        if not healthy:
+            self.filter.frozen = True
+            self.reset_window()
+            return
+        self.filter.frozen = False
+        if not valid or direction == 0.0 or (self._n and direction != self._sign):
+            self.reset_window()
+            return
+        if self._n == 0:
+            self._t0, self._sign = t, direction
+        self._sum += torque - viscous_torque
+        self._n += 1
+        if t - self._t0 >= self.window - 1e-9:
+            z = self._sum / self._n
+            r = max(self.sigma**2 / self._n, self.r_floor)
+            self.filter.update(t, z, np.array([self._sign, 1.0]), r)
+            self.reset_window()
+
+
+def displacement_sigma(sensor_noise_deg: float, quantum_deg: float, arm: float) -> float:
+    """Std (m) of a piston displacement measured as the difference of two sensor samples."""
+    var = sensor_noise_deg**2 + quantum_deg**2 / 12.0
+    return math.sqrt(2.0 * var) * math.radians(1.0) * arm
