@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import itertools
 import struct
 import threading
@@ -77,6 +78,12 @@ class FrameLog(can.Listener):
             lambda frames: sum(m.arbitration_id == can_id for m in frames) >= count, timeout
         )
         return self.data(can_id)
+
+
+@functools.cache
+def _master_dictionary() -> canopen.ObjectDictionary:
+    """The master's view of the EDS, parsed once (the device parses its own copy)."""
+    return canopen.import_od(str(EDS), NODE_ID)
 
 
 def wait_until(condition: Callable[[], bool], timeout: float = TIMEOUT) -> None:
@@ -165,7 +172,7 @@ def make_rig(
     network.listeners.append(log)
     network.NOTIFIER_CYCLE = 0.02  # quicker disconnect
     network.connect()
-    node = canopen.RemoteNode(NODE_ID, str(EDS))
+    node = canopen.RemoteNode(NODE_ID, _master_dictionary())
     network.add_node(node)
     node.sdo.RESPONSE_TIMEOUT = TIMEOUT
     device = CanopenDevice(device_bus, NODE_ID, EDS, clock=clock, **device_kwargs)  # type: ignore[arg-type]

@@ -202,7 +202,7 @@ class CanopenDevice:
             self._dispatcher.subscribe(NMT_COB_ID, self._nmt.on_command)
             self._dispatcher.subscribe(self._sdo.rx_cobid, self._sdo.on_request)
             if self._use_notifier:
-                self._notifier = can.Notifier(self.bus, [self._dispatcher], timeout=0.05)
+                self._notifier = can.Notifier(self.bus, [self._dispatcher], timeout=0.02)
             self._configure_services(self._clock())
             self._nmt.boot()
             self._heartbeat.restart(self._clock())
