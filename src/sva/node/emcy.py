@@ -36,6 +36,8 @@ COB_ID_INVALID = 1 << 31
 ERROR_RESET = 0x0000
 #: Most frames kept waiting for the inhibit time; older ones are dropped beyond this.
 QUEUE_LENGTH = 16
+#: Slack on time comparisons (float sums of periods are not exact).
+TIME_TOLERANCE = 1e-6
 
 
 class ErrorRegister(IntFlag):
@@ -191,7 +193,7 @@ class EmcyProducer:
         self._queue.append(frame)
 
     def _inhibit_elapsed(self, now: float) -> bool:
-        return self._last_tx is None or now - self._last_tx >= self._inhibit
+        return self._last_tx is None or now - self._last_tx >= self._inhibit - TIME_TOLERANCE
 
     def _transmit(self, frame: bytes, now: float) -> None:
         self._last_tx = now

@@ -17,6 +17,8 @@ logger = logging.getLogger(__name__)
 
 PRODUCER_INDEX = 0x1017
 CONSUMER_INDEX = 0x1016
+#: Slack on time comparisons (float sums of periods are not exact).
+TIME_TOLERANCE = 1e-6
 
 Send = Callable[[int, bytes], None]
 
@@ -48,11 +50,11 @@ class HeartbeatProducer:
         self._next = None
 
     def process(self, now: float, state: int) -> None:
-        if self._next is None or now < self._next:
+        if self._next is None or now < self._next - TIME_TOLERANCE:
             return
         self._send(self.cob_id, bytes([state & 0x7F]))
         self._next += self._period
-        if self._next <= now:
+        if self._next <= now + TIME_TOLERANCE:
             # Late by more than a period (the loop stalled): do not send a burst.
             self._next = now + self._period
 

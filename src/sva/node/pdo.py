@@ -49,6 +49,8 @@ COB_ID_EXTENDED = 1 << 29
 MAX_PDO_BITS = 64
 MAX_SYNC_TYPE = 240
 EVENT_TYPES = (254, 255)
+#: Slack on time comparisons (float sums of periods are not exact).
+TIME_TOLERANCE = 1e-6
 
 Send = Callable[[int, bytes], None]
 Subscribe = Callable[[int], None]
@@ -326,7 +328,7 @@ class PdoService:
             if (
                 pdo.event_timer > 0
                 and pdo.last_tx is not None
-                and now - pdo.last_tx >= pdo.event_timer
+                and now - pdo.last_tx >= pdo.event_timer - TIME_TOLERANCE
                 and self._inhibit_elapsed(pdo, now)
             ):
                 self._transmit(pdo, self._payload(pdo), now)
@@ -341,7 +343,7 @@ class PdoService:
 
     @staticmethod
     def _inhibit_elapsed(pdo: _Pdo, now: float) -> bool:
-        return pdo.last_tx is None or now - pdo.last_tx >= pdo.inhibit
+        return pdo.last_tx is None or now - pdo.last_tx >= pdo.inhibit - TIME_TOLERANCE
 
     def _payload(self, pdo: _Pdo) -> bytes:
         return b"".join(self._store.raw(e.index, e.subindex) for e in pdo.mapped)
