@@ -27,7 +27,7 @@ decrease (tests check both, and accuracy against a 100x finer step).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from sva.config.schema import BAR, RPM, PlantParams
 from sva.plant.kinematics import Kinematics
@@ -256,8 +256,9 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
         f_static = breakaway_friction(theta, s.rest, m.load) / arm
         if abs(area * (pa - pb) + f_proc) <= f_static:
             # Blocked and stuck: no flow, no motion; pressures are exactly unchanged.
-            return replace(s, t=s.t + dt, omega=omega, rest=s.rest + dt,
-                           current=_current(m, omega, alpha, 0.0))
+            return PlantState(s.t + dt, s.x, 0.0, s.m_a, s.m_b, s.m_s, omega,
+                              _current(m, omega, alpha, 0.0), s.rest + dt, s.m_comp,
+                              s.displaced, s.leaked)
 
     # Linearised implicit pressure equations: row i is
     #   d_i p_i' + off-diagonals = p_i + a_i (q_i + ge_i pe_i) + w_i v'
@@ -297,14 +298,11 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
     c_v = m.seal_viscous + m.load_viscous / (arm * arm)
     m_eff = m_eq + dt * (c_v - area * (p1a - p1b))
     drive = m_eq * v + dt * (area * (p0a - p0b) + f_proc)
-    if v == 0.0:
-        f_lim = breakaway_friction(theta, s.rest, m.load) / arm
-    else:
-        f_lim = running_friction(theta, m.load) / arm
+    f_run = running_friction(theta, m.load) / arm
+    f_lim = breakaway_friction(theta, s.rest, m.load) / arm if v == 0.0 else f_run
     if abs(drive) <= dt * f_lim:
         v_new = 0.0
     else:
-        f_run = running_friction(theta, m.load) / arm
         v_new = (drive - math.copysign(dt * f_run, drive)) / m_eff
     x_new = x + dt * v_new
     if x_new <= 0.0:  # inelastic end stops

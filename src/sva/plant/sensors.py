@@ -69,7 +69,12 @@ class AnalogueSensor:
     def read(self, true_value: float, t: float) -> float:
         """Sample the sensor at time t for the physical value ``true_value``."""
         p = self.params
-        value = true_value + p.noise_std * self._noise.normal()
+        noise = self._noise
+        if noise._i >= len(noise._buf):
+            noise.normal()
+            noise._i -= 1
+        value = true_value + p.noise_std * noise._buf[noise._i]
+        noise._i += 1
         f = self.fault
         if f is not None:
             kind = f.kind

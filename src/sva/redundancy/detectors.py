@@ -37,19 +37,35 @@ class StuckAtDetector:
         self.min_motion = min_motion
         self.follow_ratio = follow_ratio
         self._buf: deque[tuple[float, float, float]] = deque()
+        self._max: deque[tuple[float, float]] = deque()
+        self._min: deque[tuple[float, float]] = deque()
 
     def reset(self) -> None:
         self._buf.clear()
+        self._max.clear()
+        self._min.clear()
 
     def update(self, t: float, value: float, reference: float = 0.0) -> Verdict:
         buf = self._buf
         buf.append((t, value, reference))
-        while t - buf[0][0] > self.window + 1e-9:
+        # Monotonic deques give the window's max and min in O(1) amortised.
+        hi, lo = self._max, self._min
+        while hi and hi[-1][1] <= value:
+            hi.pop()
+        hi.append((t, value))
+        while lo and lo[-1][1] >= value:
+            lo.pop()
+        lo.append((t, value))
+        horizon = t - self.window - 1e-9
+        while buf[0][0] < horizon:
             buf.popleft()
+        while hi[0][0] < horizon:
+            hi.popleft()
+        while lo[0][0] < horizon:
+            lo.popleft()
         if t - buf[0][0] < self.window - 1e-9:
             return Verdict.UNKNOWN  # window not full yet
-        values = [b[1] for b in buf]
-        spread = max(values) - min(values)
+        spread = hi[0][1] - lo[0][1]
         if spread <= self.flat_threshold:
             return Verdict.FAULT
         if self.min_motion > 0.0:

@@ -48,6 +48,7 @@ class SensorChannel:
         self.tripped: set[str] = set()
         self.healthy_for = 0.0
         self.active_flags = 0
+        self.sample_ok = False  # every detector returned OK for the latest sample
         self.value = 0.0
         self.source = Source.SENSOR
         self.events: list[RedundancyEvent] = []
@@ -57,19 +58,29 @@ class SensorChannel:
         """No detector reports FAULT on the latest sample and the sensor is not declared faulty."""
         return not self.faulty and not (self.active_flags & (FLAG_STUCK | FLAG_RANGE))
 
-    def update(self, t: float, dt: float, reading: float, twin: float) -> float:
-        """Run the detectors on ``reading``; returns the value to use (sensor or twin)."""
+    def update(self, t: float, dt: float, reading: float, twin: float,
+               reference: float | None = None) -> float:
+        """Run the detectors on ``reading``; returns the value to use (sensor or twin).
+
+        ``twin`` substitutes the reading when the sensor is faulty; ``reference`` (default
+        ``twin``) is what the detectors compare the reading's motion with.
+        """
         flags = 0
         faults: list[str] = []
         evidence = True
+        all_ok = True
+        ref = twin if reference is None else reference
         for name, bit, det in self.detectors:
-            verdict = det.update(t, reading, twin)
+            verdict = det.update(t, reading, ref)
+            if verdict != Verdict.OK:
+                all_ok = False
             if verdict == Verdict.FAULT:
                 flags |= bit
                 faults.append(name)
             elif verdict == Verdict.UNKNOWN and name in self.tripped:
                 evidence = False
         self.active_flags = flags
+        self.sample_ok = all_ok and not self.faulty
         if faults:
             self.healthy_for = 0.0
             if not self.faulty:

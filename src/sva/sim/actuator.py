@@ -152,6 +152,11 @@ class Actuator:
         self._readings = {"position": 0.0, "torque": 0.0}
         self._p_meas = [0.0, 0.0, 0.0, 0.0]
         self._motion_start = 0.0
+        pos = cfg.sensors.position
+        self._anchor_gate = 0.5 + 6.0 * pos.noise_std + 2.0 * pos.quantum  # deg
+        # Anchor only once the detectors' windows no longer hold samples from the stroke.
+        self._anchor_delay = max(cfg.detector.stuck_window,
+                                 cfg.detector.range_debounce * cfg.controller.period)
         self.snapshot = self._sample_and_publish(first=True)
 
     # ---- construction helpers -----------------------------------------------------------------
@@ -318,7 +323,7 @@ class Actuator:
         twin_deg = self.twin.angle_deg
         pos_ch = self.channels["position"]
         tq_ch = self.channels["torque"]
-        feedback = pos_ch.update(t, dt, pos_reading, twin_deg)
+        feedback = pos_ch.update(t, dt, pos_reading, twin_deg, self.twin.path_deg)
         torque = tq_ch.update(t, dt, tq_reading, twin_out.torque)
         pos_ok = pos_ch.ok_now
         tq_ok = tq_ch.ok_now
@@ -346,13 +351,18 @@ class Actuator:
         self._push_parameters()
 
         # Digital shadow: a healthy sensor re-anchors the twin while the valve is at rest.
-        if state in _REST_STATES and pos_ok and not pos_ch.faulty:
-            k = dt / self.config.twin.anchor_time_constant
-            avg = pos_reading if self._anchor_avg is None else \
-                self._anchor_avg + k * (pos_reading - self._anchor_avg)
-            self._anchor_avg = avg
-            self.twin.anchor(avg)
-        else:
+        # Only samples every detector vouches for, and plausible for a valve at rest (a jump is
+        # a fault still being debounced, not motion).
+        if state in _REST_STATES and pos_ch.sample_ok:
+            avg = self._anchor_avg
+            if avg is None:
+                self._anchor_avg = pos_reading
+            elif abs(pos_reading - avg) <= self._anchor_gate:
+                self._anchor_avg = avg + dt / self.config.twin.anchor_time_constant * (
+                    pos_reading - avg)
+            if self._anchor_avg is not None and t - self.fsm.since >= self._anchor_delay:
+                self.twin.anchor(self._anchor_avg)
+        elif state not in _REST_STATES:
             self._anchor_avg = None
 
         if not first:
@@ -429,6 +439,8 @@ class Actuator:
                 feedback <= c.close_target_deg + c.closed_tolerance_deg and \
                 abs(feedback - self._prev_feedback) < 0.01:
             events.append("closed_by_spring")
+        if not events:
+            return
         ctx = self._guard_context(self.target)
         for name in events:
             before = fsm.state

@@ -61,23 +61,20 @@ class RandomWalkKF:
         self.kf.Q = np.asarray(q, dtype=float)
         self.history: list[EstimateRecord] = []
         self.frozen = False
+        self._cache()
 
-    @property
-    def x(self) -> np.ndarray:
-        return self.kf.x[:, 0]
-
-    @property
-    def variance(self) -> np.ndarray:
-        return np.diag(self.kf.P)
+    def _cache(self) -> None:
+        # Plain floats: read every control period, changed only by an update.
+        self.x = tuple(float(v) for v in self.kf.x[:, 0])
+        self.variance = tuple(float(v) for v in np.diag(self.kf.P))
 
     def update(self, t: float, z: float, h: np.ndarray, r: float) -> EstimateRecord:
         """Predict (eq. 9, P + Q) then update with observation z (eq. 10, 12, 13)."""
         kf = self.kf
         kf.predict()
         kf.update(np.array([[z]]), R=np.array([[r]]), H=np.asarray(h, dtype=float).reshape(1, -1))
-        rec = EstimateRecord(t, z, float(kf.y[0, 0]), float(kf.S[0, 0]),
-                             tuple(float(v) for v in kf.x[:, 0]),
-                             tuple(float(v) for v in np.diag(kf.P)))
+        self._cache()
+        rec = EstimateRecord(t, z, float(kf.y[0, 0]), float(kf.S[0, 0]), self.x, self.variance)
         self.history.append(rec)
         return rec
 
@@ -104,11 +101,11 @@ class EfficiencyEstimator:
 
     @property
     def eta(self) -> float:
-        return float(self.filter.x[0])
+        return self.filter.x[0]
 
     @property
     def variance(self) -> float:
-        return float(self.filter.variance[0])
+        return self.filter.variance[0]
 
     def observation(self, dx: float, swept: float, duration: float,
                     absorbed: float = 0.0) -> tuple[float, float]:
@@ -173,11 +170,11 @@ class FrictionEstimator:
 
     @property
     def coulomb(self) -> float:
-        return float(self.filter.x[0])
+        return self.filter.x[0]
 
     @property
     def process_torque(self) -> float:
-        return float(self.filter.x[1])
+        return self.filter.x[1]
 
     def reset_window(self) -> None:
         self._n = 0

@@ -79,6 +79,7 @@ class DigitalTwin:
         self.p_b = 0.0
         self.spring = fs.spring_stroke
         self.absorbed = 0.0  # m^3 of pump flow that went into compressing oil (cumulative)
+        self.path_deg = 0.0  # cumulative modelled motion (deg), not moved by anchoring
         self.speed = 0.0
         self.flow = 0.0
         self.anchored = False
@@ -143,6 +144,8 @@ class DigitalTwin:
             self.absorbed += abs(dt * flow) - abs(moved)
         x_new = min(max(x + moved / self.area, 0.0), self.stroke)
         self.speed = (x_new - x) / dt / arm if dt > 0.0 else 0.0
+        if x_new != x:
+            self.path_deg += math.degrees(self.kin.angle(x_new) - self.kin.angle(x))
         self.flow = flow
         self.x = x_new
 

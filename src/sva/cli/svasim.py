@@ -1,0 +1,145 @@
+"""``svasim``: run an actuator scenario faster than real time, with no bus.
+
+    svasim run paper-1 --report report.json --plot out.png
+    svasim run my-scenario.yaml --config actuator.yaml
+    svasim list
+    svasim config            # the default configuration as YAML (every key, documented units)
+    svasim validate FILE     # check a scenario or --config file without running it
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from sva.cli.common import add_logging_arguments, configure_logging
+from sva.config.loader import ConfigError, to_plain
+from sva.config.schema import ActuatorConfig
+from sva.sim.scenario import BUILTIN, load_config, load_scenario
+
+
+def _summary(report: dict[str, Any]) -> str:
+    lines = [f"scenario {report['scenario']}: {report['duration_s']:.0f} s simulated in "
+             f"{report['wall_time_s']:.2f} s wall = {report['real_time_factor']:.0f}x real time"]
+    for c in report["cycles"]:
+        o, cl, tq = c["open"], c["close"], c["torque"]
+        parts = [f"cycle {c['index']}: max |plant-twin| {c['max_angle_diff_deg']:.2f} deg"]
+        if o:
+            parts.append(f"open eos {o['eos_diff_pct_of_stroke']:.3f} % eta {o['eta_estimate']:.4f}"
+                         f"/{o['eta_true_rated']:.4f}")
+        if cl:
+            parts.append(f"close eos {cl['eos_diff_pct_of_stroke']:.3f} % eta "
+                         f"{cl['eta_estimate']:.4f}/{cl['eta_true_rated']:.4f}")
+        if tq["mean_abs_diff_nm"] is not None:
+            parts.append(f"torque diff {tq['mean_abs_diff_nm']:.2f} Nm")
+        lines.append("  " + ", ".join(parts))
+    for f in report["faults"]:
+        lat = "not detected" if f["latency_s"] is None else \
+            f"detected after {1000 * f['latency_s']:.0f} ms by {'+'.join(f['detectors'])}"
+        lines.append(f"  fault {f['sensor']} {f['kind']} at {f['t_injected']:.2f} s: {lat}")
+    aff = report["after_first_fault"]
+    if aff["strokes"]:
+        lines.append(f"  after the fault: {aff['strokes']} strokes, max |plant - target| "
+                     f"{aff['max_abs_plant_target_error_deg']:.2f} deg, all completed: "
+                     f"{aff['all_completed']}")
+    lines.append(f"  false alarms: {len(report['false_alarms'])}")
+    fin = report["final"]
+    lines.append(f"  final: eta open {fin['eta_open']:.4f} (var {fin['eta_open_var']:.1e}), "
+                 f"eta close {fin['eta_close']:.4f} (var {fin['eta_close_var']:.1e}), "
+                 f"Coulomb {fin['coulomb_nm']:.1f} Nm (var {fin['coulomb_var']:.2f})")
+    return "\n".join(lines)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from sva.sim.runner import run_scenario
+
+    base = load_config(args.config) if args.config else None
+    scenario = load_scenario(args.scenario, base)
+    if args.seed is not None:
+        import dataclasses
+
+        scenario = dataclasses.replace(
+            scenario, actuator=dataclasses.replace(scenario.actuator, seed=args.seed))
+    result = run_scenario(scenario)
+    if args.report:
+        Path(args.report).write_text(json.dumps(result.report, indent=2) + "\n",
+                                     encoding="utf-8")
+    if args.plot:
+        from sva.sim.plot import plot_run
+
+        plot_run(result.trace, result.report, args.plot)
+    if not args.quiet:
+        print(_summary(result.report))
+    return 0
+
+
+def _cmd_list(_: argparse.Namespace) -> int:
+    for name in BUILTIN:
+        sc = load_scenario(name)
+        print(f"{name:12s} {sc.duration:7.0f} s  {' '.join(sc.description.split())[:90]}")
+    return 0
+
+
+def _cmd_config(_: argparse.Namespace) -> int:
+    sys.stdout.write(yaml.safe_dump(to_plain(ActuatorConfig()), sort_keys=False))
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    try:
+        load_scenario(args.file)
+        kind = "scenario"
+    except ConfigError as first:
+        try:
+            load_config(args.file)
+            kind = "actuator configuration"
+        except ConfigError:
+            raise first from None
+    print(f"{args.file}: valid {kind}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="svasim", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_logging_arguments(parser)
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    run = sub.add_parser("run", help="run a scenario")
+    run.add_argument("scenario", help=f"scenario file, or built-in: {', '.join(BUILTIN)}")
+    run.add_argument("--report", metavar="FILE", help="write the JSON report here")
+    run.add_argument("--plot", metavar="FILE", help="write the figure (PNG) here")
+    run.add_argument("--config", metavar="FILE", help="actuator configuration YAML")
+    run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--quiet", action="store_true", help="no summary on stdout")
+    run.set_defaults(func=_cmd_run)
+    sub.add_parser("list", help="list built-in scenarios").set_defaults(func=_cmd_list)
+    sub.add_parser("config", help="print the default configuration").set_defaults(
+        func=_cmd_config)
+    val = sub.add_parser("validate", help="check a scenario or configuration file")
+    val.add_argument("file")
+    val.set_defaults(func=_cmd_validate)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(args)
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        print(f"svasim: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"svasim: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
