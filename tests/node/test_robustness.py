@@ -1,0 +1,75 @@
+"""Random frames on the node's COB-IDs never crash it; it keeps answering afterwards."""
+
+from __future__ import annotations
+
+import random
+import struct
+
+import can
+
+from sva.node.nmt import NmtState
+
+from .conftest import NODE_ID, Rig, wait_until
+
+FRAMES = 3000
+SEED = 20250115
+
+
+def random_frame(rng: random.Random, indices: list[int]) -> can.Message:
+    cob = rng.choice(
+        [0x000, 0x080, 0x200 + NODE_ID, 0x300 + NODE_ID, 0x400 + NODE_ID, 0x500 + NODE_ID]
+        + [0x600 + NODE_ID] * 4
+        + [0x720, 0x780 + NODE_ID, 0x100, 0x185]
+    )
+    if cob == 0x600 + NODE_ID and rng.random() < 0.7:
+        # A plausible SDO request on a real object, with random command and payload.
+        index = rng.choice(indices)
+        command = rng.choice([0x00, 0x10, 0x21, 0x22, 0x23, 0x2B, 0x2F, 0x40, 0x60, 0x80, 0xA0])
+        data = struct.pack("<BHB", command, index, rng.randrange(0, 0x30)) + rng.randbytes(4)
+    elif cob == 0x000 and rng.random() < 0.3:
+        # A real NMT command now and then, but never "stop"/"reset" storms only.
+        data = bytes([rng.choice([0x01, 0x80, 0x81, 0x82, 0x02]), rng.choice([0, NODE_ID])])
+    else:
+        data = rng.randbytes(rng.randrange(0, 9))
+    remote = rng.random() < 0.02
+    return can.Message(
+        arbitration_id=cob,
+        is_extended_id=False,
+        is_remote_frame=remote,
+        dlc=len(data) if not remote else rng.randrange(0, 9),
+        data=None if remote else data,
+    )
+
+
+def test_random_frames_never_crash(rig: Rig) -> None:
+    rng = random.Random(SEED)
+    assert rig.write_u32(0x1016, 1, (0x20 << 16) | 50) is None  # consumer subscribed too
+    indices = [*sorted({e.index for e in rig.device.dictionary.entries()}), 0x3000, 0x1F00]
+    rig.start_operational()
+    bus = rig.network.bus
+    assert bus is not None
+    for n in range(FRAMES):
+        bus.send(random_frame(rng, indices))
+        if n % 100 == 0:
+            rig.tick(0.01)  # timers run during the storm as they would in the loop
+    wait_until(
+        lambda: rig.device.stats.frames_received + rig.device.stats.frames_ignored >= FRAMES,
+        timeout=30.0,
+    )
+    stats = rig.device.stats
+    assert stats.frames_received > FRAMES // 2
+    assert stats.handler_errors == 0
+    assert rig.device.running
+    rig.nmt(0x82)  # the storm may have left it STOPPED or reconfigured: reset communication
+    wait_until(lambda: rig.device.nmt_state == NmtState.PRE_OPERATIONAL)
+    assert rig.upload(0x1000) == struct.pack("<L", 0x1BB)
+    assert rig.download(0x2300, 1, struct.pack("<H", 1234)) is None
+    assert rig.upload(0x2300, 1) == struct.pack("<H", 1234)
+
+
+def test_device_ignores_frames_after_stop(rig: Rig) -> None:
+    rig.device.stop()
+    rig.nmt(0x01)
+    rig.send(0x600 + NODE_ID, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
+    assert rig.device.nmt_state == NmtState.INITIALISING
+    rig.device.stop()  # twice is fine
