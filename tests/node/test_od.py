@@ -178,3 +178,17 @@ def test_names_are_unique(od) -> None:
             assert len(names) == len(set(names)), hex(index)
     names = [obj.name for obj in od.indices.values()]
     assert len(names) == len(set(names))
+
+
+def test_generated_table_is_up_to_date() -> None:
+    import importlib.util
+
+    script = EDS.parents[1] / "scripts" / "gen_od_table.py"
+    spec = importlib.util.spec_from_file_location("gen_od_table", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.main(["--check"]) == 0
+    text = module.render(EDS)
+    assert "| 0x6103 | | **Rotational positions** | RECORD |" in text
+    assert "| 1 | Reported position value | REAL32 | ro | y | 0 |  |" in text
