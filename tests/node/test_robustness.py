@@ -73,3 +73,14 @@ def test_device_ignores_frames_after_stop(rig: Rig) -> None:
     rig.send(0x600 + NODE_ID, bytes([0x40, 0x00, 0x10, 0, 0, 0, 0, 0]))
     assert rig.device.nmt_state == NmtState.INITIALISING
     rig.device.stop()  # twice is fine
+
+
+def test_restart_after_stop(rig: Rig) -> None:
+    rig.device.stop()
+    rig.log.clear()
+    rig.device.start()
+    assert rig.log.wait_count(0x700 + NODE_ID, 1) == [b"\x00"]
+    rig.start_operational()
+    rig.send(0x200 + NODE_ID, bytes([2]) + struct.pack("<f", 10.0))
+    wait_until(lambda: rig.device.get_value(0x2000) == 2)
+    assert rig.upload(0x2001) == struct.pack("<f", 10.0)

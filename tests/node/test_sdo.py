@@ -232,3 +232,11 @@ def test_store_failure_is_refused(bus_factory, tmp_path) -> None:
     assert rig.device._storage.saved == {}
     for _ in rig_iter:
         pass
+
+
+def test_expedited_download_without_size(rig: Rig) -> None:
+    """Size not indicated: the object's own size applies."""
+    rig.send(SDO_RX, bytes([0x22, 0x00, 0x23, 0x03, 90, 0, 0xAA, 0xBB]))  # 0x2300:03 = 90
+    frames = rig.log.wait_count(SDO_TX, 1)
+    assert frames[0][0] == 0x60
+    assert rig.upload(0x2300, 3) == u16(90)

@@ -29,7 +29,7 @@ from sva.node.emcy import (
     EmcyProducer,
     ErrorRegister,
 )
-from sva.node.errors import NodeError, NotRunningError, SdoAbort
+from sva.node.errors import NodeError, SdoAbort
 from sva.node.heartbeat import (
     CONSUMER_INDEX,
     PRODUCER_INDEX,
@@ -199,6 +199,8 @@ class CanopenDevice:
                 raise NodeError("device already started")
             self._running = True
             self._dispatcher.clear()
+            self._pdo.forget_subscriptions()
+            self._consumer.configure(())
             self._dispatcher.subscribe(NMT_COB_ID, self._nmt.on_command)
             self._dispatcher.subscribe(self._sdo.rx_cobid, self._sdo.on_request)
             if self._use_notifier:
@@ -305,6 +307,8 @@ class CanopenDevice:
 
         Bits 2/3 (above upper / below lower limit) come from the channel's limit objects.
         """
+        if channel < 1:
+            raise ValueError(f"channels are numbered from 1, not {channel}")
         base = 8 * (channel - 1)
         with self._lock:
             upper = float(self._store.value(index, base + 4))
@@ -521,9 +525,3 @@ class CanopenDevice:
         self._configure_services(now)
         self._nmt.boot()
         self._heartbeat.restart(now)
-
-
-def require_running(device: CanopenDevice) -> None:
-    """Raise :class:`NotRunningError` unless ``device`` is started."""
-    if not device.running:
-        raise NotRunningError("device not started")

@@ -63,7 +63,3 @@ class SdoAbort(NodeError, SdoAbortedError):
             name = "unknown"
         text = f"abort 0x{self.code:08X} ({name})"
         return f"{text}: {self.reason}" if self.reason else text
-
-
-class NotRunningError(NodeError):
-    """The device is not started (or already stopped)."""

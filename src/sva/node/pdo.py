@@ -159,6 +159,10 @@ class PdoService:
     def parameter_indices(self) -> frozenset[int]:
         return frozenset(self._by_index)
 
+    def forget_subscriptions(self) -> None:
+        """The receiver dropped every subscription (device stopped)."""
+        self._rpdo_by_cob = {}
+
     def configure_all(self) -> None:
         for pdo in self.tpdos + self.rpdos:
             self._load(pdo)

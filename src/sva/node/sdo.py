@@ -23,6 +23,7 @@ from canopen.sdo.constants import (
     RESPONSE_ABORTED,
     RESPONSE_SEGMENT_DOWNLOAD,
     SDO_STRUCT,
+    SIZE_SPECIFIED,
     TOGGLE_BIT,
 )
 
@@ -83,6 +84,12 @@ class DeviceSdoServer(SdoServer):
             # Check the target when the transfer opens, not after the last segment.
             self._device_node.check_download_target(index, subindex)
             self._downloading = True
+        elif not command & SIZE_SPECIFIED:
+            # Expedited, size not indicated: the object's own size applies (CiA 301).
+            size = self._device_node.store.entry(index, subindex).size
+            if size is not None and size <= 4:
+                request = bytearray(request)
+                request[0] = command | SIZE_SPECIFIED | ((4 - size) << 2)
         super().init_download(request)
 
     def segmented_download(self, command: int, request: bytearray) -> None:
