@@ -34,7 +34,7 @@ def random_frame(rng: random.Random, indices: list[int]) -> can.Message:
     remote = rng.random() < 0.02
     return can.Message(
         arbitration_id=cob,
-        is_extended_id=False,
+        is_extended_id=rng.random() < 0.01,
         is_remote_frame=remote,
         dlc=len(data) if not remote else rng.randrange(0, 9),
         data=None if remote else data,

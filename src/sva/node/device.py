@@ -374,7 +374,7 @@ class CanopenDevice:
 
     # -- frames --------------------------------------------------------------------------
     def _on_frame(self, msg: can.Message, handlers: tuple[Handler, ...]) -> None:
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
             with self._lock:
                 self._stats.frames_ignored += 1
             return
