@@ -162,8 +162,13 @@ def bus_factory(request: pytest.FixtureRequest) -> Iterator[Callable[[], can.Bus
 
 
 def make_rig(
-    bus_factory: Callable[[], can.BusABC], *, start: bool = True, **device_kwargs: object
+    bus_factory: Callable[[], can.BusABC],
+    *,
+    start: bool = True,
+    device_clock: Callable[[], float] | None = None,
+    **device_kwargs: object,
 ) -> Iterator[Rig]:
+    """A started (or not) device and its master; a generator, so that cleanup always runs."""
     clock = FakeClock()
     device_bus = bus_factory()
     master_bus = bus_factory()
@@ -175,7 +180,13 @@ def make_rig(
     node = canopen.RemoteNode(NODE_ID, _master_dictionary())
     network.add_node(node)
     node.sdo.RESPONSE_TIMEOUT = TIMEOUT
-    device = CanopenDevice(device_bus, NODE_ID, EDS, clock=clock, **device_kwargs)  # type: ignore[arg-type]
+    device = CanopenDevice(
+        device_bus,
+        NODE_ID,
+        EDS,
+        clock=device_clock or clock,
+        **device_kwargs,  # type: ignore[arg-type]
+    )
     rig = Rig(device, network, node, log, clock)
     try:
         if start:

@@ -50,11 +50,9 @@ def test_late_process_does_not_burst(rig: Rig) -> None:
 
 def test_real_clock_intervals(bus_factory) -> None:
     """With the real clock and a loop thread, intervals are about the period."""
-    rig_iter = make_rig(bus_factory, start=False)
+    rig_iter = make_rig(bus_factory, start=False, device_clock=time.monotonic)
     rig = next(rig_iter)
     device = rig.device
-    device._clock = time.monotonic
-    device._sync._clock = time.monotonic
     stop = threading.Event()
 
     def loop() -> None:
