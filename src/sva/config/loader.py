@@ -12,6 +12,7 @@ import dataclasses
 import types
 import typing
 from collections.abc import Mapping
+from enum import Enum
 from pathlib import Path
 from typing import Any, TypeVar, get_args, get_origin, get_type_hints
 
@@ -39,7 +40,7 @@ def _line(node: yaml.Node | None) -> int | None:
 def _plain(node: yaml.Node) -> Any:
     loader = yaml.SafeLoader("")
     try:
-        return loader.construct_object(node, deep=True)  # type: ignore[no-untyped-call]
+        return loader.construct_object(node, deep=True)
     finally:
         loader.dispose()
 
@@ -68,13 +69,14 @@ def _convert(tp: Any, node: yaml.Node, key: str, ctx: _Ctx) -> Any:
     if origin is tuple:
         if not isinstance(node, yaml.SequenceNode):
             raise ctx.error("expected a list", node, key)
-        args = get_args(tp)
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_convert(args[0], n, f"{key}[{i}]", ctx) for i, n in enumerate(node.value))
-        if len(args) != len(node.value):
-            raise ctx.error(f"expected a list of {len(args)} items", node, key)
+        targs = get_args(tp)
+        if len(targs) == 2 and targs[1] is Ellipsis:
+            return tuple(_convert(targs[0], n, f"{key}[{i}]", ctx)
+                         for i, n in enumerate(node.value))
+        if len(targs) != len(node.value):
+            raise ctx.error(f"expected a list of {len(targs)} items", node, key)
         return tuple(_convert(a, n, f"{key}[{i}]", ctx) for i, (a, n) in
-                     enumerate(zip(args, node.value, strict=True)))
+                     enumerate(zip(targs, node.value, strict=True)))
     if origin is typing.Literal:
         value = _plain(node)
         if value not in get_args(tp):
@@ -100,7 +102,7 @@ def _convert(tp: Any, node: yaml.Node, key: str, ctx: _Ctx) -> Any:
         if not isinstance(value, str):
             raise ctx.error(f"expected a string, got {value!r}", node, key)
         return value
-    if isinstance(tp, type) and issubclass(tp, (int, float, str)):  # enums
+    if isinstance(tp, type) and issubclass(tp, Enum):
         try:
             return tp[value] if isinstance(value, str) and value in tp.__members__ else tp(value)
         except (ValueError, KeyError):

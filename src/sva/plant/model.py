@@ -300,10 +300,7 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
     drive = m_eq * v + dt * (area * (p0a - p0b) + f_proc)
     f_run = running_friction(theta, m.load) / arm
     f_lim = breakaway_friction(theta, s.rest, m.load) / arm if v == 0.0 else f_run
-    if abs(drive) <= dt * f_lim:
-        v_new = 0.0
-    else:
-        v_new = (drive - math.copysign(dt * f_run, drive)) / m_eff
+    v_new = 0.0 if abs(drive) <= dt * f_lim else (drive - math.copysign(dt * f_run, drive)) / m_eff
     x_new = x + dt * v_new
     if x_new <= 0.0:  # inelastic end stops
         x_new, v_new = 0.0, 0.0

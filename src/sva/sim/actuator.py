@@ -26,7 +26,7 @@ from sva.config.schema import BAR, RPM, ActuatorConfig
 from sva.control.controller import PositionController
 from sva.control.fsm import GuardContext, StateMachine, Transition
 from sva.control.types import Command, FaultKind, Refusal, Source, State
-from sva.plant.model import PlantInput, PlantModel, PlantState, step
+from sva.plant.model import PlantModel, PlantState, step
 from sva.plant.sensors import AnalogueSensor, Fault, NoiseSource
 from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector
 from sva.redundancy.manager import FLAG_RANGE, FLAG_STUCK, RedundancyEvent, SensorChannel
@@ -189,9 +189,9 @@ class Actuator:
         common = dict(window=e.window, min_window=e.min_window, disp=self.twin.disp,
                       area=self.twin.area, omega_ref=self.twin.omega_ref, sigma_dx=sigma_dx)
         self.est_open = EfficiencyEstimator(cfg.twin.eta_open_init, e.eta_var_init, e.eta_q,
-                                            e.eta_r_floor, **common)  # type: ignore[arg-type]
+                                            e.eta_r_floor, **common)
         self.est_close = EfficiencyEstimator(cfg.twin.eta_close_init, e.eta_var_init, e.eta_q,
-                                             e.eta_r_floor, **common)  # type: ignore[arg-type]
+                                             e.eta_r_floor, **common)
         self.est_friction = FrictionEstimator(
             cfg.twin.coulomb_init, cfg.twin.process_torque_init, e.friction_var_init,
             e.friction_q, e.friction_r_floor, window=e.window,
@@ -286,7 +286,7 @@ class Actuator:
         return sorted(self.channels["position"].events + self.channels["torque"].events,
                       key=lambda e: e.t)
 
-    # ---- the loop ---------------------------------------------------------------------------------
+    # ---- the loop ------------------------------------------------------------------------
     def step(self) -> Snapshot:
         """Advance one control period and return the published snapshot."""
         u = self.u

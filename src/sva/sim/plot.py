@@ -37,7 +37,7 @@ def plot_run(trace: Trace, report: dict[str, Any], path: str | Path) -> Path:
         ax.hlines(100 * s["eta_true_rated"], s["t_start"], s["t_end"], colors=color, lw=3,
                   alpha=0.4)
     ax.set_ylabel("vol. efficiency [%]")
-    ax.set_title("volumetric efficiency: estimate (line) and plant truth per stroke (bars) (Fig. 5b)")
+    ax.set_title("volumetric efficiency: estimate (line), plant truth per stroke (bars) (Fig. 5b)")
     ax.legend(loc="lower right", fontsize=8)
     ax.grid(alpha=0.3)
 

@@ -113,7 +113,7 @@ def run_scenario(scenario: Scenario) -> RunResult:
     cur: _CycleStats | None = None
     ci = fi = fo = 0
     next_trace = 0.0
-    steps = int(round(scenario.duration / a.dt))
+    steps = round(scenario.duration / a.dt)
     prev_state = a.state
     wall0 = time.perf_counter()
     for _ in range(steps):

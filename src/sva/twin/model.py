@@ -24,8 +24,9 @@ with scalar blocks, written out rather than as matrices because they are 1x1 or 
 * fail-safe spring: quasi-static, the spring pushes oil through the damping orifice on ESD.
 
 It is simpler than the plant: no inertia, no pressure dynamics beyond the oil's compliance,
-friction lumped (no breakaway, no seats), no stick-slip.  It shares the design data (geometry, displacement, spring)
-with the plant configuration, but never the plant's state or its true efficiency and friction.
+friction lumped (no breakaway, no seats), no stick-slip.  It shares the design data (geometry,
+displacement, spring) with the plant configuration, but never the plant's state or its true
+efficiency and friction.
 """
 
 from __future__ import annotations
@@ -203,10 +204,8 @@ class DigitalTwin:
 
     def outputs(self) -> TwinOutputs:
         arm = self.kin.arm(self.x)
-        if self.speed != 0.0:
-            torque = self.load_torque(self.speed)
-        else:  # at rest the stem carries the trapped pressure
-            torque = self.dp * self.area * arm
+        # at rest the stem carries the trapped pressure
+        torque = self.load_torque(self.speed) if self.speed != 0.0 else self.dp * self.area * arm
         return TwinOutputs(self.angle, self.speed, torque, torque / (self.area * arm), self.flow)
 
     def anchor(self, angle_deg: float) -> None:

@@ -1,0 +1,40 @@
+"""svasim CLI: run with report and plot, list, config, validate, errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from sva.cli.svasim import main
+
+
+def test_run_writes_report_and_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sc = tmp_path / "short.yaml"
+    sc.write_text("name: short\nduration: 30\ncycle: {start: 1, open_dwell: 2, close_dwell: 2,"
+                  " count: 1}\nfaults:\n  - {t: 5, sensor: position, kind: ZERO_VOLT}\n")
+    rep, png = tmp_path / "r.json", tmp_path / "p.png"
+    assert main(["run", str(sc), "--report", str(rep), "--plot", str(png)]) == 0
+    report = json.loads(rep.read_text())
+    assert report["scenario"] == "short" and report["report_version"] == 1
+    assert report["faults"][0]["latency_s"] <= 0.1
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    out = capsys.readouterr().out
+    assert "real time" in out and "detected after" in out
+
+
+def test_list_and_config(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["list"]) == 0
+    assert "paper-2" in capsys.readouterr().out
+    assert main(["config"]) == 0
+    assert "eta_ref: 0.877" in capsys.readouterr().out
+
+
+def test_bad_file_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("duration: 10\ncycle:\n  count: -1\n")
+    assert main(["run", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert f"{bad}:3: cycle: count must be >= 0" in err
+    assert main(["validate", str(bad)]) == 2

@@ -1,0 +1,87 @@
+"""The actuator loop: fault latency per kind, substitution, recovery, mid-stroke failure."""
+
+from __future__ import annotations
+
+import pytest
+
+from sva.config.schema import ActuatorConfig, DetectorParams
+from sva.control.types import Command, FaultKind, Source, State
+from sva.sim.actuator import Actuator
+
+
+def run_until(a: Actuator, cond, seconds: float) -> None:
+    end = a.t + seconds
+    while not cond(a):
+        assert a.t < end
+        a.step()
+
+
+def trained(seed: int) -> Actuator:
+    """An actuator after one open/close cycle: the twin's parameters have converged."""
+    a = Actuator(ActuatorConfig(seed=seed))
+    a.command(Command.OPEN)
+    run_until(a, lambda a: a.state == State.S5_OPEN, 20.0)
+    a.command(Command.CLOSE)
+    run_until(a, lambda a: a.state == State.S4_CLOSED, 20.0)
+    return a
+
+
+def settle_open_stroke(a: Actuator, seconds: float) -> None:
+    a.command(Command.OPEN)
+    end = a.t + seconds
+    while a.t < end:
+        a.step()
+
+
+@pytest.mark.parametrize(("sensor", "kind", "value", "limit", "detector"), [
+    ("position", FaultKind.ZERO_VOLT, 0.0, 0.05, "range"),
+    ("position", FaultKind.STUCK, 30.0, 0.35, "stuck"),
+    ("position", FaultKind.FROZEN, 0.0, 0.35, "stuck"),
+    ("torque", FaultKind.ZERO_VOLT, 0.0, 0.05, "range"),
+    ("torque", FaultKind.FROZEN, 0.0, 0.35, "stuck"),
+])
+def test_fault_during_a_stroke_is_detected_and_substituted(sensor, kind, value, limit,
+                                                           detector) -> None:
+    a = trained(5)
+    settle_open_stroke(a, 4.0)
+    assert a.state == State.S10_OPENING
+    t0 = a.t
+    a.inject_fault(sensor, kind, value)
+    run_until(a, lambda a: a.channels[sensor].faulty, 1.0)
+    (event,) = [e for e in a.redundancy_events() if e.kind == "fault" and e.t >= t0]
+    assert event.t - t0 <= limit and detector in event.detectors
+    snap = a.snapshot
+    src = snap.position_source if sensor == "position" else snap.torque_source
+    assert src == Source.TWIN
+    run_until(a, lambda a: a.state == State.S5_OPEN, 20.0)
+    assert abs(a.snapshot.position_true - 90.0) < 1.0  # stroke completed on the twin
+
+
+def test_sensor_recovers_after_the_configured_healthy_time() -> None:
+    a = Actuator(ActuatorConfig(seed=6, detector=DetectorParams(recovery_time=2.0)))
+    a.inject_fault("position", FaultKind.ZERO_VOLT)
+    run_until(a, lambda a: a.channels["position"].faulty, 1.0)
+    a.clear_fault("position")
+    t_clear = a.t
+    run_until(a, lambda a: not a.channels["position"].faulty, 5.0)
+    assert a.t - t_clear == pytest.approx(2.0, abs=0.05)
+    assert a.snapshot.position_source == Source.SENSOR
+    assert [e.kind for e in a.redundancy_events()] == ["fault", "recovered"]
+
+
+def test_check_command_has_no_side_effects() -> None:
+    a = Actuator()
+    assert a.check_command(Command.OPEN) == 0
+    assert a.state == State.S4_CLOSED and a.transitions == []
+    assert a.check_command(Command.PRELOAD) != 0
+    assert a.check_command(99) != 0
+
+
+def test_same_seed_same_run() -> None:
+    def run(seed: int) -> tuple[float, float]:
+        a = Actuator(ActuatorConfig(seed=seed))
+        settle_open_stroke(a, 5.0)
+        return a.snapshot.position_sensor, a.snapshot.eta_open
+
+    assert run(9) == run(9)
+    assert run(9) != run(10)
