@@ -152,6 +152,7 @@ class Actuator:
         self._readings = {"position": 0.0, "torque": 0.0}
         self._p_meas = [0.0, 0.0, 0.0, 0.0]
         self._motion_start = 0.0
+        self._n_updates = 0
         pos = cfg.sensors.position
         self._anchor_gate = 0.5 + 6.0 * pos.noise_std + 2.0 * pos.quantum  # deg
         # Anchor only once the detectors' windows no longer hold samples from the stroke.
@@ -307,23 +308,26 @@ class Actuator:
     def _sample_and_publish(self, first: bool = False) -> Snapshot:
         t = self.plant.t
         dt = self.dt
+        twin = self.twin
         out = self.model.outputs(self.plant)
-        twin_out = self.twin.outputs()
+        twin_out = twin.outputs()
         true_deg = math.degrees(out.angle)
-        pos_reading = self.sensors["position"].read(true_deg, t)
-        tq_reading = self.sensors["torque"].read(out.stem_torque, t)
+        pos_sensor, tq_sensor = self.sensors["position"], self.sensors["torque"]
+        pos_reading = pos_sensor.read(true_deg, t)
+        tq_reading = tq_sensor.read(out.stem_torque, t)
         self._readings["position"] = pos_reading
         self._readings["torque"] = tq_reading
         ps = self.pressure_sensors
-        self._p_meas = [ps[0].read(out.p_a / BAR, t), ps[1].read(out.p_b / BAR, t),
-                        ps[2].read(out.p_s / BAR, t), ps[3].read(out.p_comp / BAR, t)]
+        p_meas = [ps[0].read(out.p_a / BAR, t), ps[1].read(out.p_b / BAR, t),
+                  ps[2].read(out.p_s / BAR, t), ps[3].read(out.p_comp / BAR, t)]
+        self._p_meas = p_meas
         if first:
-            self.twin.anchor(pos_reading)
+            twin.anchor(pos_reading)
             self._anchor_avg = pos_reading
-        twin_deg = self.twin.angle_deg
+        twin_deg = math.degrees(twin_out.angle)
         pos_ch = self.channels["position"]
         tq_ch = self.channels["torque"]
-        feedback = pos_ch.update(t, dt, pos_reading, twin_deg, self.twin.path_deg)
+        feedback = pos_ch.update(t, dt, pos_reading, twin_deg, twin.path_deg)
         torque = tq_ch.update(t, dt, tq_reading, twin_out.torque)
         pos_ok = pos_ch.ok_now
         tq_ok = tq_ch.ok_now
@@ -348,7 +352,11 @@ class Actuator:
                                      self.twin.viscous * self.twin.speed, tq_ok, steady)
         elif not tq_ok:
             self.est_friction.filter.frozen = True
-        self._push_parameters()
+        n_updates = (len(self.est_open.filter.history) + len(self.est_close.filter.history)
+                     + len(self.est_friction.filter.history))
+        if n_updates != self._n_updates:
+            self._n_updates = n_updates
+            self._push_parameters()
 
         # Digital shadow: a healthy sensor re-anchors the twin while the valve is at rest.
         # Only samples every detector vouches for, and plausible for a valve at rest (a jump is
@@ -366,7 +374,7 @@ class Actuator:
             self._anchor_avg = None
 
         if not first:
-            self._events(t, feedback, out)
+            self._events(t, feedback)
             self.u = self.controller.update(self.fsm.state, self.target, feedback).plant
             self._prev_feedback = feedback
 
@@ -377,11 +385,10 @@ class Actuator:
             t=t, state=self.fsm.state, last_refusal=self.last_refusal,
             last_command=self.last_command, target=self.target,
             position=feedback, position_source=pos_ch.source, position_sensor=pos_reading,
-            position_twin=self.twin.angle_deg, position_true=true_deg,
+            position_twin=twin.angle_deg, position_true=true_deg,
             torque=torque, torque_source=tq_ch.source, torque_sensor=tq_reading,
             torque_twin=twin_out.torque, torque_true=out.stem_torque,
-            p_a=self._p_meas[0], p_b=self._p_meas[1], p_spring=self._p_meas[2],
-            p_comp=self._p_meas[3],
+            p_a=p_meas[0], p_b=p_meas[1], p_spring=p_meas[2], p_comp=p_meas[3],
             oil_temperature=self.config.plant.environment.oil_temperature,
             motor_speed_rpm=self._omega_meas / RPM,
             motor_current=self.plant.current + self.config.sensors.motor_current_noise
@@ -392,8 +399,8 @@ class Actuator:
             process_torque=self.est_friction.process_torque,
             process_torque_var=float(fvar[1]),
             estimator_flags=int(fo) | int(fc) << 1 | int(ff) << 2,
-            position_flags=pos_ch.flags(self.sensors["position"].fault is not None),
-            torque_flags=tq_ch.flags(self.sensors["torque"].fault is not None))
+            position_flags=pos_ch.flags(pos_sensor.fault is not None),
+            torque_flags=tq_ch.flags(tq_sensor.fault is not None))
 
     def _piston(self, deg: float) -> float:
         return self.twin.kin.position(math.radians(deg))
@@ -405,7 +412,7 @@ class Actuator:
         tw.coulomb = self.est_friction.coulomb
         tw.process_torque = self.est_friction.process_torque
 
-    def _events(self, t: float, feedback: float, out: object) -> None:
+    def _events(self, t: float, feedback: float) -> None:
         c = self.config.controller
         fsm = self.fsm
         state = fsm.state
