@@ -62,6 +62,11 @@ def test_random_frames_never_crash(rig: Rig) -> None:
     assert rig.device.running
     rig.nmt(0x82)  # the storm may have left it STOPPED or reconfigured: reset communication
     wait_until(lambda: rig.device.nmt_state == NmtState.PRE_OPERATIONAL)
+    # Barrier: answers to the storm may still be on their way to the master's SDO client.
+    rig.device.set_value(0x2200, 1, 1234.5)
+    rig.send(0x600 + NODE_ID, bytes([0x40, 0x00, 0x22, 0x01, 0, 0, 0, 0]))
+    marker = bytes([0x43, 0x00, 0x22, 0x01]) + struct.pack("<f", 1234.5)
+    rig.log.wait_for(lambda frames: any(bytes(m.data) == marker for m in frames))
     assert rig.upload(0x1000) == struct.pack("<L", 0x1BB)
     assert rig.download(0x2300, 1, struct.pack("<H", 1234)) is None
     assert rig.upload(0x2300, 1) == struct.pack("<H", 1234)
