@@ -315,3 +315,38 @@ def test_ipv6_loopback(open_client: OpenClient) -> None:
         assert recv_exactly(b, 1)[0].arbitration_id == 0x55
     finally:
         hub.stop()
+
+
+def test_notifier_on_a_hub_client(hub: Hub, open_client: OpenClient) -> None:
+    # The way canopen reads a bus: a python-can Notifier thread calling recv().
+    a = open_client(hub.url)
+    b = open_client(hub.url)
+    reader = can.BufferedReader()
+    notifier = can.Notifier(b, [reader], timeout=0.1)
+    try:
+        a.send(frame(0x581, [0x60]))
+        got = reader.get_message(5)
+        assert got is not None and got.arbitration_id == 0x581
+    finally:
+        notifier.stop(5)
+    assert reader.get_message(0.1) is None
+
+
+def test_shutdown_while_another_thread_reads(hub: Hub, open_client: OpenClient) -> None:
+    bus = open_client(hub.url)
+    outcome: list[object] = []
+
+    def read() -> None:
+        try:
+            outcome.append(bus.recv(5))
+        except can.CanOperationError as exc:
+            outcome.append(exc)
+
+    thread = threading.Thread(target=read)
+    thread.start()
+    started = time.monotonic()
+    bus.shutdown()
+    thread.join(10)
+    assert not thread.is_alive()
+    assert time.monotonic() - started < 5
+    assert len(outcome) == 1

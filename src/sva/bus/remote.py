@@ -27,6 +27,7 @@ import contextlib
 import http.client
 import logging
 import socket
+import threading
 import time
 from typing import Any
 
@@ -101,13 +102,16 @@ class HubClientBus(RemoteBus):
         self.channel_info = protocol.channel_info
         self.channel = channel
         self.url = url
+        # One reader at a time: shutdown() drains the socket, maybe while a Notifier reads.
+        self._recv_lock = threading.Lock()
         can.BusABC.__init__(self, channel, can_filters=can_filters)
         logger.debug("connected to %s", self.channel_info)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_open()
         try:
-            event = self.remote_protocol.recv(timeout)
+            with self._recv_lock:
+                event = self.remote_protocol.recv(timeout)
         except WebsocketClosed as exc:
             raise can.CanOperationError(
                 f"CAN hub {self.url} closed the connection ({exc.reason or exc.code})"
@@ -136,14 +140,16 @@ class HubClientBus(RemoteBus):
             with contextlib.suppress(OSError):
                 self.remote_protocol.close()  # sends the close frame, half-closes the socket
             deadline = time.monotonic() + self.CLOSE_TIMEOUT
-            try:
-                # Drain until the server's close frame (or EOF) arrives.
-                while (left := deadline - time.monotonic()) > 0:
-                    self.remote_protocol.recv(left)
-            except (WebsocketClosed, OSError, ValueError, can.CanError):
-                pass
-            else:
-                logger.debug("CAN hub %s did not answer the close handshake", self.url)
+            if self._recv_lock.acquire(timeout=self.CLOSE_TIMEOUT):
+                try:
+                    # Drain until the server's close frame (or EOF) arrives.
+                    while (left := deadline - time.monotonic()) > 0:
+                        self.remote_protocol.recv(left)
+                    logger.debug("CAN hub %s did not answer the close handshake", self.url)
+                except (WebsocketClosed, OSError, ValueError, can.CanError):
+                    pass
+                finally:
+                    self._recv_lock.release()
         finally:
             _close_quietly(self.socket)
             can.BusABC.shutdown(self)

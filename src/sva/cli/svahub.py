@@ -8,7 +8,8 @@ Processes on this machine share one CAN bus through it, without SocketCAN::
     $ svamaster --bus ws://127.0.0.1:54701/
 
 The first line on stdout is the URL clients connect to (useful with ``--port 0``). The hub
-stops cleanly, with exit status 0, on Ctrl-C (SIGINT) or SIGTERM.
+stops cleanly, with exit status 0, on Ctrl-C (SIGINT) or SIGTERM. POSIX only (it
+waits for those signals with :func:`signal.sigwait`).
 """
 
 from __future__ import annotations
@@ -17,18 +18,14 @@ import argparse
 import logging
 import signal
 import sys
-import threading
 from collections.abc import Sequence
-from types import FrameType
 
 from sva.bus import DEFAULT_HUB_CHANNEL, DEFAULT_HUB_HOST, DEFAULT_HUB_PORT, Hub, HubError
 from sva.cli.common import add_logging_arguments, configure_logging
 
 logger = logging.getLogger(__name__)
 
-_STOP_SIGNALS = tuple(
-    sig for sig in (signal.SIGINT, getattr(signal, "SIGTERM", None)) if sig is not None
-)
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,13 +66,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         parser.error(str(exc))
 
-    stop = threading.Event()
-
-    def request_stop(signum: int, frame: FrameType | None) -> None:
-        logger.info("got %s, stopping", signal.Signals(signum).name)
-        stop.set()
-
-    previous = {sig: signal.signal(sig, request_stop) for sig in _STOP_SIGNALS}
+    # Block the stop signals in every thread (the hub's threads inherit the mask) and take
+    # them with sigwait() in this one: a handler could run late, as a signal is delivered to
+    # any thread that does not block it, while this thread sleeps in a lock.
+    old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
     try:
         try:
             url = hub.start()
@@ -84,12 +78,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
         print(url, flush=True)
         try:
-            stop.wait()
+            signum = signal.sigwait(_STOP_SIGNALS)
+            logger.info("got %s, stopping", signal.Signals(signum).name)
         finally:
             hub.stop()
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
     return 0
 
 
