@@ -1,0 +1,165 @@
+"""sva.cli.common: the shared --bus/-i/-c/-b, -v/-q and node id argument helpers."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+import pytest
+
+from sva.bus import DEFAULT_BITRATE
+from sva.cli.common import (
+    add_bus_arguments,
+    add_logging_arguments,
+    bus_from_args,
+    bus_spec_from_args,
+    configure_logging,
+    parse_node_id,
+)
+
+from .conftest import frame, recv_exactly
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="svatest")
+    add_bus_arguments(parser)
+    add_logging_arguments(parser)
+    parser.add_argument("--node-id", type=parse_node_id)
+    return parser
+
+
+@pytest.mark.parametrize(
+    ("text", "value"),
+    [("32", 32), ("0x20", 32), ("0X7f", 127), ("1", 1), ("127", 127), (" 0x01 ", 1), ("032", 32)],
+)
+def test_parse_node_id(text: str, value: int) -> None:
+    assert parse_node_id(text) == value
+
+
+@pytest.mark.parametrize(
+    ("text", "words"),
+    [
+        ("0", "out of range"),
+        ("128", "out of range"),
+        ("0x80", "out of range"),
+        ("-1", "out of range"),
+        ("", "invalid node id"),
+        ("0x", "invalid node id"),
+        ("twenty", "invalid node id"),
+        ("1.5", "invalid node id"),
+        ("0b101", "invalid node id"),
+    ],
+)
+def test_parse_node_id_rejects(text: str, words: str) -> None:
+    with pytest.raises(argparse.ArgumentTypeError, match=words):
+        parse_node_id(text)
+
+
+def test_node_id_argparse_error(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        make_parser().parse_args(["--node-id", "200"])
+    assert info.value.code == 2
+    assert "argument --node-id: node id '200' out of range: must be 1..127" in (
+        capsys.readouterr().err
+    )
+
+
+@pytest.mark.usefixtures("isolated_can_config")
+@pytest.mark.parametrize(
+    ("argv", "interface", "channel", "bitrate"),
+    [
+        ([], "virtual", "sva", None),
+        (["--bus", "vcan0"], "socketcan", "vcan0", None),
+        (["--bus", "hub://127.0.0.1:5000"], "remote", "ws://127.0.0.1:5000/", DEFAULT_BITRATE),
+        (["--bus", "hub", "-b", "125000"], "remote", "ws://127.0.0.1:54701/", 125_000),
+        (["-i", "socketcan", "-c", "can1"], "socketcan", "can1", None),
+        (["-i", "pcan", "-c", "PCAN_USBBUS1", "-b", "250000"], "pcan", "PCAN_USBBUS1", 250_000),
+        (["-c", "vcan1"], "socketcan", "vcan1", None),
+        (
+            ["--bus", "ws://10.0.0.2:54701/", "--allow-remote-host"],
+            "remote",
+            "ws://10.0.0.2:54701/",
+            DEFAULT_BITRATE,
+        ),
+    ],
+)
+def test_bus_spec_from_args(
+    argv: list[str], interface: str, channel: object, bitrate: int | None
+) -> None:
+    parser = make_parser()
+    spec = bus_spec_from_args(parser.parse_args(argv), parser)
+    assert (spec.interface, spec.channel, spec.bitrate) == (interface, channel, bitrate)
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["--bus", "ws://10.0.0.2:54701/"], "--allow-remote-host"),
+        (["--bus", "vcan0", "-c", "vcan1"], "not both"),
+        (["--bus", "nonsense:x"], "unknown python-can interface"),
+        (["-i", "socketcan"], "needs a channel"),
+    ],
+)
+def test_bad_bus_arguments_exit_2(
+    argv: list[str], words: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    parser = make_parser()
+    with pytest.raises(SystemExit) as info:
+        bus_spec_from_args(parser.parse_args(argv), parser)
+    assert info.value.code == 2
+    assert words in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "words"),
+    [
+        (["-i", "bogus"], "invalid choice"),
+        (["-b", "0"], "must be positive"),
+        (["-b", "fast"], "not an integer"),
+    ],
+)
+def test_bad_bus_options_rejected_by_argparse(
+    argv: list[str], words: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit):
+        make_parser().parse_args(argv)
+    assert words in capsys.readouterr().err
+
+
+def test_bus_from_args_opens_the_bus() -> None:
+    parser = make_parser()
+    args = parser.parse_args(["--bus", "virtual:cli-common"])
+    with bus_from_args(args, parser) as a, bus_from_args(args, receive_own_messages=True) as b:
+        a.send(frame(0x701, [0]))
+        assert recv_exactly(b, 1)[0].arbitration_id == 0x701
+
+
+@pytest.mark.parametrize(
+    ("argv", "default", "level"),
+    [
+        ([], logging.WARNING, logging.WARNING),
+        (["-v"], logging.WARNING, logging.INFO),
+        (["-vv"], logging.WARNING, logging.DEBUG),
+        (["-vvvv"], logging.WARNING, logging.DEBUG),
+        (["-q"], logging.WARNING, logging.ERROR),
+        (["-qqqq"], logging.WARNING, logging.CRITICAL),
+        (["-q"], logging.INFO, logging.WARNING),
+        (["-v", "-q"], logging.INFO, logging.INFO),
+    ],
+)
+def test_configure_logging(argv: list[str], default: int, level: int) -> None:
+    root = logging.getLogger()
+    saved_level, saved_handlers = root.level, list(root.handlers)
+    for handler in saved_handlers:  # keep pytest's handlers out of basicConfig(force=True)
+        root.removeHandler(handler)
+    try:
+        assert configure_logging(make_parser().parse_args(argv), default_level=default) == level
+        assert root.level == level
+        assert len(root.handlers) == 1
+    finally:
+        for handler in list(root.handlers):
+            root.removeHandler(handler)
+            handler.close()
+        for handler in saved_handlers:
+            root.addHandler(handler)
+        root.setLevel(saved_level)
