@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import re
 from collections.abc import Iterator
 from configparser import RawConfigParser
@@ -251,3 +252,16 @@ def load_object_dictionary(
     dictionary = DeviceDictionary(od, _read_limits(path))
     logger.debug("Loaded %s: %d objects, %d entries", path, len(od), len(dictionary))
     return dictionary
+
+
+def default_eds_path() -> Path:
+    """The project's EDS: ``$SVA_EDS`` if set, else ``eds/sva.eds`` of the source tree."""
+    env = os.environ.get("SVA_EDS")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        candidate = parent / "eds" / "sva.eds"
+        if candidate.is_file():
+            return candidate
+    raise FileNotFoundError("eds/sva.eds not found: pass --eds FILE or set SVA_EDS")

@@ -16,9 +16,11 @@ Order within a period [t_k, t_k+1]:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -269,6 +271,35 @@ class Actuator:
 
     def set_target(self, deg: float) -> None:
         self.target = float(deg)
+
+    def update_settings(self, **changes: float) -> None:
+        """Change controller/detector settings live (from the bus).
+
+        Keys: max_speed_rpm, eos_tolerance_deg, stroke_timeout (controller); stuck_window,
+        recovery_time, range_debounce (detector).  Values are validated by the dataclasses.
+        """
+        ctl_keys = {"max_speed_rpm", "eos_tolerance_deg", "stroke_timeout"}
+        det_keys = {"stuck_window", "recovery_time", "range_debounce"}
+        unknown = set(changes) - ctl_keys - det_keys
+        if unknown:
+            raise KeyError(f"unknown settings: {', '.join(sorted(unknown))}")
+        ctl_changes: dict[str, Any] = {k: v for k, v in changes.items() if k in ctl_keys}
+        det_changes: dict[str, Any] = {k: (int(v) if k == "range_debounce" else v)
+                                       for k, v in changes.items() if k in det_keys}
+        ctl = dataclasses.replace(self.config.controller, **ctl_changes)
+        if ctl.creep_speed_rpm > ctl.max_speed_rpm:
+            ctl = dataclasses.replace(ctl, creep_speed_rpm=ctl.max_speed_rpm)
+        det = dataclasses.replace(self.config.detector, **det_changes)
+        self.config = dataclasses.replace(self.config, controller=ctl, detector=det)
+        self.controller.params = ctl
+        self.controller.set_max_speed(ctl.max_speed_rpm)
+        for ch in self.channels.values():
+            ch.recovery_time = det.recovery_time
+            for _, _, d in ch.detectors:
+                if isinstance(d, StuckAtDetector):
+                    d.window = det.stuck_window
+                elif isinstance(d, OutOfRangeDetector):
+                    d.debounce = det.range_debounce
 
     def inject_fault(self, sensor: str, kind: FaultKind | int, value: float = 0.0) -> None:
         if sensor not in self.sensors:

@@ -1,0 +1,104 @@
+"""``svanode``: one simulated subsea valve actuator on a CAN bus (SIIS Level 2 CANopen).
+
+    svanode --bus vcan0 --node-id 0x20
+    svanode --bus ws://127.0.0.1:54701/ --test-mode     # several processes through svahub
+    svanode --bus virtual --speed 10 --duration 60      # in-process, 10x faster than real time
+
+The object dictionary is imported from the EDS at start-up; the actuator loop runs at the
+control period of the configuration (100 Hz by default).  Ctrl-C or SIGTERM stops it cleanly
+(loop, heartbeat and EMCY stop, bus shut down) with exit status 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from types import FrameType
+
+from sva.cli.common import (
+    add_bus_arguments,
+    add_logging_arguments,
+    bus_from_args,
+    configure_logging,
+    parse_node_id,
+)
+from sva.config.loader import ConfigError
+from sva.config.schema import ActuatorConfig
+from sva.sim.scenario import load_config
+
+logger = logging.getLogger("sva.svanode")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="svanode", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(parser)
+    parser.add_argument("--node-id", type=parse_node_id, default=0x20,
+                        help="CANopen node-ID, 1..127, decimal or 0x.. (default 0x20)")
+    parser.add_argument("--config", metavar="FILE", help="actuator configuration YAML")
+    parser.add_argument("--eds", metavar="FILE", help="EDS file (default eds/sva.eds)")
+    parser.add_argument("--speed", type=float, default=1.0,
+                        help="simulated seconds per wall-clock second (default 1 = real time)")
+    parser.add_argument("--duration", type=float, help="stop after this many wall seconds")
+    parser.add_argument("--test-mode", action="store_true",
+                        help="allow fault injection from the bus (object 0x2101)")
+    parser.add_argument("--parameter-file", metavar="FILE",
+                        help="JSON file keeping parameters saved with 0x1010")
+    parser.add_argument("--start-off", action="store_true",
+                        help="start unpowered (S1) with the spring released, instead of closed "
+                        "and preloaded (S4)")
+    add_logging_arguments(parser)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from sva.node.app import ActuatorNode
+    from sva.node.od import default_eds_path
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(args, default_level=logging.INFO)
+    if not args.speed > 0:
+        parser.error("--speed must be > 0")
+    try:
+        config = load_config(args.config) if args.config else ActuatorConfig()
+        eds = args.eds or default_eds_path()
+    except (ConfigError, FileNotFoundError) as exc:
+        print(f"svanode: error: {exc}", file=sys.stderr)
+        return 2
+    if args.start_off:
+        import dataclasses
+
+        config = dataclasses.replace(config, start_preloaded=False)
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: FrameType | None) -> None:
+        logger.info("signal %d: stopping", signum)
+        stop.set()
+
+    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    bus = bus_from_args(args, parser)
+    try:
+        node = ActuatorNode(bus, args.node_id, eds, config, speed=args.speed,
+                            test_mode=args.test_mode, parameter_file=args.parameter_file)
+        node.start()
+        print(f"svanode: node 0x{args.node_id:02X} on {bus.channel_info}, "
+              f"loop {1 / node.actuator.dt:.0f} Hz x{args.speed:g}", flush=True)
+        stop.wait(args.duration)
+        node.stop()
+        st = node.stats
+        print(f"svanode: stopped after {st.steps} steps, {st.overruns} overruns, "
+              f"max step {st.max_step_us} us, simulated {node.actuator.t:.1f} s", flush=True)
+    finally:
+        bus.shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
