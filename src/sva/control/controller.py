@@ -9,7 +9,7 @@ inside ``eos_tolerance_deg`` or changes sign.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from sva.config.schema import RPM, ControllerParams
 from sva.control.types import State
@@ -22,8 +22,7 @@ _RELEASED = PlantInput(omega_cmd=0.0, blocking_open=False, solenoid_energised=Fa
 _OFF = PlantInput(omega_cmd=0.0, blocking_open=False, solenoid_energised=False, powered=False)
 
 
-@dataclass(frozen=True, slots=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):
     plant: PlantInput
     reached: bool  # end of stroke detected this period
 

@@ -27,15 +27,14 @@ decrease (tests check both, and accuracy against a 100x finer step).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from sva.config.schema import BAR, RPM, PlantParams
 from sva.plant.kinematics import Kinematics
 from sva.plant.load import breakaway_friction, running_friction
 
 
-@dataclass(frozen=True, slots=True)
-class PlantInput:
+class PlantInput(NamedTuple):
     """What the controller drives: motor speed command and the valve block."""
 
     omega_cmd: float = 0.0  # rad/s, motor speed set-point
@@ -45,8 +44,7 @@ class PlantInput:
     powered: bool = True
 
 
-@dataclass(frozen=True, slots=True)
-class PlantState:
+class PlantState(NamedTuple):
     t: float
     x: float  # m, piston position (0 at the closing stop)
     v: float  # m/s
@@ -61,8 +59,7 @@ class PlantState:
     leaked: float = 0.0  # m^3, integral of the pump's internal leakage while feeding the cylinder
 
 
-@dataclass(frozen=True, slots=True)
-class PlantOutputs:
+class PlantOutputs(NamedTuple):
     angle: float  # rad
     speed: float  # rad/s (valve)
     p_a: float  # Pa absolute

@@ -20,7 +20,7 @@ import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -43,8 +43,7 @@ _STROKE_STATES = (S.S9_CLOSING, S.S10_OPENING)
 _REST_STATES = (S.S4_CLOSED, S.S5_OPEN, S.S6_HOLDING, S.S8_SAFE, S.S11_FAULT)
 
 
-@dataclass(frozen=True, slots=True)
-class Snapshot:
+class Snapshot(NamedTuple):
     """Everything the loop publishes after a period (the node maps it onto the OD)."""
 
     t: float

@@ -32,15 +32,14 @@ efficiency and friction.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from sva.config.schema import BAR, RPM, PlantParams, TwinParams
 from sva.plant.kinematics import Kinematics
 from sva.plant.model import PlantInput
 
 
-@dataclass(frozen=True, slots=True)
-class TwinOutputs:
+class TwinOutputs(NamedTuple):
     angle: float  # rad
     speed: float  # rad/s (valve)
     torque: float  # Nm, stem torque
