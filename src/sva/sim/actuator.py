@@ -304,14 +304,14 @@ class Actuator:
         if sensor not in self.sensors:
             raise KeyError(f"unknown sensor {sensor!r} (expected one of {', '.join(SENSORS)})")
         self.sensors[sensor].inject(Fault(FaultKind(kind), value, self.t))
-        log.warning("t=%.2f fault injected on %s: %s %.3g", self.t, sensor,
+        log.info("t=%.2f fault injected on %s: %s %.3g", self.t, sensor,
                     FaultKind(kind).name, value)
 
     def clear_fault(self, sensor: str) -> None:
         if sensor not in self.sensors:
             raise KeyError(f"unknown sensor {sensor!r}")
         self.sensors[sensor].clear()
-        log.warning("t=%.2f fault cleared on %s", self.t, sensor)
+        log.info("t=%.2f fault cleared on %s", self.t, sensor)
 
     def redundancy_events(self) -> list[RedundancyEvent]:
         return sorted(self.channels["position"].events + self.channels["torque"].events,

@@ -1,0 +1,220 @@
+#!/usr/bin/env python3
+"""Benchmarks of the CANopen node (not tests): all figures measured in one run.
+
+    .venv/bin/python scripts/bench_node.py [--sdo 500] [--heartbeats 50] [--seconds 20]
+
+1. SDO expedited upload round trip (0x1000) through ``ActuatorNode`` (actuator loop running at
+   real time) versus a bare ``canopen.LocalNode`` with the same EDS, on python-can's virtual
+   interface, same master code, interleaved in the same run: median / p99 and the ratio.
+2. Heartbeat period error with 0x1017 = 100 ms: intervals seen by a listener on the bus.
+3. Loop overruns and the worst step time at 1x and at 10x speed (object 0x2010).
+4. CPU per node: ``svanode`` as a separate process on a loopback hub for ``--seconds`` wall
+   seconds at 1x (operational, default TPDOs), CPU time from the child's rusage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import os
+import statistics
+import subprocess
+import sys
+import threading
+import time
+import uuid
+
+import can
+import canopen
+
+from sva.bus import Hub
+from sva.node.app import ActuatorNode
+from sva.node.od import default_eds_path
+
+EDS = str(default_eds_path())
+
+
+def _master(channel: str, node_id: int) -> tuple[can.BusABC, canopen.Network, canopen.RemoteNode]:
+    bus = can.Bus(interface="virtual", channel=channel)
+    net = canopen.Network(bus)
+    net.notifier = can.Notifier(bus, net.listeners, 0.1)
+    node = canopen.RemoteNode(node_id, EDS)
+    net.add_node(node)
+    return bus, net, node
+
+
+def _close(bus: can.BusABC, net: canopen.Network) -> None:
+    if net.notifier is not None:
+        net.notifier.stop()
+    bus.shutdown()
+
+
+def _pct(values: list[float], q: float) -> float:
+    s = sorted(values)
+    return s[min(len(s) - 1, round(q * (len(s) - 1)))]
+
+
+def bench_sdo(n: int) -> dict[str, float]:
+    ch_a, ch_b = f"bench-{uuid.uuid4().hex}", f"bench-{uuid.uuid4().hex}"
+    node_bus = can.Bus(interface="virtual", channel=ch_a)
+    sva = ActuatorNode(node_bus, 0x20, EDS)
+    sva.start()
+    bare_bus = can.Bus(interface="virtual", channel=ch_b)
+    bare_net = canopen.Network(bare_bus)
+    bare_net.notifier = can.Notifier(bare_bus, bare_net.listeners, 0.1)
+    bare = canopen.LocalNode(0x20, EDS)
+    bare_net.add_node(bare)
+    ma = _master(ch_a, 0x20)
+    mb = _master(ch_b, 0x20)
+    times: dict[str, list[float]] = {"svanode": [], "localnode": []}
+    try:
+        for _ in range(20):  # warm up
+            assert ma[2].sdo[0x1000].raw == mb[2].sdo[0x1000].raw
+        for _ in range(n):
+            for name, m in (("svanode", ma), ("localnode", mb)):
+                t0 = time.perf_counter()
+                value = m[2].sdo[0x1000].raw
+                times[name].append(time.perf_counter() - t0)
+                assert value == 0x1BB, value
+    finally:
+        _close(*ma[:2])
+        _close(*mb[:2])
+        sva.stop()
+        node_bus.shutdown()
+        _close(bare_bus, bare_net)
+    out = {}
+    for name, ts in times.items():
+        out[f"{name}_median_us"] = 1e6 * statistics.median(ts)
+        out[f"{name}_p99_us"] = 1e6 * _pct(ts, 0.99)
+    out["ratio_median"] = out["svanode_median_us"] / out["localnode_median_us"]
+    return out
+
+
+def bench_heartbeat(count: int, period_ms: int = 100) -> dict[str, float]:
+    ch = f"bench-{uuid.uuid4().hex}"
+    node_bus = can.Bus(interface="virtual", channel=ch)
+    sva = ActuatorNode(node_bus, 0x20, EDS)
+    sva.start()
+    bus, net, node = _master(ch, 0x20)
+    stamps: list[float] = []
+    done = threading.Event()
+
+    def on_heartbeat(_cob: int, _data: bytearray, _ts: float) -> None:
+        stamps.append(time.perf_counter())  # receive time on the master's Notifier thread
+        if len(stamps) > count + 1:
+            done.set()
+
+    try:
+        node.sdo[0x1017].raw = period_ms
+        net.subscribe(0x720, on_heartbeat)
+        done.wait(count * period_ms / 1000 * 2 + 5)
+    finally:
+        _close(bus, net)
+        sva.stop()
+        node_bus.shutdown()
+    intervals = [1000 * (b - a) for a, b in itertools.pairwise(stamps)][1:]
+    err = [abs(i - period_ms) for i in intervals]
+    return {"period_ms": period_ms, "intervals": len(intervals),
+            "mean_interval_ms": statistics.mean(intervals),
+            "mean_abs_error_ms": statistics.mean(err), "max_abs_error_ms": max(err),
+            "std_ms": statistics.pstdev(intervals)}
+
+
+def bench_overruns(seconds: float, speed: float) -> dict[str, float]:
+    ch = f"bench-{uuid.uuid4().hex}"
+    node_bus = can.Bus(interface="virtual", channel=ch)
+    sva = ActuatorNode(node_bus, 0x20, EDS, speed=speed)
+    sva.start()
+    bus, net, node = _master(ch, 0x20)
+    try:
+        node.nmt.state = "OPERATIONAL"
+        node.sdo[0x2000].raw = 1  # open, so the plant moves
+        time.sleep(seconds)  # the benchmark's measuring interval, not synchronisation
+        stats = {k: node.sdo[0x2010][i].raw for i, k in
+                 ((2, "steps"), (3, "overruns"), (4, "max_step_us"), (5, "sim_ms"))}
+    finally:
+        _close(bus, net)
+        sva.stop()
+        node_bus.shutdown()
+    stats["speed"] = speed
+    stats["overrun_pct"] = 100.0 * stats["overruns"] / max(stats["steps"], 1)
+    return stats
+
+
+def bench_cpu(seconds: float) -> dict[str, float]:
+    with Hub() as hub:
+        url = hub.url
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "sva.cli.svanode", "--bus", url, "--duration",
+             str(seconds + 10), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        bus = hub.open_local_bus()
+        net = canopen.Network(bus)
+        net.notifier = can.Notifier(bus, net.listeners, 0.1)
+        node = canopen.RemoteNode(0x20, EDS)
+        net.add_node(node)
+        frames = [0]
+
+        class Count(can.Listener):
+            def on_message_received(self, msg: can.Message) -> None:
+                frames[0] += 1
+
+        net.notifier.add_listener(Count())
+        try:
+            node.nmt.wait_for_bootup(15)
+            node.nmt.state = "OPERATIONAL"
+            node.sdo[0x2000].raw = 1  # open: the plant moves, TPDOs flow
+            time.sleep(1.0)  # settle after start-up (imports, boot-up), then measure
+            cpu0, f0, t0 = _proc_cpu(proc.pid), frames[0], time.monotonic()
+            time.sleep(seconds)  # the measuring interval
+            cpu, nframes, wall = _proc_cpu(proc.pid) - cpu0, frames[0] - f0, time.monotonic() - t0
+            _, status, usage = os.wait4(proc.pid, 0)  # until svanode's --duration ends
+        finally:
+            if net.notifier is not None:
+                net.notifier.stop()
+            bus.shutdown()
+            if proc.poll() is None:
+                proc.kill()
+    return {"wall_s": wall, "cpu_s": cpu, "cpu_pct_of_one_core": 100 * cpu / wall,
+            "frames_seen": nframes, "exit_status": os.waitstatus_to_exitcode(status),
+            "cpu_total_incl_startup_s": usage.ru_utime + usage.ru_stime}
+
+
+def _proc_cpu(pid: int) -> float:
+    """utime + stime of a live process, seconds (Linux /proc)."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sdo", type=int, default=500)
+    p.add_argument("--heartbeats", type=int, default=50)
+    p.add_argument("--seconds", type=float, default=20.0)
+    args = p.parse_args(argv)
+    sdo = bench_sdo(args.sdo)
+    print(f"SDO upload 0x1000, {args.sdo} round trips each, interleaved, virtual bus:")
+    for name, label in (("svanode", "svanode  "), ("localnode", "LocalNode")):
+        print(f"  {label} median {sdo[name + '_median_us']:7.0f} us  "
+              f"p99 {sdo[name + '_p99_us']:7.0f} us")
+    print(f"  ratio svanode / LocalNode (median): {sdo['ratio_median']:.2f}")
+    hb = bench_heartbeat(args.heartbeats)
+    print(f"heartbeat 0x1017=100 ms: {hb['intervals']} intervals, mean "
+          f"{hb['mean_interval_ms']:.2f} ms, mean |error| {hb['mean_abs_error_ms']:.2f} ms, "
+          f"max {hb['max_abs_error_ms']:.2f} ms")
+    for speed in (1.0, 10.0):
+        secs = min(args.seconds, 10.0)
+        ov = bench_overruns(secs, speed)
+        print(f"loop at {speed:g}x for {secs:g} s: {ov['steps']} steps, "
+              f"{ov['overruns']} overruns ({ov['overrun_pct']:.2f} %), max step "
+              f"{ov['max_step_us']} us")
+    cpu = bench_cpu(args.seconds)
+    print(f"svanode process at 1x, operational, opening, over {cpu['wall_s']:.1f} s: CPU "
+          f"{cpu['cpu_s']:.2f} s = {cpu['cpu_pct_of_one_core']:.1f} % of one core "
+          f"({cpu['frames_seen']} frames on the bus; exit {cpu['exit_status']})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
