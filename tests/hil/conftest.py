@@ -142,9 +142,7 @@ class FrameLog(can.Listener):
 
     def frames(self, can_id: int | None = None, since: int = 0) -> list[can.Message]:
         with self._cond:
-            return [
-                m for m in self._frames[since:] if can_id is None or m.arbitration_id == can_id
-            ]
+            return [m for m in self._frames[since:] if can_id is None or m.arbitration_id == can_id]
 
     def data(self, can_id: int, since: int = 0) -> list[bytes]:
         return [bytes(m.data) for m in self.frames(can_id, since)]
@@ -170,8 +168,9 @@ class FrameLog(can.Listener):
         with self._cond:
             found = self._cond.wait_for(find, timeout)
             if found is None:
-                seen = [bytes(m.data).hex() for m in self._frames[since:]
-                        if m.arbitration_id == can_id][-10:]
+                seen = [
+                    bytes(m.data).hex() for m in self._frames[since:] if m.arbitration_id == can_id
+                ][-10:]
                 raise AssertionError(
                     f"no matching frame on 0x{can_id:03X} within {timeout:.1f} s; last: {seen}"
                 )
@@ -232,8 +231,12 @@ class TpdoRecorder:
         return found[-1]
 
     def wait(
-        self, key: tuple[int, int], predicate: Callable[[Any], bool], timeout: float,
-        since: int = 0, what: str = "",
+        self,
+        key: tuple[int, int],
+        predicate: Callable[[Any], bool],
+        timeout: float,
+        since: int = 0,
+        what: str = "",
     ) -> Sample:
         """The first TPDO (after ``since``) carrying ``key`` with a value matching."""
 
@@ -281,8 +284,12 @@ class Hil:
         self.send(0x000, bytes([command, node_id]))
 
     def wait_heartbeat(self, state: int, since: int | None = None) -> None:
-        self.log.wait_data(COB_HEARTBEAT, lambda d: d == bytes([state]), self.timeout(),
-                           since=self.log.mark() if since is None else since)
+        self.log.wait_data(
+            COB_HEARTBEAT,
+            lambda d: d == bytes([state]),
+            self.timeout(),
+            since=self.log.mark() if since is None else since,
+        )
 
     def start_operational(self) -> None:
         """NMT start; waits for a heartbeat (or TPDO) showing OPERATIONAL."""
@@ -337,18 +344,30 @@ class Hil:
     def wait_sim_time(self, seconds: float) -> None:
         """Wait until ``seconds`` of simulated time have passed (polling the node by SDO)."""
         end = self.sim_time() + seconds
-        poll_until(lambda: self.sim_time() >= end, self.timeout(seconds),
-                   f"simulated time +{seconds} s")
+        poll_until(
+            lambda: self.sim_time() >= end, self.timeout(seconds), f"simulated time +{seconds} s"
+        )
 
     # -- TPDO-based observation ----------------------------------------------------------
     def wait_state(self, state: State, sim_seconds: float = 0.0, since: int = 0) -> Sample:
-        return self.tpdo.wait(STATE, lambda v: v == int(state), self.timeout(sim_seconds),
-                              since=since, what=f"state {state.name}")
+        return self.tpdo.wait(
+            STATE,
+            lambda v: v == int(state),
+            self.timeout(sim_seconds),
+            since=since,
+            what=f"state {state.name}",
+        )
 
-    def wait_position(self, predicate: Callable[[float], bool], sim_seconds: float = 0.0,
-                      since: int = 0, what: str = "") -> Sample:
-        return self.tpdo.wait(POSITION, predicate, self.timeout(sim_seconds), since=since,
-                              what=f"position {what}")
+    def wait_position(
+        self,
+        predicate: Callable[[float], bool],
+        sim_seconds: float = 0.0,
+        since: int = 0,
+        what: str = "",
+    ) -> Sample:
+        return self.tpdo.wait(
+            POSITION, predicate, self.timeout(sim_seconds), since=since, what=f"position {what}"
+        )
 
     def states_seen(self, since: int = 0) -> list[int]:
         """Distinct consecutive states reported by TPDO2 after ``since``."""
@@ -367,8 +386,12 @@ class Hil:
         return out
 
     def wait_emcy(self, code: int, timeout: float, since: int = 0) -> bytes:
-        return self.log.wait_data(COB_EMCY, lambda d: len(d) == 8 and d[:2] ==
-                                  code.to_bytes(2, "little"), timeout, since=since)
+        return self.log.wait_data(
+            COB_EMCY,
+            lambda d: len(d) == 8 and d[:2] == code.to_bytes(2, "little"),
+            timeout,
+            since=since,
+        )
 
     # -- teardown ------------------------------------------------------------------------
     def loop_alive(self) -> bool:

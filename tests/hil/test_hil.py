@@ -10,6 +10,7 @@ Every test runs on the in-process ``virtual`` bus and, where it exists, on Socke
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 
@@ -24,7 +25,6 @@ from .conftest import (
     FLAG_FAULTY,
     FLAG_INJECTED,
     FLAG_SUBSTITUTED,
-    HB_OPERATIONAL,
     HB_PRE_OPERATIONAL,
     HB_STOPPED,
     POSITION,
@@ -101,8 +101,9 @@ def test_nmt_start_heartbeat_and_tpdos(hil: Hil) -> None:
 
     # STOPPED: heartbeat 0x04 and no TPDO after it.
     hil.remote.nmt.state = "STOPPED"
-    stopped_at, _ = hil.log.wait_frame(COB_HEARTBEAT, lambda d: d == bytes([HB_STOPPED]),
-                                       hil.timeout(), since=mark)
+    stopped_at, _ = hil.log.wait_frame(
+        COB_HEARTBEAT, lambda d: d == bytes([HB_STOPPED]), hil.timeout(), since=mark
+    )
     hil.log.wait_count(COB_HEARTBEAT, 3, hil.timeout(), since=stopped_at)
     assert hil.log.frames(COB_TPDO1, stopped_at) == []
     assert hil.log.frames(COB_TPDO2, stopped_at) == []
@@ -165,11 +166,10 @@ def test_tpdo1_remapped_and_retimed_by_sdo(hil: Hil) -> None:
     tp.save()
     assert (hil.read(0x1800, 2), hil.read(0x1800, 5), hil.read(0x1A00, 0)) == (254, 100, 1)
     mark = hil.log.mark()
-    frames = hil.log.frames  # the value does not change: only the event timer sends
     hil.log.wait_count(COB_TPDO1, 4, hil.timeout(1.0), since=mark)
-    sent = frames(COB_TPDO1, mark)
+    sent = hil.log.frames(COB_TPDO1, mark)  # the state does not change: the event timer sends
     assert {bytes(m.data) for m in sent} == {bytes([State.S4_CLOSED])}
-    gaps = [b.timestamp - a.timestamp for a, b in zip(sent, sent[1:], strict=False)]
+    gaps = [b.timestamp - a.timestamp for a, b in itertools.pairwise(sent)]
     assert min(gaps) > 0.05, gaps  # 100 ms timer: never twice in quick succession
 
 
@@ -182,7 +182,7 @@ def test_open_then_close_reported_by_tpdo(hil: Hil) -> None:
     rising = _positions_while(hil, mark, State.S10_OPENING)
     assert len(rising) >= 5, rising
     assert rising[0] < 30.0 and max(rising) > 70.0
-    assert all(b > a - 1.0 for a, b in zip(rising, rising[1:], strict=False)), rising
+    assert all(b > a - 1.0 for a, b in itertools.pairwise(rising)), rising
     assert abs(_settled_position(hil) - OPEN_DEG) < 1.0
     torques = [abs(float(v)) for v in hil.tpdo.values(TORQUE, mark)]
     assert max(torques) > 20.0  # the motor works against the load while opening
@@ -209,9 +209,9 @@ def test_hold_in_mid_stroke_keeps_position(hil: Hil) -> None:
     hil.wait_sim_time(2.0)
     positions = [float(v) for v in hil.tpdo.values(POSITION, still)]
     assert len(positions) >= 2, positions
-    assert 40.0 < min(positions) and max(positions) < 85.0
+    assert min(positions) > 40.0 and max(positions) < 85.0
     assert max(positions) - min(positions) < 0.5, positions
-    assert State.S6_HOLDING in hil.tpdo.values(STATE, still) or hil.read(0x2002) == 6
+    assert hil.read(0x2002) == State.S6_HOLDING
     assert set(hil.tpdo.values(STATE, still)) <= {State.S6_HOLDING}
 
     # Resume opening from hold (T12).
@@ -257,15 +257,25 @@ def test_position_sensor_fault_substituted_by_twin_and_recovery(hil: Hil) -> Non
     mark, log_mark = _inject_position_fault_in_open_stroke(hil)
 
     emcy = hil.wait_emcy(EMCY_POSITION_SENSOR, hil.timeout(1.0), since=log_mark)
-    code, register, sensor, flags = struct.unpack_from("<HBBB", emcy)
+    _code, register, sensor, flags = struct.unpack_from("<HBBB", emcy)
     assert register & 0x81 == 0x81  # generic + manufacturer-specific
     assert sensor == 0x01 and flags & FLAG_FAULTY
-    status = hil.tpdo.wait(POSITION_STATUS, lambda v: v & STATUS_SUBSTITUTED, hil.timeout(1.0),
-                           since=mark, what="substituted")
+    status = hil.tpdo.wait(
+        POSITION_STATUS,
+        lambda v: v & STATUS_SUBSTITUTED,
+        hil.timeout(1.0),
+        since=mark,
+        what="substituted",
+    )
     assert not status.values[POSITION_STATUS] & STATUS_INVALID  # the twin's value is valid
     wanted = FLAG_FAULTY | FLAG_SUBSTITUTED | FLAG_INJECTED
-    hil.tpdo.wait(POSITION_FLAGS, lambda v: v & wanted == wanted, hil.timeout(1.0), since=mark,
-                  what="faulty, substituted, injected")
+    hil.tpdo.wait(
+        POSITION_FLAGS,
+        lambda v: v & wanted == wanted,
+        hil.timeout(1.0),
+        since=mark,
+        what="faulty, substituted, injected",
+    )
 
     # The stroke completes on the twin's position.
     hil.wait_state(State.S5_OPEN, STROKE, since=mark)
@@ -286,10 +296,16 @@ def test_position_sensor_fault_substituted_by_twin_and_recovery(hil: Hil) -> Non
     assert hil.write(0x2101, 5, 2) is None  # clear
     reset = hil.wait_emcy(EMCY_RESET, hil.timeout(5.0), since=log_clear)
     assert reset == bytes(8)
-    hil.tpdo.wait(POSITION_STATUS, lambda v: not v & (STATUS_SUBSTITUTED | STATUS_INVALID),
-                  hil.timeout(1.0), since=before_clear, what="not substituted")
-    hil.tpdo.wait(POSITION_FLAGS, lambda v: v == 0, hil.timeout(1.0), since=before_clear,
-                  what="flags clear")
+    hil.tpdo.wait(
+        POSITION_STATUS,
+        lambda v: not v & (STATUS_SUBSTITUTED | STATUS_INVALID),
+        hil.timeout(1.0),
+        since=before_clear,
+        what="not substituted",
+    )
+    hil.tpdo.wait(
+        POSITION_FLAGS, lambda v: v == 0, hil.timeout(1.0), since=before_clear, what="flags clear"
+    )
     assert hil.read(0x1001) == 0
     assert hil.read(0x1003, 0) >= 1
     history = [hil.read(0x1003, sub) & 0xFFFF for sub in range(1, hil.read(0x1003, 0) + 1)]
