@@ -3,7 +3,10 @@
 
     python scripts/gen_od_table.py            # write docs/object-dictionary.md
     python scripts/gen_od_table.py --stdout   # print it instead
-    python scripts/gen_od_table.py --check    # exit 1 if the document is stale
+    python scripts/gen_od_table.py --check    # exit 1 if the document or the README is stale
+
+It also refreshes the application-object summary in README.md, between the markers
+``<!-- od-table:start -->`` and ``<!-- od-table:end -->``.
 
 The EDS (eds/sva.eds) is the single source of truth; it is read with canopen.import_od
 (through sva.node.od, which also recovers the REAL32 limits canopen drops).
@@ -24,6 +27,9 @@ from sva.node.od import Entry, load_object_dictionary  # noqa: E402
 
 DEFAULT_EDS = ROOT / "eds" / "sva.eds"
 DEFAULT_DOC = ROOT / "docs" / "object-dictionary.md"
+README = ROOT / "README.md"
+README_START = "<!-- od-table:start -->"
+README_END = "<!-- od-table:end -->"
 
 TYPE_NAMES = {
     datatypes.BOOLEAN: "BOOLEAN",
@@ -125,6 +131,43 @@ def render(eds_path: Path) -> str:
     return "\n".join(lines)
 
 
+def render_summary(eds: Path) -> str:
+    """The application objects (0x2000-0x6FFF) for the README: CiA 443 channels by value and
+    status sub-indices only (the limits and SI units are in docs/object-dictionary.md)."""
+    dictionary = load_object_dictionary(eds, node_id=1)
+    od = dictionary.od
+    lines = ["| Index | Sub | Name | Type | Access | PDO | Limits |",
+             "|---|---|---|---|---|---|---|"]
+    for index in sorted(i for i in od.indices if 0x2000 <= i < 0x7000):
+        obj = od.indices[index]
+        if isinstance(obj, ODVariable):
+            e = dictionary.entry(index, 0)
+            lines.append(_summary_row(e, f"0x{index:04X}", "", obj.name))
+            continue
+        assert isinstance(obj, (ODRecord, ODArray))
+        lines.append(f"| 0x{index:04X} | | **{_cell(obj.name)}** | | | | |")
+        channels = index in (0x6100, 0x6101, 0x6102, 0x6103, 0x6105)
+        for sub in sorted(obj.subindices):
+            if sub == 0 or (channels and (sub - 1) % 8 not in (0, 2)):
+                continue
+            lines.append(_summary_row(dictionary.entry(index, sub), "", str(sub), obj[sub].name))
+    return "\n".join(lines) + "\n"
+
+
+def _summary_row(entry: Entry, index: str, sub: str, name: str) -> str:
+    cells = [index, sub, _cell(name), TYPE_NAMES.get(entry.data_type, "?"),
+             entry.var.access_type, "y" if entry.mappable else "", _limits(entry)]
+    return "| " + " | ".join(cells) + " |"
+
+
+def readme_with_table(readme: str, table: str) -> str:
+    if README_START not in readme or README_END not in readme:
+        raise SystemExit(f"README.md lacks the {README_START} / {README_END} markers")
+    head, rest = readme.split(README_START, 1)
+    _, tail = rest.split(README_END, 1)
+    return f"{head}{README_START}\n{table}{README_END}{tail}"
+
+
 def _row(entry: Entry, *, name: str, sub: str) -> str:
     index = f"0x{entry.index:04X}" if sub == "" else ""
     cells = [
@@ -153,15 +196,22 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write(text)
         return 0
     current = args.output.read_text(encoding="utf-8") if args.output.exists() else None
+    readme = README.read_text(encoding="utf-8") if README.exists() else None
+    new_readme = readme_with_table(readme, render_summary(args.eds)) if readme else None
     if args.check:
-        if current != text:
-            print(f"{args.output} is stale: run scripts/gen_od_table.py", file=sys.stderr)
+        stale = [str(p) for p, a, b in ((args.output, current, text),
+                                        (README, readme, new_readme)) if a != b]
+        if stale:
+            print(f"{', '.join(stale)} stale: run scripts/gen_od_table.py", file=sys.stderr)
             return 1
         return 0
     if current != text:
         args.output.parent.mkdir(parents=True, exist_ok=True)
         args.output.write_text(text, encoding="utf-8")
         print(f"wrote {args.output}")
+    if new_readme is not None and new_readme != readme:
+        README.write_text(new_readme, encoding="utf-8")
+        print(f"wrote {README}")
     return 0
 
 

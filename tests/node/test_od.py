@@ -69,7 +69,7 @@ def var(od: canopen.ObjectDictionary, index: int, sub: int = 0) -> ODVariable:
         (0x2200, 8, R32, "ro", 0.0),
         (0x2200, 9, U8, "ro", 0),
         (0x2300, 1, U16, "rw", 3000),
-        (0x2300, 2, R32, "rw", 0.5),
+        (0x2300, 2, R32, "rw", 0.3),
         (0x2300, 3, U16, "rw", 60),
         (0x2301, 2, U32, "rw", 5000),
         (0x2301, 3, U8, "rw", 3),
