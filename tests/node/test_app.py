@@ -1,0 +1,114 @@
+"""The SVA application on the device: loop accounting, OD publishing, EMCY, reset node."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from sva.config.schema import ActuatorConfig, DetectorParams
+from sva.control.types import Command, FaultKind, Refusal, State
+from sva.node.app import (
+    EMCY_POSITION_SENSOR,
+    OD_COMMAND,
+    OD_LOOP,
+    OD_REFUSAL,
+    OD_ROTATIONAL,
+    OD_STATE,
+    ActuatorNode,
+)
+from sva.node.device import STATUS_SUBSTITUTED
+from sva.node.od import default_eds_path
+
+_n = itertools.count()
+
+
+@pytest.fixture
+def bus() -> Iterator[can.BusABC]:
+    b = can.Bus(interface="virtual", channel=f"app-{next(_n)}")
+    yield b
+    b.shutdown()
+
+
+def test_overloaded_loop_counts_overruns_and_never_skips_a_step(bus: can.BusABC) -> None:
+    # 1000x real time asks for a step every 10 us: every step overruns, none is skipped.
+    node = ActuatorNode(bus, 0x20, default_eds_path(), speed=1000.0, max_lag=0.05)
+    node.device.start()
+    try:
+        node.run(duration=0.3)
+    finally:
+        node.stop()
+    st = node.stats
+    assert st.steps > 50
+    assert st.overruns >= st.steps - 1
+    assert st.lag_resets >= 1
+    assert node.actuator.t == pytest.approx(st.steps * node.actuator.dt)
+    assert node.device.get_value(OD_LOOP, 1) == 10_000  # period in us
+
+
+def test_publishes_snapshot_and_raises_emcy_on_substitution(bus: can.BusABC) -> None:
+    cfg = ActuatorConfig(detector=DetectorParams(recovery_time=0.5))
+    node = ActuatorNode(bus, 0x20, default_eds_path(), cfg, test_mode=True)
+    node.device.start()
+    try:
+        a = node.actuator
+        a.inject_fault("position", FaultKind.ZERO_VOLT)
+        for _ in range(5):
+            node._publish(a.step())
+        assert node.device.get_value(OD_STATE, 0) == int(State.S4_CLOSED)
+        assert EMCY_POSITION_SENSOR in node.device.active_errors
+        assert node.device.get_value(OD_ROTATIONAL, 3) & STATUS_SUBSTITUTED
+        assert node.device.get_value(OD_ROTATIONAL, 9) == pytest.approx(-30.0)
+        a.clear_fault("position")
+        for _ in range(80):
+            node._publish(a.step())
+        assert EMCY_POSITION_SENSOR not in node.device.active_errors
+        assert not node.device.get_value(OD_ROTATIONAL, 3) & STATUS_SUBSTITUTED
+    finally:
+        node.stop()
+
+
+def test_refused_command_veto_records_reason_and_changes_nothing(bus: can.BusABC) -> None:
+    node = ActuatorNode(bus, 0x20, default_eds_path())
+    node.device.start()
+    try:
+        before = node.device.get_value(OD_COMMAND, 0)
+        assert node._veto(OD_COMMAND, 0, int(Command.CLOSE)) == 0x08000022
+        assert node.device.get_value(OD_REFUSAL, 0) == int(Refusal.ALREADY_THERE)
+        assert node.device.get_value(OD_COMMAND, 0) == before
+        assert node.actuator.state == State.S4_CLOSED
+        assert node._veto(OD_COMMAND, 0, int(Command.OPEN)) is None
+        assert node.actuator.state == State.S10_OPENING
+    finally:
+        node.stop()
+
+
+def test_reset_node_restarts_the_application(bus: can.BusABC) -> None:
+    node = ActuatorNode(bus, 0x20, default_eds_path())
+    node.device.start()
+    try:
+        node._veto(OD_COMMAND, 0, int(Command.OPEN))
+        for _ in range(100):
+            node.actuator.step()
+        old = node.actuator
+        node._on_reset_node()
+        assert node.actuator is not old
+        assert node.actuator.state == State.S4_CLOSED and node.actuator.t == 0.0
+        assert node.device.get_value(OD_STATE, 0) == int(State.S4_CLOSED)
+    finally:
+        node.stop()
+
+
+def test_settings_written_by_the_bus_reach_the_actuator(bus: can.BusABC) -> None:
+    node = ActuatorNode(bus, 0x20, default_eds_path())
+    node.device.start()
+    try:
+        assert node._veto(0x2300, 1, 1500) is None
+        assert node.actuator.config.controller.max_speed_rpm == 1500.0
+        assert node.actuator.config.controller.creep_speed_rpm <= 1500.0
+        assert node._veto(0x2301, 2, 250) is None
+        assert node.actuator.channels["position"].recovery_time == pytest.approx(0.25)
+    finally:
+        node.stop()
