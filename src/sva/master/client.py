@@ -101,7 +101,7 @@ from sva.master.records import (
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["EMCY_HISTORY", "NMT_COMMANDS", "SENSORS", "SvaMaster"]
+__all__ = ["EMCY_HISTORY", "NMT_COMMANDS", "SENSORS", "STALE_STATE_WINDOW", "SvaMaster"]
 
 #: NMT command words of :meth:`SvaMaster.nmt` and their CiA 301 command specifiers.
 NMT_COMMANDS: Mapping[str, int] = {
@@ -123,6 +123,9 @@ NMT_STATE_NAMES: Mapping[int, str] = {
 SENSORS: Mapping[str, int] = {"position": 1, "torque": 2}
 #: EMCY frames kept by the master.
 EMCY_HISTORY = 1000
+#: Seconds after an accepted command during which a state sample equal to the state before
+#: the command is taken as stale (see :meth:`SvaMaster.wait_for`).
+STALE_STATE_WINDOW = 0.2
 
 _PDO_INVALID = 1 << 31
 _RANGE_ABORTS = (0x06090030, 0x06090031, 0x06090032)
@@ -257,6 +260,8 @@ class SvaMaster:
         self._subscribed: set[int] = set()
         self._pdo_stale = True
         self._command_seq = 0
+        self._command_time: float | None = None
+        self._command_pre_state: State | None = None
         self._emcy: deque[EmcyRecord] = deque(maxlen=EMCY_HISTORY)
         self._emcy_cond = threading.Condition()
         self._emcy_callbacks: list[EmcyCallback] = []
@@ -597,7 +602,11 @@ class SvaMaster:
         """Wait until the actuator state (0x2002, received by TPDO) is one of ``states``.
 
         :param fresh: count only states received after the last accepted :meth:`command`
-            (a state from before it cannot end the wait).
+            (a state from before it cannot end the wait); a sample showing the state from
+            before the command is also ignored for :data:`STALE_STATE_WINDOW` seconds after
+            it was accepted (the device may publish one snapshot taken just before it applied
+            the command). After a command that changes nothing (ESD in S8, HOLD in S6) the
+            wait ends with the next state sample after that window (TPDO2 event timer).
         :param unexpected: states that end the wait with :class:`UnexpectedState`.
         :returns: the state reached.
         :raises Timeout: not within ``timeout`` seconds.
@@ -610,10 +619,15 @@ class SvaMaster:
         if KEY_STATE not in self.mapped_objects():
             raise MasterError("the actuator state 0x2002 is not mapped in an enabled TPDO")
         after = self._command_seq if fresh else 0
+        since = self._command_time if fresh else None
+        pre_state = self._command_pre_state
 
         def reached(data: ProcessData) -> bool:
-            seq, state = data.state_seq, data.state
-            if seq is None or seq <= after or state is None:
+            sample, state = data.sample(*KEY_STATE), data.state
+            if sample is None or sample.seq <= after or state is None:
+                return False
+            if since is not None and state == pre_state and \
+                    sample.received - since < STALE_STATE_WINDOW:
                 return False
             if state in stop:
                 raise UnexpectedState(state, targets)
@@ -659,6 +673,7 @@ class SvaMaster:
             command = Command(command)  # other numbers are sent as they are
         if command == Command.GOTO and target is None:
             raise ValueError("GOTO needs a target position")
+        pre_state = self._image.snapshot().state
         if target is not None:
             try:
                 self.sdo_write(OD_TARGET, 0, float(target))
@@ -680,6 +695,8 @@ class SvaMaster:
             raise CommandRefused(command, reason, REFUSAL_TEXT.get(reason)) from exc
         with self._image.cond:
             self._command_seq = self._image.seq
+            self._command_time = time.monotonic()
+            self._command_pre_state = pre_state
         logger.info("command %s accepted", getattr(command, "name", command))
 
     def goto(self, degrees: float) -> None:

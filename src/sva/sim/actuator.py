@@ -404,8 +404,11 @@ class Actuator:
             self._anchor_avg = None
 
         if not first:
-            self._events(t, feedback)
-            self.u = self.controller.update(self.fsm.state, self.target, feedback).plant
+            ctl = self.controller.update(state, self.target, feedback)
+            self._events(t, feedback, ctl.reached)
+            if self.fsm.state != state:  # the new state's outputs take effect at once
+                ctl = self.controller.update(self.fsm.state, self.target, feedback)
+            self.u = ctl.plant
             self._prev_feedback = feedback
 
         fo, fc, ff = (self.est_open.filter.frozen, self.est_close.filter.frozen,
@@ -442,7 +445,7 @@ class Actuator:
         tw.coulomb = self.est_friction.coulomb
         tw.process_torque = self.est_friction.process_torque
 
-    def _events(self, t: float, feedback: float) -> None:
+    def _events(self, t: float, feedback: float, reached: bool) -> None:
         c = self.config.controller
         fsm = self.fsm
         state = fsm.state
@@ -460,10 +463,7 @@ class Actuator:
             elif age >= c.preload_timeout:
                 events.append("preload_timeout")
         elif state in _STROKE_STATES:
-            ctl = self.controller
-            error = self.target - feedback
-            done = abs(error) <= c.eos_tolerance_deg or error * ctl._start_sign < 0.0
-            if done:
+            if reached:
                 if abs(self.target - c.open_target_deg) < 1e-9:
                     events.append("open_reached" if state == S.S10_OPENING else "hold_reached")
                 elif abs(self.target - c.close_target_deg) < 1e-9:
