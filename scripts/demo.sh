@@ -1,11 +1,67 @@
 #!/usr/bin/env bash
-# The main job on a fresh machine, no hardware, no vcan: set up, then run the paper's two
-# scenarios faster than real time (reports and figures in out/).
+# The main job on a fresh machine (no hardware, no vcan):
+#   1. the paper's two scenarios with svasim (reports and figures in out/);
+#   2. a loopback CAN hub, one svanode (10x real time, test mode) and svamaster driving it:
+#      open/close cycles, a position-sensor fault (0 V) with the twin taking over, recovery.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/bootstrap.sh
+BIN=.venv/bin
 mkdir -p out
+
+echo "== 1. svasim: the paper's scenarios, faster than real time"
 for s in paper-1 paper-2; do
-  .venv/bin/svasim run "$s" --report "out/$s.json" --plot "out/$s.png"
+  "$BIN/svasim" run "$s" --report "out/$s.json" --plot "out/$s.png"
 done
-echo "reports and figures: out/paper-1.{json,png} out/paper-2.{json,png}"
+
+echo
+echo "== 2. svanode + svamaster on a loopback hub"
+pids=()
+cleanup() {
+  for pid in "${pids[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
+  for pid in "${pids[@]}"; do wait "$pid" 2>/dev/null || true; done
+}
+trap cleanup EXIT
+"$BIN/svahub" --port 0 > out/hub.url 2> out/hub.log &
+pids+=($!)
+for _ in $(seq 100); do [[ -s out/hub.url ]] && break; sleep 0.1; done
+URL=$(head -n1 out/hub.url)
+[[ $URL == ws://127.0.0.1:* ]] || { echo "hub did not start (see out/hub.log)"; exit 1; }
+echo "hub: $URL"
+"$BIN/svanode" --bus "$URL" --node-id 0x20 --speed 10 --test-mode -q > out/node.log 2>&1 &
+pids+=($!)
+M=("$BIN/svamaster" --bus "$URL" --node-id 0x20 --timeout 60)
+step() { echo; echo "-- $*"; }
+
+step "status of the fresh node"
+"${M[@]}" status
+for i in 1 2; do
+  step "cycle $i: open, then close"
+  "${M[@]}" open
+  "${M[@]}" close
+done
+step "a refused command: close while closed (exit status 3 with the device's reason)"
+"${M[@]}" close || echo "(svamaster exit status $?)"
+
+step "open, inject a 0 V fault on the position sensor mid-stroke"
+"${M[@]}" open --no-wait
+sleep 0.4   # let the stroke get going (~4 s simulated)
+"${M[@]}" fault inject --sensor position --kind ZERO_VOLT
+"${M[@]}" status
+step "the stroke completes on the twin's position (live view from the PDOs)"
+"${M[@]}" monitor --duration 1.5
+step "close and open again, on the twin"
+"${M[@]}" close
+"${M[@]}" open
+"${M[@]}" status
+
+step "clear the fault: back to the sensor after the recovery time (5 s simulated)"
+"${M[@]}" fault clear --sensor position
+sleep 1.0
+"${M[@]}" status
+
+step "emergency shutdown, then preload the spring again"
+"${M[@]}" esd
+"${M[@]}" preload
+"${M[@]}" status --json > out/status.json
+echo "final status: out/status.json"
