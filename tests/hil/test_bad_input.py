@@ -1,0 +1,257 @@
+"""Bad input from the bus at the application level: every refusal has its abort code and
+changes nothing; random frames on the node's COB-IDs never crash the running node."""
+
+from __future__ import annotations
+
+import random
+import struct
+
+import can
+import pytest
+
+from sva.control.types import Command, FaultKind, Refusal, State
+
+from .conftest import (
+    COB_EMCY,
+    COB_HEARTBEAT,
+    COB_SDO_RX,
+    HB_BOOTUP,
+    NODE_ID,
+    POSITION,
+    TRANSPORTS,
+    Hil,
+    poll_until,
+)
+
+pytestmark = pytest.mark.parametrize("transport", TRANSPORTS, indirect=True)
+
+STROKE = 20.0  # simulated seconds
+ABORT_DEVICE_STATE = 0x08000022
+ABORT_LOCAL_CONTROL = 0x08000021
+
+
+def _f32(value: float) -> bytes:
+    return struct.pack("<f", value)
+
+
+def _app_objects(hil: Hil) -> dict[str, object]:
+    """The application objects a refused write must leave alone."""
+    return {
+        "command 0x2000": hil.read(0x2000),
+        "target 0x2001": hil.read(0x2001),
+        "state 0x2002": hil.read(0x2002),
+        "refusal 0x2003": hil.read(0x2003),
+        "last command 0x2004": hil.read(0x2004),
+        "fault injection 0x2101": [hil.read(0x2101, sub) for sub in range(1, 6)],
+        "settings 0x2300/0x2301": [hil.read(i, s) for i in (0x2300, 0x2301) for s in (1, 2, 3)],
+    }
+
+
+# (name, index, subindex, data, abort code)
+SDO_TABLE = [
+    ("target above the travel", 0x2001, 0, _f32(120.0), 0x06090031),
+    ("target below the travel", 0x2001, 0, _f32(-5.0), 0x06090032),
+    ("command code above 8", 0x2000, 0, bytes([9]), 0x06090031),
+    ("state is read-only", 0x2002, 0, bytes([5]), 0x06010002),
+    ("refusal is read-only", 0x2003, 0, bytes([0]), 0x06010002),
+    ("reported position is read-only", 0x6103, 1, _f32(45.0), 0x06010002),
+    ("raw sensor is read-only", 0x6103, 9, _f32(45.0), 0x06010002),
+    ("unknown object", 0x3000, 0, bytes([1]), 0x06020000),
+    ("unknown sub-index", 0x2101, 9, bytes([1]), 0x06090011),
+    ("recovery time below 100 ms", 0x2301, 2, struct.pack("<L", 50), 0x06090032),
+    ("stroke timeout above 600 s", 0x2300, 3, struct.pack("<H", 601), 0x06090031),
+    ("sensor select 3", 0x2101, 2, bytes([3]), 0x06090031),
+    ("command with 2 bytes", 0x2000, 0, bytes([1, 0]), 0x06070012),
+]
+
+
+@pytest.mark.parametrize(
+    ("index", "subindex", "data", "code"),
+    [pytest.param(*row[1:], id=row[0]) for row in SDO_TABLE],
+)
+def test_sdo_write_refused_and_nothing_changes(
+    hil: Hil, index: int, subindex: int, data: bytes, code: int
+) -> None:
+    hil.start_operational()
+    before = _app_objects(hil)
+    assert hil.download(index, subindex, data) == code
+    assert _app_objects(hil) == before
+    assert hil.read(0x2002) == State.S4_CLOSED
+    assert hil.log.frames(COB_EMCY) == []
+
+
+def test_unknown_object_upload_refused(hil: Hil) -> None:
+    assert hil.upload_abort(0x3000) == 0x06020000
+    assert hil.upload_abort(0x2002, 1) == 0x06090011
+    assert hil.read(0x2002) == State.S4_CLOSED  # and the server goes on
+
+
+#: How the valve gets to the state the command is refused in.
+POWER_ON, OPENED, CLOSED_AGAIN = "closed-at-power-on", "opened", "closed-after-stroke"
+_REACHED = {POWER_ON: State.S4_CLOSED, OPENED: State.S5_OPEN, CLOSED_AGAIN: State.S4_CLOSED}
+#: Each refusal is probed this often, 0.5 simulated seconds apart (the valve rests meanwhile).
+PROBES = 10
+
+_ALREADY_THERE_BUG = pytest.mark.xfail(
+    strict=True,
+    reason="node bug (reported): the ALREADY_THERE guard compares the noisy feedback with the "
+    "end-of-stroke tolerance (0.3 deg); strokes end at the edge of that band (89.6-89.7 deg "
+    "open, ~0.34 deg closed), so a valve resting in S5/S4 is refused with "
+    "NOT_ALLOWED_IN_STATE instead of ALREADY_THERE (about half the time when open, always "
+    "after a close stroke)",
+)
+
+# (how, command, target for GOTO, refusal reason)
+REFUSALS = [
+    pytest.param(OPENED, Command.OPEN, None, Refusal.ALREADY_THERE, marks=_ALREADY_THERE_BUG),
+    pytest.param(OPENED, Command.GOTO, 90.0, Refusal.ALREADY_THERE, marks=_ALREADY_THERE_BUG),
+    pytest.param(OPENED, Command.HOLD, None, Refusal.NOT_ALLOWED_IN_STATE),
+    pytest.param(OPENED, Command.PRELOAD, None, Refusal.NOT_ALLOWED_IN_STATE),
+    pytest.param(POWER_ON, Command.CLOSE, None, Refusal.ALREADY_THERE),
+    pytest.param(POWER_ON, Command.GOTO, 0.0, Refusal.ALREADY_THERE),
+    pytest.param(POWER_ON, Command.RESET, None, Refusal.NOT_ALLOWED_IN_STATE),
+    pytest.param(POWER_ON, Command.POWER_ON, None, Refusal.NOT_ALLOWED_IN_STATE),
+    pytest.param(
+        CLOSED_AGAIN, Command.CLOSE, None, Refusal.ALREADY_THERE, marks=_ALREADY_THERE_BUG
+    ),
+    pytest.param(CLOSED_AGAIN, Command.HOLD, None, Refusal.NOT_ALLOWED_IN_STATE),
+]
+
+
+def _reach(hil: Hil, how: str) -> None:
+    hil.start_operational()
+    strokes = {POWER_ON: [], OPENED: [Command.OPEN], CLOSED_AGAIN: [Command.OPEN, Command.CLOSE]}
+    for cmd in strokes[how]:
+        mark = hil.tpdo.mark()
+        assert hil.command(cmd) is None
+        end = State.S5_OPEN if cmd == Command.OPEN else State.S4_CLOSED
+        hil.wait_state(end, STROKE, since=mark)
+
+
+@pytest.mark.parametrize(
+    ("how", "cmd", "target", "reason"),
+    [
+        pytest.param(*p.values, marks=p.marks, id=f"{p.values[1].name}-{p.values[0]}")
+        for p in REFUSALS
+    ],
+)
+def test_command_refused_by_state(
+    hil: Hil, how: str, cmd: Command, target: float | None, reason: Refusal
+) -> None:
+    _reach(hil, how)
+    state = _REACHED[how]
+    if target is not None:
+        assert hil.write(0x2001, 0, target) is None
+    before = _app_objects(hil)
+    before.pop("refusal 0x2003")
+    assert before["state 0x2002"] == state
+    mark = hil.tpdo.mark()
+
+    reasons = []
+    for _ in range(PROBES):
+        assert hil.write(0x2000, 0, int(cmd)) == ABORT_DEVICE_STATE
+        after = _app_objects(hil)
+        reasons.append(Refusal(after.pop("refusal 0x2003")))
+        assert after == before  # 0x2000, 0x2002, 0x2004 ... unchanged
+        hil.wait_sim_time(0.5)
+    assert reasons == [reason] * PROBES
+    assert set(hil.tpdo.values((0x2002, 0), mark)) <= {int(state)}  # no stroke started
+    assert hil.read(0x2002) == state
+
+
+def test_fault_injection_needs_test_mode(hil_factory) -> None:
+    hil = hil_factory(test_mode=False)
+    hil.start_operational()
+    assert hil.write(0x2101, 1, 1) == ABORT_LOCAL_CONTROL
+    assert hil.read(0x2101, 1) == 0
+    for sub, value in ((2, 1), (3, int(FaultKind.ZERO_VOLT)), (4, 0.0)):
+        assert hil.write(0x2101, sub, value) is None  # staging the fault is harmless
+    assert hil.write(0x2101, 5, 1) == ABORT_DEVICE_STATE  # ... acting on it is refused
+    hil.wait_sim_time(1.0)
+    assert hil.read(0x2100, 1) == 0  # position sensor flags
+    assert abs(hil.read(0x6103, 9)) < 2.0  # the raw sensor still reads the closed valve
+    assert abs(hil.tpdo.latest(POSITION)) < 2.0
+    assert hil.log.frames(COB_EMCY) == []
+
+
+def test_fault_injection_bad_requests(hil: Hil) -> None:
+    assert hil.write(0x2101, 1, 1) is None
+    assert hil.write(0x2101, 3, int(FaultKind.NONE)) is None
+    assert hil.write(0x2101, 5, 1) == 0x06090030  # inject "no fault"
+    assert hil.download(0x2101, 3, bytes([8])) == 0x06090031  # no fault kind 8
+    assert hil.download(0x2101, 5, bytes([3])) == 0x06090031  # no action 3
+    assert hil.read(0x2100, 1) == 0
+
+
+# ---- random frames --------------------------------------------------------------------------
+FRAMES = 3000
+SEED = 443_2026
+
+
+def _random_frame(rng: random.Random, indices: list[int]) -> can.Message:
+    cob = rng.choice(
+        [0x000, 0x080, 0x200 + NODE_ID, 0x300 + NODE_ID, 0x400 + NODE_ID, 0x500 + NODE_ID]
+        + [COB_SDO_RX] * 5
+        + [0x100, 0x7E5, COB_HEARTBEAT]
+    )
+    if cob == COB_SDO_RX and rng.random() < 0.7:
+        # A plausible request on a real object, random command specifier and payload.
+        index = rng.choice(indices)
+        command = rng.choice([0x00, 0x20, 0x21, 0x23, 0x2B, 0x2F, 0x40, 0x60, 0x80, 0xA0, 0xC0])
+        data = struct.pack("<BHB", command, index, rng.randrange(0, 0x22)) + rng.randbytes(4)
+    elif cob == 0x000 and rng.random() < 0.3:
+        data = bytes([rng.choice([0x01, 0x02, 0x80, 0x81, 0x82]), rng.choice([0, NODE_ID])])
+    else:
+        data = rng.randbytes(rng.randrange(0, 9))
+    remote = rng.random() < 0.02
+    return can.Message(
+        arbitration_id=cob,
+        is_extended_id=rng.random() < 0.01,
+        is_remote_frame=remote,
+        dlc=rng.randrange(0, 9) if remote else len(data),
+        data=None if remote else data,
+    )
+
+
+def test_random_frames_while_running(hil: Hil) -> None:
+    rng = random.Random(SEED)
+    indices = [*sorted({e.index for e in hil.node.device.dictionary.entries()}), 0x3000, 0x1F00]
+    hil.start_operational()
+    assert hil.command(Command.OPEN) is None  # the loop is busy with a stroke meanwhile
+    bus = hil.network.bus
+    assert bus is not None
+    device = hil.node.device
+
+    def handled() -> int:
+        stats = device.stats
+        return stats.frames_received + stats.frames_ignored
+
+    start = handled()
+    for n in range(1, FRAMES + 1):
+        bus.send(_random_frame(rng, indices))
+        if n % 100 == 0:  # back-pressure, so that no receive queue overflows
+            poll_until(lambda n=n: handled() - start >= n - 50, hil.timeout(), "frames handled")
+    poll_until(lambda: handled() - start >= FRAMES, hil.timeout(), "all frames handled")
+    assert device.stats.handler_errors == 0
+    assert device.running and hil.loop_alive()
+
+    # The storm may have stopped, reset or reconfigured it: reset the node, then it must
+    # boot, answer SDO and run a stroke as new.
+    mark = hil.log.mark()
+    hil.nmt(0x81)
+    hil.log.wait_data(COB_HEARTBEAT, lambda d: d == bytes([HB_BOOTUP]), hil.timeout(), mark)
+    # Barrier: answers to the storm's SDO requests may still be on their way.
+    barrier = hil.log.mark()
+    hil.send(COB_SDO_RX, bytes([0x40, 0x00, 0x10, 0x00, 0, 0, 0, 0]))
+    hil.log.wait_data(
+        0x580 + NODE_ID, lambda d: d[:4] == bytes([0x43, 0x00, 0x10, 0x00]), hil.timeout(), barrier
+    )
+    assert hil.read(0x1000) == 0x000001BB
+    assert hil.read(0x2002) == State.S4_CLOSED
+    assert hil.write(0x1017, 0, 100) is None
+    hil.start_operational()
+    mark = hil.tpdo.mark()
+    assert hil.command(Command.OPEN) is None
+    hil.wait_state(State.S10_OPENING, since=mark)
+    hil.wait_position(lambda v: v > 10.0, STROKE, since=mark, what="> 10")
+    assert hil.node.device.stats.handler_errors == 0
