@@ -748,9 +748,6 @@ class SvaMaster:
     def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
         try:
             record = EmcyRecord.decode(bytes(data), timestamp, time.monotonic())
-            with self._emcy_cond:
-                self._emcy.append(record)
-                self._emcy_cond.notify_all()
             if record.is_reset:
                 logger.info("node 0x%02X: EMCY error reset", self.node_id)
             else:
@@ -760,6 +757,10 @@ class SvaMaster:
                     callback(record)
                 except Exception:
                     logger.exception("EMCY callback failed")
+            # after the callbacks: whoever waits for this record finds them done
+            with self._emcy_cond:
+                self._emcy.append(record)
+                self._emcy_cond.notify_all()
             node = self._node
             if node is not None and len(data) == 8:
                 node.emcy.on_emcy(can_id, data, timestamp)

@@ -1,0 +1,398 @@
+"""``svamaster``: command one SVA actuator node over CANopen (the master side).
+
+    svamaster --bus vcan0 open                   # open, wait for S5 with a progress display
+    svamaster --bus vcan0 goto 45
+    svamaster --bus vcan0 status --json
+    svamaster --bus ws://127.0.0.1:54701/ monitor --duration 10
+    svamaster --bus vcan0 fault inject --sensor position --kind ZERO_VOLT
+    svamaster --bus vcan0 nmt reset
+
+Actuator commands (``open close esd hold preload reset goto``) are written to 0x2000 by SDO;
+unless ``--no-wait`` the tool then waits, on the state received by TPDO, for open -> S5,
+close -> S4, esd -> S8, hold -> S6, preload -> S4, reset -> S8 or S4, goto -> S4, S5 or S6,
+showing the state and the position from TPDO1 on stderr. ``status``, ``monitor`` and the
+actuator commands first put the node OPERATIONAL (PDOs flow only there) unless
+``--no-start``. Fault injection needs a node started with ``--test-mode``.
+
+Exit status: 0 done; 1 error (no answer from the node, SDO abort, bus error); 2 bad usage;
+3 refused by the device (the reason is printed); 4 timed out; 5 the actuator went to another
+state while waiting (fault S11, ESD); 130 interrupted while waiting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import queue
+import sys
+import time
+from collections.abc import Callable, Sequence
+from enum import Enum
+from typing import TextIO
+
+import can
+
+from sva.cli.common import (
+    add_bus_arguments,
+    add_logging_arguments,
+    bus_from_args,
+    configure_logging,
+    parse_node_id,
+)
+from sva.control.types import Command, FaultKind, State
+from sva.master import (
+    NMT_COMMANDS,
+    CommandRefused,
+    EmcyRecord,
+    MasterError,
+    ProcessData,
+    SdoError,
+    Status,
+    SvaMaster,
+    TestModeRefused,
+    Timeout,
+    UnexpectedState,
+)
+
+logger = logging.getLogger("sva.svamaster")
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_USAGE = 2
+EXIT_REFUSED = 3
+EXIT_TIMEOUT = 4
+EXIT_UNEXPECTED = 5
+EXIT_INTERRUPTED = 130
+
+S = State
+_MOVING_FAILURES = frozenset({S.S11_FAULT, S.S7_ESD, S.S8_SAFE})
+#: command word -> (command, states that complete it, states that fail it)
+ACTUATOR_COMMANDS: dict[str, tuple[Command, frozenset[State], frozenset[State]]] = {
+    "open": (Command.OPEN, frozenset({S.S5_OPEN}), _MOVING_FAILURES),
+    "close": (Command.CLOSE, frozenset({S.S4_CLOSED}), _MOVING_FAILURES),
+    "esd": (Command.ESD, frozenset({S.S8_SAFE}), frozenset({S.S11_FAULT})),
+    "hold": (Command.HOLD, frozenset({S.S6_HOLDING}), _MOVING_FAILURES),
+    "preload": (Command.PRELOAD, frozenset({S.S4_CLOSED}), _MOVING_FAILURES),
+    "reset": (Command.RESET, frozenset({S.S8_SAFE, S.S4_CLOSED}), frozenset({S.S11_FAULT})),
+    "goto": (Command.GOTO, frozenset({S.S4_CLOSED, S.S5_OPEN, S.S6_HOLDING}),
+             _MOVING_FAILURES),
+}
+FAULT_KINDS = [k.name for k in FaultKind if k != FaultKind.NONE]
+
+
+def _add_flow_options(parser: argparse.ArgumentParser, *, top: bool) -> None:
+    # On the main parser with real defaults; repeated on the sub-commands (SUPPRESS: absent
+    # there, the main parser's value stays) so that both positions work.
+    default: object = False if top else argparse.SUPPRESS
+    parser.add_argument("--no-start", action="store_true", default=default,
+                        help="do not put the node OPERATIONAL first")
+    parser.add_argument("--no-wait", action="store_true", default=default,
+                        help="do not wait for the command to complete")
+    parser.add_argument("--timeout", type=_positive_float, metavar="S",
+                        default=60.0 if top else argparse.SUPPRESS,
+                        help="seconds to wait for completion (default 60)")
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value > 0 or math.isinf(value):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def _fault_kind(text: str) -> str:
+    name = text.strip().upper().replace("-", "_")
+    if name not in FAULT_KINDS:
+        raise argparse.ArgumentTypeError(
+            f"unknown fault kind {text!r} (one of {', '.join(FAULT_KINDS)})")
+    return name
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="svamaster", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(parser)
+    parser.add_argument("--node-id", type=parse_node_id, default=0x20,
+                        help="node-ID of the actuator, 1..127, decimal or 0x.. (default 0x20)")
+    parser.add_argument("--eds", metavar="FILE", help="EDS file (default eds/sva.eds)")
+    parser.add_argument("--sdo-timeout", type=_positive_float, default=1.0, metavar="S",
+                        help="SDO response timeout (default 1 s)")
+    _add_flow_options(parser, top=True)
+    add_logging_arguments(parser)
+    flow = argparse.ArgumentParser(add_help=False)
+    _add_flow_options(flow, top=False)
+
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    helps = {"open": "open the valve (-> S5)", "close": "close the valve (-> S4)",
+             "esd": "emergency shutdown (-> S8)", "hold": "hold the position (-> S6)",
+             "preload": "preload the fail-safe spring (S8 -> S4)",
+             "reset": "acknowledge a fault (S11 -> S8 or S4)"}
+    for word, text in helps.items():
+        sub.add_parser(word, parents=[flow], help=text, description=text)
+    p = sub.add_parser("goto", parents=[flow], help="move to a position (deg)")
+    p.add_argument("degrees", type=float, metavar="DEG", help="target position, deg")
+    p = sub.add_parser("status", parents=[flow], help="show the actuator status")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p = sub.add_parser("monitor", parents=[flow], help="live process data from the PDOs")
+    p.add_argument("--duration", type=_positive_float, metavar="S",
+                   help="stop after S seconds (default: at Ctrl-C)")
+    p.add_argument("--interval", type=_positive_float, default=0.1, metavar="S",
+                   help="at most one line per S seconds (default 0.1)")
+    p = sub.add_parser("fault", parents=[flow],
+                       help="inject or clear a sensor fault (node in --test-mode)")
+    fault = p.add_subparsers(dest="fault_action", metavar="ACTION", required=True)
+    inject = fault.add_parser("inject", help="inject a sensor fault")
+    inject.add_argument("--sensor", choices=("position", "torque"), required=True)
+    inject.add_argument("--kind", type=_fault_kind, required=True,
+                        help=f"fault kind: {', '.join(FAULT_KINDS)}")
+    inject.add_argument("--value", type=float, default=0.0,
+                        help="fault value: stuck value, bias, amplitude... (default 0)")
+    clear = fault.add_parser("clear", help="clear an injected sensor fault")
+    clear.add_argument("--sensor", choices=("position", "torque"), required=True)
+    p = sub.add_parser("nmt", parents=[flow], help="send an NMT command")
+    p.add_argument("nmt_command", choices=list(NMT_COMMANDS), metavar="NMT",
+                   help=" | ".join(NMT_COMMANDS))
+    return parser
+
+
+# -- output --------------------------------------------------------------------------------
+def _num(value: float | None, fmt: str = "7.2f") -> str:
+    return "-" * len(format(0.0, fmt)) if value is None else format(value, fmt)
+
+
+def _src(source: object) -> str:
+    name = getattr(source, "name", None)
+    return "-" if name is None else str(name).lower()
+
+
+def _state(state: Enum | None) -> str:
+    return "-" if state is None else state.name
+
+
+def _newer_than(seq: int) -> Callable[[ProcessData], bool]:
+    return lambda data: data.seq != seq
+
+
+class Progress:
+    """The progress display on stderr: one line rewritten in place on a terminal, else a
+    line when the state changes and at most one per second."""
+
+    def __init__(self, label: str, stream: TextIO) -> None:
+        self.label = label
+        self.stream = stream
+        self.tty = stream.isatty()
+        self.start = time.monotonic()
+        self._last_print = -math.inf
+        self._last_state: State | None = None
+        self._dirty = False
+
+    def __call__(self, data: ProcessData) -> None:
+        now = time.monotonic()
+        changed = data.state != self._last_state
+        if not changed and now - self._last_print < (0.1 if self.tty else 1.0):
+            return
+        self._last_state, self._last_print = data.state, now
+        line = (f"{self.label}: {now - self.start:5.1f} s  {_state(data.state):<15} "
+                f"position {_num(data.position)} deg ({_src(data.position_source)})")
+        if self.tty:
+            self.stream.write("\r" + line.ljust(78))
+            self._dirty = True
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self._dirty:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._dirty = False
+
+
+def format_status(st: Status) -> str:
+    def flags(f: object) -> str:
+        names = getattr(f, "names", None)
+        return "-" if names is None else (",".join(names()) or "ok")
+
+    lines = [
+        f"node 0x{st.node_id:02X}  NMT {st.nmt_state}  state {_state(st.state)}  "
+        f"last refusal {_state(st.last_refusal)}",
+        f"position {_num(st.position)} deg  source {_src(st.position_source)}  "
+        f"sensor flags {flags(st.position_flags)}",
+        f"torque   {_num(st.torque, '7.1f')} Nm   source {_src(st.torque_source)}  "
+        f"sensor flags {flags(st.torque_flags)}",
+        f"twin     {_num(st.twin_position)} deg  {_num(st.twin_torque, '7.1f')} Nm  "
+        f"({st.twin_via or '-'})",
+    ]
+    if st.estimates is not None:
+        e = st.estimates
+        lines.append(
+            f"eta open {e.eta_open.value:.3f} (var {e.eta_open.variance:.2g})  "
+            f"eta close {e.eta_close.value:.3f} (var {e.eta_close.variance:.2g})  "
+            f"Coulomb friction {e.coulomb_friction.value:.1f} Nm "
+            f"(var {e.coulomb_friction.variance:.3g})")
+    if st.error_register is not None:
+        history = " ".join(f"0x{v & 0xFFFF:04X}" for v in st.error_history) or "-"
+        lines.append(f"error register 0x{st.error_register:02X}  error history {history}")
+    for rec in st.emcy:
+        lines.append(f"received {rec}")
+    return "\n".join(lines)
+
+
+def _monitor_line(t: float, d: ProcessData) -> str:
+    return (f"{t:8.2f}  {_state(d.state):<15} pos {_num(d.position)} {_src(d.position_source):<6}"
+            f"  torque {_num(d.torque, '8.1f')} {_src(d.torque_source):<6}"
+            f"  twin {_num(d.twin_position)} {_num(d.twin_torque, '8.1f')}")
+
+
+# -- commands ------------------------------------------------------------------------------
+def _run_actuator_command(master: SvaMaster, args: argparse.Namespace) -> int:
+    command, targets, failures = ACTUATOR_COMMANDS[args.command]
+    if not args.no_start:
+        master.ensure_operational(timeout=min(args.timeout, 10.0))
+    target = args.degrees if args.command == "goto" else None
+    master.command(command, target)
+    if args.no_wait:
+        print(f"{args.command}: accepted")
+        return EXIT_OK
+    progress = Progress(args.command, sys.stderr)
+    try:
+        state = master.wait_for(targets, args.timeout, progress, unexpected=failures)
+    finally:
+        progress.done()
+    data = master.process_data
+    print(f"{args.command}: {state.name} after {time.monotonic() - progress.start:.1f} s, "
+          f"position {_num(data.position).strip()} deg ({_src(data.position_source)})")
+    return EXIT_OK
+
+
+def _run_status(master: SvaMaster, args: argparse.Namespace) -> int:
+    if not args.no_start:
+        master.ensure_operational(timeout=min(args.timeout, 10.0))
+    try:
+        master.wait_for_process_data(timeout=min(args.timeout, 2.0))
+    except Timeout as exc:
+        logger.warning("%s: showing what was received", exc)
+    st = master.status()
+    if args.json:
+        print(json.dumps(st.to_dict(), indent=2))
+    else:
+        print(format_status(st))
+    return EXIT_OK
+
+
+def _run_monitor(master: SvaMaster, args: argparse.Namespace) -> int:
+    if not args.no_start:
+        master.ensure_operational(timeout=min(args.timeout, 10.0))
+    emcy: queue.SimpleQueue[EmcyRecord] = queue.SimpleQueue()
+    master.add_emcy_callback(emcy.put)
+    start = time.monotonic()
+    end = math.inf if args.duration is None else start + args.duration
+    print(f"{'time':>8}  {'state':<15} {'position (deg), source':<24}  "
+          f"{'torque (Nm), source':<24}  twin position, torque", flush=True)
+    last_seq = -1
+    last_line = -math.inf
+    try:
+        while True:
+            now = time.monotonic()
+            if now >= end:
+                break
+            try:
+                data = master.wait_until(_newer_than(last_seq), min(1.0, end - now))
+            except Timeout:
+                continue
+            finally:
+                while not emcy.empty():
+                    print(f"{time.monotonic() - start:8.2f}  {emcy.get()}", flush=True)
+            last_seq = data.seq
+            now = time.monotonic()
+            if now - last_line >= args.interval:
+                last_line = now
+                print(_monitor_line(now - start, data), flush=True)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        master.remove_emcy_callback(emcy.put)
+    return EXIT_OK
+
+
+def _run_fault(master: SvaMaster, args: argparse.Namespace) -> int:
+    if args.fault_action == "inject":
+        master.inject_fault(args.sensor, args.kind, args.value)
+        print(f"fault {args.kind} ({args.value:g}) injected on the {args.sensor} sensor")
+    else:
+        master.clear_fault(args.sensor)
+        print(f"fault cleared on the {args.sensor} sensor")
+    return EXIT_OK
+
+
+def _run_nmt(master: SvaMaster, args: argparse.Namespace) -> int:
+    master.nmt(args.nmt_command, wait=not args.no_wait, timeout=args.timeout)
+    if args.no_wait:
+        print(f"nmt {args.nmt_command}: sent")
+    else:
+        print(f"nmt {args.nmt_command}: node 0x{args.node_id:02X} {master.nmt_state}")
+    return EXIT_OK
+
+
+_RUNNERS: dict[str, Callable[[SvaMaster, argparse.Namespace], int]] = {
+    **{word: _run_actuator_command for word in ACTUATOR_COMMANDS},
+    "status": _run_status,
+    "monitor": _run_monitor,
+    "fault": _run_fault,
+    "nmt": _run_nmt,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(args)
+    try:
+        from sva.node.od import default_eds_path
+
+        eds = args.eds or default_eds_path()
+        if args.eds is not None:
+            with open(eds):
+                pass
+    except OSError as exc:
+        print(f"svamaster: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        bus = bus_from_args(args, parser)
+    except can.CanError as exc:
+        print(f"svamaster: error: cannot open the CAN bus: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+
+    def fail(code: int, message: str) -> int:
+        print(f"svamaster: {message}", file=sys.stderr)
+        return code
+
+    try:
+        with SvaMaster(bus, args.node_id, eds, sdo_timeout=args.sdo_timeout) as master:
+            return _RUNNERS[args.command](master, args)
+    except CommandRefused as exc:
+        return fail(EXIT_REFUSED, f"{args.command} refused by node 0x{args.node_id:02X}: "
+                                  f"{exc.text} ({exc.reason.name})")
+    except TestModeRefused as exc:
+        return fail(EXIT_REFUSED, f"refused: {exc}")
+    except UnexpectedState as exc:
+        return fail(EXIT_UNEXPECTED, f"{args.command} failed: {exc}")
+    except Timeout as exc:
+        return fail(EXIT_TIMEOUT, f"{args.command} timed out: {exc}")
+    except SdoError as exc:
+        return fail(EXIT_ERROR, f"error: {exc}")
+    except MasterError as exc:
+        return fail(EXIT_ERROR, f"error: {exc}")
+    except KeyboardInterrupt:
+        return fail(EXIT_INTERRUPTED, "interrupted")
+    finally:
+        bus.shutdown()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
