@@ -290,6 +290,10 @@ def _run_monitor(master: SvaMaster, args: argparse.Namespace) -> int:
         master.ensure_operational(timeout=min(args.timeout, 10.0))
     emcy: queue.SimpleQueue[EmcyRecord] = queue.SimpleQueue()
     master.add_emcy_callback(emcy.put)
+    try:  # start with a full line: every TPDO once
+        master.wait_for_process_data(timeout=min(args.timeout, 2.0))
+    except Timeout as exc:
+        logger.warning("%s", exc)
     start = time.monotonic()
     end = math.inf if args.duration is None else start + args.duration
     print(f"{'time':>8}  {'state':<15} {'position (deg), source':<24}  "

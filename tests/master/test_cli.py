@@ -1,0 +1,173 @@
+"""svamaster CLI: main([...]) against an in-process node on a virtual channel."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import pytest
+
+from sva.cli.svamaster import (
+    EXIT_ERROR,
+    EXIT_OK,
+    EXIT_REFUSED,
+    EXIT_TIMEOUT,
+    EXIT_UNEXPECTED,
+    main,
+)
+from sva.control.types import REFUSAL_TEXT, Refusal, State
+from sva.node.app import ActuatorNode
+
+from .conftest import TIMEOUT, BusFactory, make_node, wait_until
+
+Capture = pytest.CaptureFixture[str]
+
+
+def run(channel: str, *argv: str) -> int:
+    return main(["--bus", f"virtual:{channel}", "--timeout", str(TIMEOUT), *argv])
+
+
+def actuator_state(node: ActuatorNode) -> State:
+    return State(int(node.device.get_value(0x2002)))
+
+
+def test_open_waits_for_s5_with_progress(node: ActuatorNode, channel: str,
+                                         capsys: Capture) -> None:
+    assert run(channel, "open") == EXIT_OK
+    out, err = capsys.readouterr()
+    assert "open: S5_OPEN after" in out
+    assert "S10_OPENING" in err and "position" in err  # the progress display
+    assert actuator_state(node) == State.S5_OPEN
+    assert node.device.nmt_state == 0x05  # put OPERATIONAL first
+    assert float(node.device.get_value(0x6103, 1)) > 89.0
+
+
+def test_close_hold_and_goto(node: ActuatorNode, channel: str, capsys: Capture) -> None:
+    assert run(channel, "goto", "45") == EXIT_OK
+    assert "goto: S6_HOLDING" in capsys.readouterr().out
+    assert abs(float(node.device.get_value(0x6103, 1)) - 45.0) < 1.5
+    assert run(channel, "close") == EXIT_OK
+    assert "close: S4_CLOSED" in capsys.readouterr().out
+    assert actuator_state(node) == State.S4_CLOSED
+
+
+def test_status_json(node: ActuatorNode, channel: str, capsys: Capture) -> None:
+    assert run(channel, "status", "--json") == EXIT_OK
+    status = json.loads(capsys.readouterr().out)
+    assert status["node_id"] == 0x20 and status["nmt_state"] == "OPERATIONAL"
+    assert status["state"] == "S4_CLOSED" and status["state_code"] == 4
+    assert status["position"]["source"] == "sensor"
+    assert abs(status["position"]["value"]) < 1.0
+    assert status["torque"]["source"] == "sensor"
+    assert status["twin"]["via"] == "tpdo" and status["twin"]["position"] is not None
+    assert 0.0 < status["estimates"]["eta_open"]["value"] <= 1.0
+    assert status["estimates"]["coulomb_friction_nm"]["variance"] > 0.0
+    assert status["error_register"] == 0 and status["active_emcy"] == []
+
+
+def test_status_text(node: ActuatorNode, channel: str, capsys: Capture) -> None:
+    assert run(channel, "status") == EXIT_OK
+    out = capsys.readouterr().out
+    assert "state S4_CLOSED" in out and "source sensor" in out and "eta open" in out
+
+
+def test_refusal_exits_3_with_the_reason(node: ActuatorNode, channel: str,
+                                        capsys: Capture) -> None:
+    assert run(channel, "esd") == EXIT_OK
+    assert actuator_state(node) == State.S8_SAFE
+    capsys.readouterr()
+    assert run(channel, "open") == EXIT_REFUSED
+    err = capsys.readouterr().err
+    assert REFUSAL_TEXT[Refusal.ESD_LATCHED] in err and "ESD_LATCHED" in err
+    assert actuator_state(node) == State.S8_SAFE
+    assert run(channel, "preload") == EXIT_OK
+    assert actuator_state(node) == State.S4_CLOSED
+
+
+def test_timeout_exits_4(node: ActuatorNode, channel: str, capsys: Capture) -> None:
+    assert main(["--bus", f"virtual:{channel}", "--timeout", "0.1", "open"]) == EXIT_TIMEOUT
+    assert "timed out" in capsys.readouterr().err
+    assert actuator_state(node) in (State.S10_OPENING, State.S5_OPEN)  # it was sent
+
+
+def test_no_wait_returns_at_once(node: ActuatorNode, channel: str, capsys: Capture) -> None:
+    assert run(channel, "open", "--no-wait") == EXIT_OK
+    assert "open: accepted" in capsys.readouterr().out
+    assert actuator_state(node) == State.S10_OPENING
+
+
+def test_esd_while_opening_fails_the_open_wait(node: ActuatorNode, channel: str,
+                                               capsys: Capture) -> None:
+    codes: list[int] = []
+    opener = threading.Thread(target=lambda: codes.append(run(channel, "open")))
+    opener.start()
+    try:
+        wait_until(lambda: float(node.device.get_value(0x6103, 1)) > 20.0)
+        assert run(channel, "esd", "--no-wait") == EXIT_OK
+    finally:
+        opener.join(TIMEOUT)
+    assert codes == [EXIT_UNEXPECTED]
+    assert "went to S7_ESD" in capsys.readouterr().err
+
+
+def test_fault_inject_and_clear(node: ActuatorNode, channel: str, capsys: Capture) -> None:
+    assert run(channel, "fault", "inject", "--sensor", "position", "--kind", "zero_volt") \
+        == EXIT_OK
+    assert "ZERO_VOLT" in capsys.readouterr().out
+    wait_until(lambda: int(node.device.get_value(0x2100, 1)) & 0x09 == 0x09)  # substituted
+    assert run(channel, "status", "--json") == EXIT_OK
+    status = json.loads(capsys.readouterr().out)
+    assert status["position"]["source"] == "twin"
+    assert "FAULTY" in status["position"]["flags"]["names"]
+    assert run(channel, "fault", "clear", "--sensor", "position") == EXIT_OK
+    assert "cleared" in capsys.readouterr().out
+    wait_until(lambda: int(node.device.get_value(0x2100, 1)) & 0x10 == 0)  # not injected
+
+
+def test_fault_inject_without_test_mode_is_refused(buses: BusFactory, channel: str,
+                                                  capsys: Capture) -> None:
+    node = make_node(buses, test_mode=False)
+    node.start()
+    try:
+        assert run(channel, "fault", "inject", "--sensor", "torque", "--kind", "STUCK",
+                   "--value", "100") == EXIT_REFUSED
+        assert "--test-mode" in capsys.readouterr().err
+        assert int(node.device.get_value(0x2100, 2)) == 0
+    finally:
+        node.stop()
+
+
+def test_nmt_commands(node: ActuatorNode, channel: str, capsys: Capture) -> None:
+    assert run(channel, "nmt", "start") == EXIT_OK
+    assert node.device.nmt_state == 0x05
+    assert "OPERATIONAL" in capsys.readouterr().out
+    assert run(channel, "nmt", "stop") == EXIT_OK
+    assert node.device.nmt_state == 0x04
+    assert run(channel, "nmt", "preop", "--no-wait") == EXIT_OK
+    wait_until(lambda: node.device.nmt_state == 0x7F)
+    assert run(channel, "nmt", "reset") == EXIT_OK
+    assert node.device.nmt_state == 0x7F  # boot-up received: PRE-OPERATIONAL again
+
+
+def test_monitor_prints_live_lines(node: ActuatorNode, channel: str, capsys: Capture) -> None:
+    assert run(channel, "monitor", "--duration", "0.5", "--interval", "0.1") == EXIT_OK
+    lines = capsys.readouterr().out.splitlines()
+    data = [line for line in lines[1:] if "S4_CLOSED" in line]
+    assert len(data) >= 3, lines
+    assert "sensor" in data[-1]
+
+
+def test_no_node_is_an_error(channel: str, buses: BusFactory, capsys: Capture) -> None:
+    buses()  # the channel exists, nobody answers
+    assert main(["--bus", f"virtual:{channel}", "--sdo-timeout", "0.1", "status"]) \
+        == EXIT_ERROR
+    assert "No SDO response" in capsys.readouterr().err
+
+
+def test_bad_usage(capsys: Capture) -> None:
+    for argv in (["--node-id", "200", "status"], ["fault", "inject", "--sensor", "position",
+                                                  "--kind", "MELTED"], ["nmt", "explode"]):
+        with pytest.raises(SystemExit) as info:
+            main(argv)
+        assert info.value.code == 2
+    assert "MELTED" in capsys.readouterr().err
