@@ -98,20 +98,37 @@ def operational(master: SvaMaster) -> SvaMaster:
     return master
 
 
+#: CAN-ID of the marker frames of :meth:`FrameSpy.sync` (no service of the node uses it).
+MARKER_ID = 0x7F0
+
+
 class FrameSpy(can.Listener):
     """Counts the frames seen on a bus of its own (e.g. SDO requests of the master)."""
 
-    def __init__(self, bus: can.BusABC) -> None:
-        self._lock = threading.Lock()
+    def __init__(self, bus: can.BusABC, sender: can.BusABC) -> None:
+        self._cond = threading.Condition()
+        self._sender = sender
+        self._markers = 0
         self.frames: list[can.Message] = []
         self.notifier = can.Notifier(bus, [self], timeout=0.02)
 
     def on_message_received(self, msg: can.Message) -> None:
-        with self._lock:
+        with self._cond:
             self.frames.append(msg)
+            self._cond.notify_all()
+
+    def sync(self) -> None:
+        """Return once every frame sent on the channel before this call has been seen
+        (a virtual channel delivers in order of sending: a marker frame is the barrier)."""
+        self._markers += 1
+        wanted = self._markers
+        self._sender.send(can.Message(arbitration_id=MARKER_ID, data=b"", is_extended_id=False))
+        with self._cond:
+            seen = self._cond.wait_for(lambda: self.count(MARKER_ID) >= wanted, 5.0)
+        assert seen, "marker frame not received"
 
     def count(self, can_id: int) -> int:
-        with self._lock:
+        with self._cond:
             return sum(m.arbitration_id == can_id for m in self.frames)
 
     def close(self) -> None:
@@ -120,7 +137,7 @@ class FrameSpy(can.Listener):
 
 @pytest.fixture
 def spy(buses: BusFactory) -> Iterator[FrameSpy]:
-    s = FrameSpy(buses())
+    s = FrameSpy(buses(), buses())
     try:
         yield s
     finally:

@@ -90,9 +90,12 @@ def test_close_stops_the_notifier_and_leaves_the_bus_open(buses: BusFactory, cha
 def test_open_reaches_s5_with_position_from_tpdo1(operational: SvaMaster, spy: FrameSpy) -> None:
     seen: list[ProcessData] = []
     operational.command(Command.OPEN)
+    spy.sync()
     sdo_before = spy.count(SDO_REQUEST)
+    assert sdo_before > 0  # the spy does see the master's SDO requests
     state = operational.wait_for(State.S5_OPEN, TIMEOUT, seen.append)
     assert state == State.S5_OPEN
+    spy.sync()
     assert spy.count(SDO_REQUEST) == sdo_before, "wait_for polled by SDO"
     positions = [d.position for d in seen if d.position is not None]
     assert positions[-1] > 89.0
