@@ -16,6 +16,7 @@ from sva.cli.svamaster import (
     main,
 )
 from sva.control.types import REFUSAL_TEXT, Refusal, State
+from sva.master import SvaMaster
 from sva.node.app import ActuatorNode
 
 from .conftest import TIMEOUT, BusFactory, make_node, wait_until
@@ -171,3 +172,16 @@ def test_bad_usage(capsys: Capture) -> None:
             main(argv)
         assert info.value.code == 2
     assert "MELTED" in capsys.readouterr().err
+
+
+def test_reset_after_a_fault(node: ActuatorNode, channel: str, buses: BusFactory,
+                             capsys: Capture) -> None:
+    with SvaMaster(buses(), node.node_id) as master:
+        master.sdo_write(0x2300, 3, 5)  # stroke timeout 5 s (simulated): a stroke takes ~10
+    assert run(channel, "open") == EXIT_UNEXPECTED
+    assert "went to S11_FAULT" in capsys.readouterr().err
+    assert run(channel, "open") == EXIT_REFUSED
+    assert REFUSAL_TEXT[Refusal.FAULT_ACTIVE] in capsys.readouterr().err
+    assert run(channel, "reset") == EXIT_OK
+    assert "reset: S8_SAFE" in capsys.readouterr().out
+    assert actuator_state(node) == State.S8_SAFE

@@ -10,6 +10,7 @@ import pytest
 
 from sva.control.types import REFUSAL_TEXT, Command, Refusal, Source, State
 from sva.master import (
+    EMCY_ACTUATOR_FAULT,
     EMCY_POSITION_SENSOR,
     ChannelStatus,
     CommandRefused,
@@ -376,3 +377,19 @@ def test_emcy_record_decoding() -> None:
 
 def can_message(can_id: int, data: bytes) -> can.Message:
     return can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
+
+
+def test_stroke_timeout_fault_then_reset(operational: SvaMaster) -> None:
+    operational.sdo_write(0x2300, 3, 5)  # stroke timeout 5 s (simulated): a stroke takes ~10
+    t0 = time.monotonic()
+    operational.command(Command.OPEN)
+    assert operational.wait_for(State.S11_FAULT, TIMEOUT) == State.S11_FAULT
+    fault = operational.wait_for_emcy(EMCY_ACTUATOR_FAULT, TIMEOUT, after=t0)
+    assert fault.description == "actuator fault (S11)"
+    with pytest.raises(CommandRefused) as info:
+        operational.command(Command.OPEN)
+    assert info.value.reason == Refusal.FAULT_ACTIVE
+    operational.command(Command.RESET)
+    assert operational.wait_for({State.S8_SAFE, State.S4_CLOSED}, TIMEOUT,
+                                unexpected={State.S11_FAULT}) == State.S8_SAFE
+    assert operational.status().active_emcy == ()

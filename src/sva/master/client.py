@@ -20,7 +20,10 @@ How the master talks to the device:
   number per object). Reported position and torque are never polled by SDO.
 * :meth:`SvaMaster.wait_for` is driven by the state object 0x2002 received by TPDO (TPDO2 by
   default), not by SDO polling; by default only states received after the last accepted
-  command count, so a stale state from before the command cannot end the wait.
+  command count, so a stale state from before the command cannot end the wait. A sample
+  that still shows the state from before the command is also ignored for
+  :data:`STALE_STATE_WINDOW` s after it was accepted: the device's loop may publish one
+  snapshot it took just before the command was applied.
 * Commands are SDO downloads to 0x2000 (GOTO: target 0x2001 first). A refusal is the abort
   0x08000022; the master then reads the reason from 0x2003 and raises
   :class:`~sva.master.errors.CommandRefused`. A target outside the travel is refused by the
