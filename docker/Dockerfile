@@ -1,0 +1,31 @@
+# SVA-Twin: the virtual subsea valve actuator node (svanode) and its tools (svahub, svamaster,
+# svasim) in one image. Build from the repository root:
+#
+#   docker build -f docker/Dockerfile -t sva-twin .
+#   docker run --rm sva-twin --help
+#
+# The entrypoint is svanode; run the other tools with --entrypoint (see docker/README.md).
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+WORKDIR /app
+
+# Only what the package needs (pyproject names README.md as its readme).
+COPY pyproject.toml README.md ./
+COPY src ./src
+COPY eds ./eds
+RUN pip install . \
+    && useradd --system --no-create-home --uid 10001 sva
+
+# The object dictionary of every tool in the image (sva.node.od.default_eds_path).
+ENV SVA_EDS=/app/eds/sva.eds
+
+USER sva
+# svanode exits 0 on SIGTERM (docker stop).
+STOPSIGNAL SIGTERM
+ENTRYPOINT ["svanode"]
+CMD ["--bus", "ws://127.0.0.1:54701/"]
