@@ -158,3 +158,16 @@ def test_table_is_complete_and_documented() -> None:
     doc = Path(__file__).parents[2] / "docs" / "state-machine.md"
     assert markdown_table() in doc.read_text(encoding="utf-8"), \
         "docs/state-machine.md is stale: regenerate with python -m sva.control.fsm"
+
+
+@pytest.mark.parametrize(("state", "cmd", "position", "target"), [
+    (S.S5_OPEN, Command.OPEN, 89.69, 90.0),  # stroke ended at the edge of the band
+    (S.S5_OPEN, Command.GOTO, 89.6, 90.0),
+    (S.S4_CLOSED, Command.CLOSE, 0.34, 0.0),
+    (S.S4_CLOSED, Command.GOTO, 0.4, 0.0),
+])
+def test_end_position_states_say_already_there_whatever_the_noise(state, cmd, position,
+                                                                  target) -> None:
+    fsm = StateMachine(state)
+    got, tr = fsm.command(cmd, ctx(position=position, target=target), 0.0)
+    assert (got, tr) == (Refusal.ALREADY_THERE, None)

@@ -92,28 +92,17 @@ _REACHED = {POWER_ON: State.S4_CLOSED, OPENED: State.S5_OPEN, CLOSED_AGAIN: Stat
 #: Each refusal is probed this often, 0.5 simulated seconds apart (the valve rests meanwhile).
 PROBES = 10
 
-_ALREADY_THERE_BUG = pytest.mark.xfail(
-    strict=True,
-    reason="node bug (reported): the ALREADY_THERE guard compares the noisy feedback with the "
-    "end-of-stroke tolerance (0.3 deg); strokes end at the edge of that band (89.6-89.7 deg "
-    "open, ~0.34 deg closed), so a valve resting in S5/S4 is refused with "
-    "NOT_ALLOWED_IN_STATE instead of ALREADY_THERE (about half the time when open, always "
-    "after a close stroke)",
-)
-
 # (how, command, target for GOTO, refusal reason)
 REFUSALS = [
-    pytest.param(OPENED, Command.OPEN, None, Refusal.ALREADY_THERE, marks=_ALREADY_THERE_BUG),
-    pytest.param(OPENED, Command.GOTO, 90.0, Refusal.ALREADY_THERE, marks=_ALREADY_THERE_BUG),
+    pytest.param(OPENED, Command.OPEN, None, Refusal.ALREADY_THERE),
+    pytest.param(OPENED, Command.GOTO, 90.0, Refusal.ALREADY_THERE),
     pytest.param(OPENED, Command.HOLD, None, Refusal.NOT_ALLOWED_IN_STATE),
     pytest.param(OPENED, Command.PRELOAD, None, Refusal.NOT_ALLOWED_IN_STATE),
     pytest.param(POWER_ON, Command.CLOSE, None, Refusal.ALREADY_THERE),
     pytest.param(POWER_ON, Command.GOTO, 0.0, Refusal.ALREADY_THERE),
     pytest.param(POWER_ON, Command.RESET, None, Refusal.NOT_ALLOWED_IN_STATE),
     pytest.param(POWER_ON, Command.POWER_ON, None, Refusal.NOT_ALLOWED_IN_STATE),
-    pytest.param(
-        CLOSED_AGAIN, Command.CLOSE, None, Refusal.ALREADY_THERE, marks=_ALREADY_THERE_BUG
-    ),
+    pytest.param(CLOSED_AGAIN, Command.CLOSE, None, Refusal.ALREADY_THERE),
     pytest.param(CLOSED_AGAIN, Command.HOLD, None, Refusal.NOT_ALLOWED_IN_STATE),
 ]
 

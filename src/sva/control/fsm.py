@@ -142,7 +142,13 @@ def refusal_for(state: State, cmd: Command, ctx: GuardContext) -> Refusal:
             return Refusal.NO_POSITION_SOURCE
         if not ctx.close_target <= ctx.target <= ctx.open_target:
             return Refusal.TARGET_OUT_OF_RANGE
-        if state == S.S4_CLOSED and cmd != Command.CLOSE and not ctx.preloaded:
+        # At an end position the state, not the noisy feedback, says where the valve is: a
+        # stroke ends anywhere inside the end-of-stroke band.
+        if state == S.S5_OPEN and ctx.target >= ctx.open_target - ctx.eos_tolerance:
+            return Refusal.ALREADY_THERE
+        if state == S.S4_CLOSED and ctx.target <= ctx.close_target + ctx.eos_tolerance:
+            return Refusal.ALREADY_THERE
+        if state == S.S4_CLOSED and not ctx.preloaded:
             return Refusal.NOT_PRELOADED
         if abs(ctx.target - ctx.position) <= ctx.eos_tolerance and state in (
                 S.S4_CLOSED, S.S5_OPEN, S.S6_HOLDING):
