@@ -430,7 +430,9 @@ def transport(request: pytest.FixtureRequest) -> str:
 
 @pytest.fixture
 def hil_factory(transport: str, request: pytest.FixtureRequest) -> Iterator[Callable[..., Hil]]:
-    """``make(test_mode=True, speed=SPEED, heartbeat_ms=100)`` -> a started :class:`Hil`."""
+    """``make(test_mode=True, speed=SPEED, heartbeat_ms=100, parameter_file=None)`` -> a
+    started :class:`Hil`; call it again for a second node (a restart), after closing the
+    first with :meth:`Hil.close`."""
     channel = f"sva-hil-{next(_channel_numbers)}"
     buses: list[can.BusABC] = []
     rigs: list[Hil] = []
@@ -440,7 +442,13 @@ def hil_factory(transport: str, request: pytest.FixtureRequest) -> Iterator[Call
         buses.append(bus)
         return bus
 
-    def make(*, test_mode: bool = True, speed: float = SPEED, heartbeat_ms: int = 100) -> Hil:
+    def make(
+        *,
+        test_mode: bool = True,
+        speed: float = SPEED,
+        heartbeat_ms: int = 100,
+        parameter_file: Path | None = None,
+    ) -> Hil:
         node_bus, master_bus = open_bus(), open_bus()
         log = FrameLog()
         network = canopen.Network(master_bus)
@@ -450,7 +458,9 @@ def hil_factory(transport: str, request: pytest.FixtureRequest) -> Iterator[Call
         remote = canopen.RemoteNode(NODE_ID, master_dictionary())
         network.add_node(remote)
         remote.sdo.RESPONSE_TIMEOUT = scaled(BASE_TIMEOUT)
-        node = ActuatorNode(node_bus, NODE_ID, EDS, speed=speed, test_mode=test_mode)
+        node = ActuatorNode(
+            node_bus, NODE_ID, EDS, speed=speed, test_mode=test_mode, parameter_file=parameter_file
+        )
         rig = Hil(transport, node, network, remote, log, TpdoRecorder(), speed)
         rigs.append(rig)
         node.start()

@@ -25,6 +25,7 @@ from .conftest import (
     FLAG_FAULTY,
     FLAG_INJECTED,
     FLAG_SUBSTITUTED,
+    HB_BOOTUP,
     HB_PRE_OPERATIONAL,
     HB_STOPPED,
     POSITION,
@@ -328,3 +329,28 @@ def test_position_fault_leaves_torque_sensor_healthy(hil: Hil) -> None:
     hil.wait_sim_time(1.0)
     assert [c for c, _, _ in hil.emcy(log_mark)] == [EMCY_POSITION_SENSOR]
     assert all(v == 0 for v in hil.tpdo.values(TORQUE_FLAGS, mark))
+
+
+# ---- stored parameters -----------------------------------------------------------------------
+SAVE = 0x65766173  # "save"
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="node bug (reported): application settings saved with 0x1010 sub 3 are in the "
+    "parameter file, but ActuatorNode re-initialises 0x2300/0x2301 from its configuration "
+    "at power-on and on NMT reset node, so the saved values never come back",
+)
+def test_saved_settings_survive_reset_node_and_restart(hil_factory, tmp_path) -> None:
+    params = tmp_path / "parameters.json"
+    hil = hil_factory(parameter_file=params)
+    assert hil.write(0x2301, 2, 1234) is None  # recovery time, ms
+    assert hil.write(0x1010, 3, SAVE) is None  # save application parameters
+    assert params.is_file()
+    mark = hil.log.mark()
+    hil.nmt(0x81)  # reset node: the application objects come back from the saved values
+    hil.wait_heartbeat(HB_BOOTUP, since=mark)
+    restarted = hil.read(0x2301, 2)
+    hil.close()
+    again = hil_factory(parameter_file=params)  # power cycle
+    assert (restarted, again.read(0x2301, 2)) == (1234, 1234)
