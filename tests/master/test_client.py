@@ -180,8 +180,7 @@ def test_open_when_open_is_refused_with_the_device_reason(operational: SvaMaster
     open_valve(operational)
     with pytest.raises(CommandRefused) as info:
         operational.command(Command.OPEN)
-    # ALREADY_THERE within the end-of-stroke tolerance, else not allowed in S5
-    assert info.value.reason in (Refusal.ALREADY_THERE, Refusal.NOT_ALLOWED_IN_STATE)
+    assert info.value.reason == Refusal.ALREADY_THERE
     assert info.value.reason == int(node.device.get_value(0x2003))
     assert info.value.text == REFUSAL_TEXT[info.value.reason]
 
