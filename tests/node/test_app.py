@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import threading
 from collections.abc import Iterator
 
 import can
@@ -26,8 +27,13 @@ _n = itertools.count()
 
 
 @pytest.fixture
-def bus() -> Iterator[can.BusABC]:
-    b = can.Bus(interface="virtual", channel=f"app-{next(_n)}")
+def channel() -> str:
+    return f"app-{next(_n)}"
+
+
+@pytest.fixture
+def bus(channel: str) -> Iterator[can.BusABC]:
+    b = can.Bus(interface="virtual", channel=channel)
     yield b
     b.shutdown()
 
@@ -112,3 +118,34 @@ def test_settings_written_by_the_bus_reach_the_actuator(bus: can.BusABC) -> None
         assert node.actuator.channels["position"].recovery_time == pytest.approx(0.25)
     finally:
         node.stop()
+
+
+def test_a_publish_is_one_consistent_tpdo(bus: can.BusABC, channel: str) -> None:
+    """TPDO2 maps the position status byte and the sensor flags: one publish, one frame."""
+    master = can.Bus(interface="virtual", channel=channel)
+    node = ActuatorNode(bus, 0x20, default_eds_path(), test_mode=True)
+    operational = threading.Event()
+    node.device.add_state_listener(
+        lambda _old, new: operational.set() if new.name == "OPERATIONAL" else None)
+    node.device.start()
+    try:
+        master.send(can.Message(arbitration_id=0x000, data=[0x01, 0x20], is_extended_id=False))
+        assert operational.wait(3.0)
+        a = node.actuator
+        node._publish(a.step())
+        while master.recv(0.05) is not None:  # drain boot-up and the first TPDOs
+            pass
+        a.inject_fault("position", FaultKind.ZERO_VOLT)
+        for _ in range(4):
+            a.step()
+        assert node._publish(a.step())
+        frames = []
+        while (msg := master.recv(0.1)) is not None:
+            if msg.arbitration_id == 0x2A0:
+                frames.append(bytes(msg.data))
+        assert len(frames) == 1
+        status, flags = frames[0][2], frames[0][4]
+        assert status & STATUS_SUBSTITUTED and flags & 0x08
+    finally:
+        node.stop()
+        master.shutdown()

@@ -116,6 +116,7 @@ class ActuatorNode:
         self.device.set_write_veto(self._veto)
         self.device.add_reset_hook(self._on_reset_node)
         self._emcy_active: set[int] = set()
+        self._generation = 0  # bumped by every remote write that changes the actuator
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._initialise_objects()
@@ -169,10 +170,10 @@ class ActuatorNode:
             t0 = clock()
             with self._lock:
                 snap = self.actuator.step()
+                generation = self._generation
             st = self.stats
             st.steps += 1
-            if t0 >= next_publish:
-                self._publish(snap)
+            if t0 >= next_publish and self._publish(snap, generation):
                 next_publish = t0 + self.publish_period
             self.device.process(t0)
             t1 = clock()
@@ -200,7 +201,20 @@ class ActuatorNode:
         dev.set_value(OD_TARGET, 0, self.actuator.target)
         dev.set_value(OD_FAULT_INJECTION, 1, 0)
 
-    def _publish(self, s: Snapshot) -> None:
+    def _publish(self, s: Snapshot, generation: int | None = None) -> bool:
+        """Write a snapshot into the OD as one batch (TPDOs see all of it or none of it).
+
+        ``generation`` is the command generation the snapshot was taken at: if a remote write
+        changed the actuator since (the veto runs under the device lock, which the batch holds),
+        the snapshot is stale and is dropped; the next period publishes a fresh one.
+        """
+        with self.device.batch():
+            if generation is not None and generation != self._generation:
+                return False
+            self._publish_locked(s)
+        return True
+
+    def _publish_locked(self, s: Snapshot) -> None:
         dev = self.device
         self.stats.publishes += 1
         dev.set_value(OD_STATE, 0, int(s.state))
@@ -286,6 +300,7 @@ class ActuatorNode:
             target = float(self.device.get_value(OD_TARGET, 0))
             refusal = a.command(cmd, target if cmd == Command.GOTO else None)
             snap_state = a.state
+            self._generation += 1
         self.device.set_value(OD_REFUSAL, 0, int(refusal))
         self.device.set_value(OD_STATE, 0, int(snap_state))
         if refusal != Refusal.NONE:
@@ -308,6 +323,7 @@ class ActuatorNode:
         if sensor is None:
             return AbortCode.INVALID_VALUE
         with self._lock:
+            self._generation += 1
             if int(value) == FAULT_ACTION_INJECT:
                 kind = FaultKind(int(dev.get_value(OD_FAULT_INJECTION, 3)))
                 if kind == FaultKind.NONE:
@@ -324,6 +340,7 @@ class ActuatorNode:
         """NMT reset node: the application restarts from its power-on state."""
         with self._lock:
             self.actuator = Actuator(self.config)
+            self._generation += 1
         for code in list(self._emcy_active):
             self.device.clear_error(code)
         self._emcy_active.clear()

@@ -10,10 +10,11 @@ run with the lock held, on whichever thread caused them: they must be quick and 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from os import PathLike
 from types import TracebackType
@@ -275,6 +276,17 @@ class CanopenDevice:
             self._pdo.process(now)
 
     # -- values --------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def batch(self) -> Iterator[None]:
+        """Hold the device lock and defer change-of-state TPDOs while the application updates
+        several objects: a TPDO then never carries half of an update."""
+        with self._lock:
+            self._pdo.begin_batch()
+            try:
+                yield
+            finally:
+                self._pdo.end_batch(self._clock())
+
     def set_value(self, index: int, subindex: int, value: Value) -> None:
         """Publish a value (no access or limit check): TPDOs mapping it see the change."""
         with self._lock:

@@ -124,6 +124,7 @@ class PdoService:
         unsubscribe: Subscribe,
         count: int = 4,
     ) -> None:
+        self._batch_depth = 0
         self._store = store
         self._send = send
         self._raise_error = raise_error
@@ -292,6 +293,18 @@ class PdoService:
             pdo.sync_buffer = None
 
     # -- TPDO ----------------------------------------------------------------------------
+    def begin_batch(self) -> None:
+        """Defer change-of-state transmissions until :meth:`end_batch` (nestable), so that a
+        TPDO mapping several objects the application updates together is sent consistent."""
+        self._batch_depth += 1
+
+    def end_batch(self, now: float) -> None:
+        self._batch_depth -= 1
+        if self._batch_depth == 0 and self.operational:
+            for pdo in self.tpdos:
+                if pdo.pending and pdo.active and pdo.event_driven:
+                    self._try_event_send(pdo, now)
+
     def on_value_changed(self, index: int, subindex: int, now: float) -> None:
         pdos = self._tpdo_by_object.get((index, subindex))
         if not pdos or not self.operational:
@@ -299,7 +312,8 @@ class PdoService:
         for pdo in pdos:
             if pdo.active and pdo.event_driven:
                 pdo.pending = True
-                self._try_event_send(pdo, now)
+                if not self._batch_depth:
+                    self._try_event_send(pdo, now)
 
     def on_sync(self, now: float) -> None:
         if not self.operational:
