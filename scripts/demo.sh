@@ -30,6 +30,9 @@ URL=$(head -n1 out/hub.url)
 echo "hub: $URL"
 "$BIN/svanode" --bus "$URL" --node-id 0x20 --speed 10 --test-mode -q > out/node.log 2>&1 &
 pids+=($!)
+for _ in $(seq 300); do grep -q "^svanode: node" out/node.log && break; sleep 0.1; done
+grep -q "^svanode: node" out/node.log || { echo "node did not start (see out/node.log)"; exit 1; }
+head -n1 out/node.log
 M=("$BIN/svamaster" --bus "$URL" --node-id 0x20 --timeout 60)
 step() { echo; echo "-- $*"; }
 
@@ -43,13 +46,12 @@ done
 step "a refused command: close while closed (exit status 3 with the device's reason)"
 "${M[@]}" close || echo "(svamaster exit status $?)"
 
-step "open, inject a 0 V fault on the position sensor mid-stroke"
-"${M[@]}" open --no-wait
-sleep 0.4   # let the stroke get going (~4 s simulated)
+step "the position sensor fails: 0 V (it reads -30 deg); the twin takes over at once"
 "${M[@]}" fault inject --sensor position --kind ZERO_VOLT
 "${M[@]}" status
-step "the stroke completes on the twin's position (live view from the PDOs)"
-"${M[@]}" monitor --duration 1.5
+step "open on the twin's position, live from the PDOs (the valve still reaches its target)"
+"${M[@]}" open --no-wait
+"${M[@]}" monitor --duration 2
 step "close and open again, on the twin"
 "${M[@]}" close
 "${M[@]}" open
