@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The main job on a fresh machine (no hardware, no vcan):
 #   1. the paper's two scenarios with svasim (reports and figures in out/);
-#   2. a loopback CAN hub, one svanode (10x real time, test mode) and svamaster driving it:
+#   2. a loopback CAN hub, one svanode (4x real time, test mode) and svamaster driving it:
 #      open/close cycles, a position-sensor fault (0 V) with the twin taking over, recovery.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,7 +28,7 @@ for _ in $(seq 100); do [[ -s out/hub.url ]] && break; sleep 0.1; done
 URL=$(head -n1 out/hub.url)
 [[ $URL == ws://127.0.0.1:* ]] || { echo "hub did not start (see out/hub.log)"; exit 1; }
 echo "hub: $URL"
-"$BIN/svanode" --bus "$URL" --node-id 0x20 --speed 10 --test-mode -q > out/node.log 2>&1 &
+"$BIN/svanode" --bus "$URL" --node-id 0x20 --speed 4 --test-mode -q > out/node.log 2>&1 &
 pids+=($!)
 for _ in $(seq 300); do grep -q "^svanode: node" out/node.log && break; sleep 0.1; done
 grep -q "^svanode: node" out/node.log || { echo "node did not start (see out/node.log)"; exit 1; }
@@ -51,7 +51,7 @@ step "the position sensor fails: 0 V (it reads -30 deg); the twin takes over at 
 "${M[@]}" status
 step "open on the twin's position, live from the PDOs (the valve still reaches its target)"
 "${M[@]}" open --no-wait
-"${M[@]}" monitor --duration 2
+"${M[@]}" monitor --duration 2.5
 step "close and open again, on the twin"
 "${M[@]}" close
 "${M[@]}" open
