@@ -13,6 +13,8 @@ from __future__ import annotations
 import itertools
 import math
 import struct
+import threading
+from typing import Any
 
 import pytest
 
@@ -354,3 +356,42 @@ def test_saved_settings_survive_reset_node_and_restart(hil_factory, tmp_path) ->
     hil.close()
     again = hil_factory(parameter_file=params)  # power cycle
     assert (restarted, again.read(0x2301, 2)) == (1234, 1234)
+
+
+# ---- command against a publish in progress ----------------------------------------------------
+# Regression: the loop takes its snapshot under the application lock and publishes it after;
+# a command accepted in between must not be overwritten by that older snapshot (TPDO2 once
+# reported S9, S5, S9, S4 for a close in the slow vcan VM). White box: the loop thread is held
+# in ActuatorNode._publish, as a preemption would hold it, while the command goes in.
+def test_command_during_publish_never_reports_the_old_state(
+    hil: Hil, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    hil.start_operational()
+    _stroke(hil, Command.OPEN, State.S10_OPENING, State.S5_OPEN, State.S4_CLOSED)
+    entered, released, published = threading.Event(), threading.Event(), threading.Event()
+    after_publish: list[Any] = []
+    publish = hil.node._publish
+
+    def held_publish(*args: Any, **kwargs: Any) -> Any:
+        if entered.is_set():
+            return publish(*args, **kwargs)
+        entered.set()
+        released.wait(hil.timeout())
+        try:
+            return publish(*args, **kwargs)
+        finally:  # what that publish left in the state object
+            after_publish.append(hil.node.device.get_value(0x2002))
+            published.set()
+
+    monkeypatch.setattr(hil.node, "_publish", held_publish)
+    assert entered.wait(hil.timeout())  # the loop holds a snapshot of S5
+    mark = hil.tpdo.mark()
+    try:
+        assert hil.command(Command.CLOSE) is None
+        assert hil.read(0x2002) == State.S9_CLOSING  # SDO is served meanwhile
+    finally:
+        released.set()
+    assert published.wait(hil.timeout())
+    assert after_publish == [State.S9_CLOSING]  # the older snapshot did not win
+    hil.wait_state(State.S4_CLOSED, STROKE, since=mark)
+    assert _moved_states(hil, mark, State.S5_OPEN) == [State.S9_CLOSING, State.S4_CLOSED]
