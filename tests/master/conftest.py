@@ -64,8 +64,9 @@ def buses(channel: str) -> Iterator[BusFactory]:
     assert not leaked_threads, f"notifier threads still running: {leaked_threads}"
 
 
-def make_node(buses: BusFactory, *, test_mode: bool = True) -> ActuatorNode:
-    return ActuatorNode(buses(), NODE_ID, default_eds_path(), speed=SPEED, test_mode=test_mode)
+def make_node(buses: BusFactory, *, test_mode: bool = True, speed: float = SPEED
+              ) -> ActuatorNode:
+    return ActuatorNode(buses(), NODE_ID, default_eds_path(), speed=speed, test_mode=test_mode)
 
 
 @pytest.fixture

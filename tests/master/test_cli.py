@@ -97,16 +97,21 @@ def test_no_wait_returns_at_once(node: ActuatorNode, channel: str, capsys: Captu
     assert actuator_state(node) == State.S10_OPENING
 
 
-def test_esd_while_opening_fails_the_open_wait(node: ActuatorNode, channel: str,
+def test_esd_while_opening_fails_the_open_wait(buses: BusFactory, channel: str,
                                                capsys: Capture) -> None:
+    # A slow node (a ~10 s stroke takes ~5 s) so that the ESD surely lands mid-stroke, even
+    # on a loaded machine where the second CLI run needs a second to connect.
+    node = make_node(buses, speed=2.0)
+    node.start()
     codes: list[int] = []
     opener = threading.Thread(target=lambda: codes.append(run(channel, "open")))
     opener.start()
     try:
-        wait_until(lambda: float(node.device.get_value(0x6103, 1)) > 20.0)
+        wait_until(lambda: float(node.device.get_value(0x6103, 1)) > 5.0)
         assert run(channel, "esd", "--no-wait") == EXIT_OK
     finally:
-        opener.join(TIMEOUT)
+        opener.join(TIMEOUT * 3)
+        node.stop()
     assert codes == [EXIT_UNEXPECTED]
     assert "went to S7_ESD" in capsys.readouterr().err
 
