@@ -317,12 +317,6 @@ def test_position_sensor_fault_substituted_by_twin_and_recovery(hil: Hil) -> Non
     assert hil.read(0x2002) == State.S4_CLOSED
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="node bug (reported): after a position fault substituted by the (fresh) twin, the "
-    "close stroke ends against the mechanical stop; the ~940 Nm stall torque is over the torque "
-    "range check (800 Nm) and the healthy torque sensor is declared faulty (EMCY 0x5002)",
-)
 def test_position_fault_leaves_torque_sensor_healthy(hil: Hil) -> None:
     mark, log_mark = _inject_position_fault_in_open_stroke(hil)
     hil.wait_emcy(EMCY_POSITION_SENSOR, hil.timeout(1.0), since=log_mark)
@@ -337,12 +331,6 @@ def test_position_fault_leaves_torque_sensor_healthy(hil: Hil) -> None:
 SAVE = 0x65766173  # "save"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="node bug (reported): application settings saved with 0x1010 sub 3 are in the "
-    "parameter file, but ActuatorNode re-initialises 0x2300/0x2301 from its configuration "
-    "at power-on and on NMT reset node, so the saved values never come back",
-)
 def test_saved_settings_survive_reset_node_and_restart(hil_factory, tmp_path) -> None:
     params = tmp_path / "parameters.json"
     hil = hil_factory(parameter_file=params)

@@ -265,11 +265,15 @@ class ControllerParams:
     esd_timeout: float = 30.0  # s
     init_time: float = 0.5  # s, self-test duration
     closed_tolerance_deg: float = 1.5  # "valve closed" for ESD/initialisation
+    stall_dp_bar: float = 100.0  # |p_A - p_B| above this while stroking = stalled
+    stall_time: float = 0.2  # s of stall before it ends the stroke
+    stall_zone_deg: float = 20.0  # a stall this close to the stop ahead is the end stop
 
     def __post_init__(self) -> None:
         _positive(self, "period", "max_speed_rpm", "creep_speed_rpm", "slow_zone_deg",
                   "accel_rpm_per_s", "eos_tolerance_deg", "stroke_timeout", "preload_speed_rpm",
-                  "preload_timeout", "esd_timeout", "closed_tolerance_deg")
+                  "preload_timeout", "esd_timeout", "closed_tolerance_deg", "stall_dp_bar",
+                  "stall_time", "stall_zone_deg")
         _non_negative(self, "init_time")
         if self.plant_substeps < 1:
             raise ValueError("plant_substeps must be >= 1")
@@ -329,7 +333,7 @@ class DetectorParams:
     stuck_torque_threshold: float = 0.5  # Nm
     stuck_torque_min_change: float = 15.0  # Nm of twin torque change that arms it
     range_margin_deg: float = 5.0  # valid position: [stop_min - m, stop_max + m]
-    torque_valid_abs: float = 800.0  # |torque| above this is out of range
+    torque_valid_abs: float = 980.0  # |torque| above this is out of range (relief: ~935 Nm)
     range_debounce: int = 3  # consecutive samples
     recovery_time: float = 5.0  # s healthy before switching back to the sensor
 
@@ -354,3 +358,9 @@ class ActuatorConfig:
     detector: DetectorParams = field(default_factory=DetectorParams)
     seed: int = 1
     start_preloaded: bool = True  # start in S4 (closed, spring preloaded) instead of S1 (off)
+
+    def __post_init__(self) -> None:
+        tq = self.sensors.torque
+        if not self.detector.torque_valid_abs < min(-tq.range_lo, tq.range_hi):
+            raise ValueError("detector.torque_valid_abs must be inside the torque sensor's "
+                             "range, or a dead (0 V) sensor reads as valid")

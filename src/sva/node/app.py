@@ -189,15 +189,32 @@ class ActuatorNode:
 
     # ---- object dictionary -----------------------------------------------------------------
     def _initialise_objects(self) -> None:
-        """Power-on values of the application objects from the configuration."""
+        """Power-on values of the application settings.
+
+        A setting saved with 0x1010 (already restored into the OD by the device) wins and is
+        applied to the actuator; any other comes from the configuration file.
+        """
         c, d = self.config.controller, self.config.detector
         dev = self.device
-        dev.set_value(OD_CONTROLLER, 1, round(c.max_speed_rpm))
-        dev.set_value(OD_CONTROLLER, 2, c.eos_tolerance_deg)
-        dev.set_value(OD_CONTROLLER, 3, round(c.stroke_timeout))
-        dev.set_value(OD_DETECTOR, 1, round(d.stuck_window * 1000))
-        dev.set_value(OD_DETECTOR, 2, round(d.recovery_time * 1000))
-        dev.set_value(OD_DETECTOR, 3, d.range_debounce)
+        configured: dict[tuple[int, int], float] = {
+            (OD_CONTROLLER, 1): round(c.max_speed_rpm),
+            (OD_CONTROLLER, 2): c.eos_tolerance_deg,
+            (OD_CONTROLLER, 3): round(c.stroke_timeout),
+            (OD_DETECTOR, 1): round(d.stuck_window * 1000),
+            (OD_DETECTOR, 2): round(d.recovery_time * 1000),
+            (OD_DETECTOR, 3): d.range_debounce,
+        }
+        saved: dict[str, float] = {}
+        for (index, sub), value in configured.items():
+            if dev.is_saved(index, sub):
+                name, scale = _SETTINGS[(index, sub)]
+                saved[name] = float(dev.get_value(index, sub)) * scale
+            else:
+                dev.set_value(index, sub, value)
+        if saved:
+            with self._lock:
+                self.actuator.update_settings(**saved)
+            logger.info("saved settings applied: %s", saved)
         dev.set_value(OD_TARGET, 0, self.actuator.target)
         dev.set_value(OD_FAULT_INJECTION, 1, 0)
 

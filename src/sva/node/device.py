@@ -300,6 +300,11 @@ class CanopenDevice:
             except SdoAbort as exc:
                 raise NodeError(f"no object 0x{index:04X}:{subindex:02X}") from exc
 
+    def is_saved(self, index: int, subindex: int) -> bool:
+        """Whether the object's power-on value comes from the parameters saved with 0x1010."""
+        with self._lock:
+            return (index, subindex) in self._storage.saved
+
     def entry(self, index: int, subindex: int = 0) -> Entry:
         try:
             return self.dictionary.entry(index, subindex)

@@ -154,6 +154,7 @@ class Actuator:
         self._p_meas = [0.0, 0.0, 0.0, 0.0]
         self._motion_start = 0.0
         self._n_updates = 0
+        self._stall_since: float | None = None
         pos = cfg.sensors.position
         self._anchor_gate = 0.5 + 6.0 * pos.noise_std + 2.0 * pos.quantum  # deg
         # Anchor only once the detectors' windows no longer hold samples from the stroke.
@@ -359,8 +360,10 @@ class Actuator:
         tq_ch = self.channels["torque"]
         feedback = pos_ch.update(t, dt, pos_reading, twin_deg, twin.path_deg)
         torque = tq_ch.update(t, dt, tq_reading, twin_out.torque)
-        pos_ok = pos_ch.ok_now
-        tq_ok = tq_ch.ok_now
+        # Estimation takes only samples every detector vouches for: a fault still being
+        # debounced (UNKNOWN) must not reach a Kalman filter.
+        pos_ok = pos_ch.sample_ok
+        tq_ok = tq_ch.sample_ok
         state = self.fsm.state
 
         # Estimation, only in the causal states, only from healthy sensors.
@@ -463,13 +466,24 @@ class Actuator:
             elif age >= c.preload_timeout:
                 events.append("preload_timeout")
         elif state in _STROKE_STATES:
+            stalled = self._stalled(t)
             if reached:
-                if abs(self.target - c.open_target_deg) < 1e-9:
-                    events.append("open_reached" if state == S.S10_OPENING else "hold_reached")
-                elif abs(self.target - c.close_target_deg) < 1e-9:
-                    events.append("close_reached" if state == S.S9_CLOSING else "hold_reached")
+                events.append(self._end_event(state))
+            elif stalled:
+                # Stalled: on the stop ahead this is the end of the stroke (the valve is on a
+                # mechanical stop, a fact the twin is re-anchored to); elsewhere it is jammed.
+                kin = self.config.plant.kinematics
+                stop = kin.angle_max_deg if state == S.S10_OPENING else kin.angle_min_deg
+                if abs(stop - feedback) <= c.stall_zone_deg:
+                    log.warning("t=%.2f stall on the %s stop at feedback %.2f deg", t,
+                                "open" if state == S.S10_OPENING else "closed", feedback)
+                    self.twin.anchor(stop)
+                    self.channels["position"].value = stop if \
+                        self.channels["position"].faulty else feedback
+                    events.append(self._end_event(state))
                 else:
-                    events.append("hold_reached")
+                    log.warning("t=%.2f valve stalled at %.2f deg: jammed", t, feedback)
+                    events.append("stroke_fault")
             elif age >= c.stroke_timeout:
                 events.append("stroke_fault")
         elif state == S.S7_ESD and age >= 0.5 and \
@@ -485,6 +499,24 @@ class Actuator:
             if tr is not None:
                 self._on_transition(before, tr)
 
+    def _end_event(self, state: State) -> str:
+        c = self.config.controller
+        if abs(self.target - c.open_target_deg) < 1e-9 and state == S.S10_OPENING:
+            return "open_reached"
+        if abs(self.target - c.close_target_deg) < 1e-9 and state == S.S9_CLOSING:
+            return "close_reached"
+        return "hold_reached"
+
+    def _stalled(self, t: float) -> bool:
+        """|p_A - p_B| (measured) above the stall limit for ``stall_time``."""
+        c = self.config.controller
+        if abs(self._p_meas[0] - self._p_meas[1]) < c.stall_dp_bar:
+            self._stall_since = None
+            return False
+        if self._stall_since is None:
+            self._stall_since = t
+        return t - self._stall_since >= c.stall_time
+
     def _on_transition(self, before: State, tr: Transition) -> None:
         t = self.t
         self.transitions.append((t, tr))
@@ -498,6 +530,7 @@ class Actuator:
         feedback = self.feedback()
         self.controller.start_stroke(self.target, feedback)
         self._motion_start = self.t
+        self._stall_since = None
         est = self.est_open if state == S.S10_OPENING else self.est_close
         est.abort()
         self._stroke = StrokeRecord(
@@ -508,7 +541,7 @@ class Actuator:
     def _end_stroke(self, state: State, new: State) -> None:
         est = self.est_open if state == S.S10_OPENING else self.est_close
         reading = self._readings["position"]
-        est.finish(self.t, self._piston(reading), self.channels["position"].ok_now,
+        est.finish(self.t, self._piston(reading), self.channels["position"].sample_ok,
                    self.twin.absorbed)
         self._push_parameters()
         rec = self._stroke

@@ -52,7 +52,12 @@ class RandomWalkKF:
     Shapes: x (n, 1), P (n, n), Q (n, n), H (1, n), R (1, 1); observations are scalar.
     """
 
-    def __init__(self, x0: np.ndarray, p0: np.ndarray, q: np.ndarray) -> None:
+    def __init__(self, x0: np.ndarray, p0: np.ndarray, q: np.ndarray, gate: float = 25.0) -> None:
+        """``gate``: an observation whose innovation exceeds ``gate`` standard deviations
+        (sqrt(S)) is rejected as an outlier and counted in :attr:`rejected`.  It is wide on
+        purpose: the first window of a stroke (breakaway, compression) legitimately sits several
+        sigma below the others, and the tiling of the stroke needs every window; the gate is
+        there for physically impossible observations."""
         n = len(x0)
         self.kf = KalmanFilter(dim_x=n, dim_z=1)
         self.kf.x = np.asarray(x0, dtype=float).reshape(n, 1)
@@ -61,6 +66,8 @@ class RandomWalkKF:
         self.kf.Q = np.asarray(q, dtype=float)
         self.history: list[EstimateRecord] = []
         self.frozen = False
+        self.gate = gate
+        self.rejected = 0
         self._cache()
 
     def _cache(self) -> None:
@@ -68,11 +75,20 @@ class RandomWalkKF:
         self.x = tuple(float(v) for v in self.kf.x[:, 0])
         self.variance = tuple(float(v) for v in np.diag(self.kf.P))
 
-    def update(self, t: float, z: float, h: np.ndarray, r: float) -> EstimateRecord:
-        """Predict (eq. 9, P + Q) then update with observation z (eq. 10, 12, 13)."""
+    def update(self, t: float, z: float, h: np.ndarray, r: float) -> EstimateRecord | None:
+        """Predict (eq. 9, P + Q) then update with observation z (eq. 10, 12, 13).
+
+        Returns None (and changes nothing) if the innovation fails the gate."""
         kf = self.kf
+        hm = np.asarray(h, dtype=float).reshape(1, -1)
+        p_prior = kf.P + kf.Q
+        y = z - float((hm @ kf.x)[0, 0])
+        s = float((hm @ p_prior @ hm.T)[0, 0]) + r
+        if y * y > self.gate * self.gate * s:
+            self.rejected += 1
+            return None
         kf.predict()
-        kf.update(np.array([[z]]), R=np.array([[r]]), H=np.asarray(h, dtype=float).reshape(1, -1))
+        kf.update(np.array([[z]]), R=np.array([[r]]), H=hm)
         self._cache()
         rec = EstimateRecord(t, z, float(kf.y[0, 0]), float(kf.S[0, 0]), self.x, self.variance)
         self.history.append(rec)
