@@ -85,3 +85,29 @@ def test_same_seed_same_run() -> None:
 
     assert run(9) == run(9)
     assert run(9) != run(10)
+
+
+def test_untrained_twin_stalls_on_the_stop_and_is_re_anchored() -> None:
+    # Fault early in the very first stroke: the close efficiency was never estimated (72 %),
+    # so the plant reaches the closed stop well before the twin says so.
+    a = Actuator(ActuatorConfig(seed=7))
+    a.command(Command.OPEN)
+    run_until(a, lambda a: a.t >= 2.0, 3.0)
+    a.inject_fault("position", FaultKind.ZERO_VOLT)
+    run_until(a, lambda a: a.state == State.S5_OPEN, 20.0)
+    a.command(Command.CLOSE)
+    run_until(a, lambda a: a.state != State.S9_CLOSING, 30.0)
+    assert a.state == State.S4_CLOSED
+    assert a.snapshot.position_twin == pytest.approx(-1.0)  # on the closed stop
+    assert a.snapshot.position_true == pytest.approx(-1.0, abs=0.01)
+    assert not a.channels["torque"].faulty  # the stall torque is not a torque-sensor fault
+
+
+def test_stall_in_mid_travel_is_a_jam() -> None:
+    from sva.config.schema import LoadParams, PlantParams
+
+    a = Actuator(ActuatorConfig(plant=PlantParams(load=LoadParams(coulomb=1500.0))))
+    a.command(Command.OPEN)
+    run_until(a, lambda a: a.state != State.S10_OPENING, 5.0)
+    assert a.state == State.S11_FAULT
+    assert a.transitions[-1][1].tid == 18

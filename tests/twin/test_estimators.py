@@ -77,3 +77,15 @@ def test_friction_needs_both_directions_to_separate_coulomb_from_process_torque(
     assert est.coulomb == pytest.approx(coulomb, abs=0.5)
     assert est.process_torque == pytest.approx(process, abs=0.5)
     assert est.filter.variance[0] < 1.0
+
+
+def test_impossible_observation_is_rejected_by_the_innovation_gate() -> None:
+    rng = np.random.default_rng(15)
+    est = make_eff()
+    feed_stroke(est, 0.877, rng, 0.0)
+    n, eta = len(est.filter.history), est.eta
+    # a window whose end sample was a dead sensor's -30 deg: eta_obs far below zero
+    z, r = est.observation(-0.05, 10 * W_REF, 1.0)
+    assert z < 0.0
+    assert est.filter.update(100.0, z, np.array([1.0]), r) is None
+    assert est.filter.rejected == 1 and len(est.filter.history) == n and est.eta == eta
