@@ -16,7 +16,9 @@
 # baseline of the numpy wheel in .venv (2.4: "Illegal instruction" on import, and pytest dies
 # without a word). So the VM run puts an older numpy with an SSE3 baseline first on
 # PYTHONPATH: installed once with pip into $SVA_HIL_VM_SITE (default
-# ~/.cache/sva-hil-vm/numpy-$VM_NUMPY), outside the repository; the rest is .venv's.
+# ~/.cache/sva-hil-vm/numpy-$VM_NUMPY), outside the repository; then this checkout's src/
+# (so a worktree tests its own code, whatever .venv's editable install points to); the rest
+# is .venv's. .venv may be a symbolic link (e.g. in a git worktree outside /tmp).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -53,4 +55,4 @@ inner='exec env SVA_HIL_SPEED="$1" SVA_HIL_TIMEOUT_SCALE="$2" PYTHONPATH="$3" \
   PYTHONDONTWRITEBYTECODE=1 .venv/bin/python -m pytest -p no:cacheprovider -m socketcan \
   tests/hil -q -rA --junitxml="$VM_OUT/hil-vm.xml" "${@:4}"'
 exec "$vm" -t "${HIL_VM_TIMEOUT:-900}" bash -c "$inner" hil_vm \
-  "${SVA_HIL_SPEED:-2}" "${SVA_HIL_TIMEOUT_SCALE:-10}" "$site" "${args[@]}"
+  "${SVA_HIL_SPEED:-2}" "${SVA_HIL_TIMEOUT_SCALE:-10}" "$site:$PWD/src" "${args[@]}"
