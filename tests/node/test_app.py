@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import threading
+import time
 from collections.abc import Iterator
 
 import can
@@ -146,6 +147,75 @@ def test_a_publish_is_one_consistent_tpdo(bus: can.BusABC, channel: str) -> None
         assert len(frames) == 1
         status, flags = frames[0][2], frames[0][4]
         assert status & STATUS_SUBSTITUTED and flags & 0x08
+    finally:
+        node.stop()
+        master.shutdown()
+
+
+def test_a_failing_loop_raises_emcy_and_signals_failure(bus: can.BusABC) -> None:
+    node = ActuatorNode(bus, 0x20, default_eds_path())
+    node.device.start()
+
+    def broken() -> None:
+        raise ArithmeticError("boom")
+
+    node.actuator.step = broken  # type: ignore[method-assign]
+    try:
+        node.run(duration=1.0)
+        assert node.failed.is_set() and isinstance(node.error, ArithmeticError)
+        assert 0x6000 in node.device.active_errors
+    finally:
+        node.stop()
+
+
+def test_non_finite_fault_value_and_low_speed_limit(bus: can.BusABC) -> None:
+    node = ActuatorNode(bus, 0x20, default_eds_path(), test_mode=True)
+    node.device.start()
+    try:
+        assert node._veto(0x2101, 4, float("nan")) == 0x06090030
+        assert node._veto(0x2300, 1, 500) is None  # within the EDS limits 100..3000
+        assert node.actuator.config.controller.creep_speed_rpm == 500.0
+        assert node._veto(0x2300, 1, 3000) is None
+        assert node.actuator.config.controller.creep_speed_rpm == 900.0  # design value back
+    finally:
+        node.stop()
+
+
+def _operational(node: ActuatorNode, master: can.BusABC) -> None:
+    operational = threading.Event()
+    node.device.add_state_listener(
+        lambda _old, new: operational.set() if new.name == "OPERATIONAL" else None)
+    master.send(can.Message(arbitration_id=0x000, data=[0x01, 0x20], is_extended_id=False))
+    assert operational.wait(3.0)
+
+
+def _rpdo_applied(node: ActuatorNode, before: int) -> None:
+    deadline = time.monotonic() + 3.0
+    while node.device.stats.frames_received <= before:  # the node's Notifier delivers it
+        assert time.monotonic() < deadline
+        time.sleep(0.001)
+
+
+@pytest.mark.parametrize(("command", "target", "state", "applied"), [
+    (Command.GOTO, 45.0, State.S10_OPENING, True),   # GOTO takes the frame's own target
+    (Command.OPEN, 200.0, State.S4_CLOSED, False),   # target out of range: nothing applied
+])
+def test_rpdo_command_is_all_or_nothing(bus: can.BusABC, channel: str, command: Command,
+                                        target: float, state: State, applied: bool) -> None:
+    import struct
+
+    master = can.Bus(interface="virtual", channel=channel)
+    node = ActuatorNode(bus, 0x20, default_eds_path())
+    node.device.start()
+    try:
+        _operational(node, master)
+        before = node.device.stats.frames_received
+        master.send(can.Message(arbitration_id=0x220, is_extended_id=False,
+                                data=struct.pack("<Bf", int(command), target)))
+        _rpdo_applied(node, before)
+        assert node.actuator.state == state
+        assert (node.actuator.target == target) is applied
+        assert (node.device.get_value(0x2004, 0) == int(command)) is applied
     finally:
         node.stop()
         master.shutdown()

@@ -111,3 +111,28 @@ def test_stall_in_mid_travel_is_a_jam() -> None:
     run_until(a, lambda a: a.state != State.S10_OPENING, 5.0)
     assert a.state == State.S11_FAULT
     assert a.transitions[-1][1].tid == 18
+
+
+def test_jam_near_the_end_is_a_jam_not_a_sensor_fault() -> None:
+    from sva.config.schema import LoadParams
+
+    a = Actuator(ActuatorConfig(seed=8))
+    a.command(Command.OPEN)
+    run_until(a, lambda a: a.feedback() > 30.0, 10.0)
+    # the valve starts to jam: friction rises steeply over its last 15 deg (stall near 80)
+    a.model.load = LoadParams(seat_factor=20.0, seat_width_deg=15.0)
+    run_until(a, lambda a: a.state != State.S10_OPENING, 30.0)
+    assert a.state == State.S11_FAULT
+    assert 70.0 < a.snapshot.position_true < 89.0
+    assert not a.channels["position"].faulty  # the healthy sensor is not blamed
+    assert a.redundancy_events() == []
+
+
+def test_open_while_opening_is_accepted_and_goto_retargets() -> None:
+    a = Actuator()
+    a.command(Command.OPEN)
+    run_until(a, lambda a: a.feedback() > 10.0, 5.0)
+    assert a.command(Command.OPEN) == 0  # a retried command is not an error
+    assert a.command(Command.GOTO, 40.0) == 0
+    run_until(a, lambda a: a.state != State.S10_OPENING, 10.0)
+    assert a.state == State.S6_HOLDING and abs(a.snapshot.position_true - 40.0) < 1.0

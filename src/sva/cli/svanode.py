@@ -19,6 +19,8 @@ import threading
 from collections.abc import Sequence
 from types import FrameType
 
+import can
+
 from sva.cli.common import (
     add_bus_arguments,
     add_logging_arguments,
@@ -28,6 +30,8 @@ from sva.cli.common import (
 )
 from sva.config.loader import ConfigError
 from sva.config.schema import ActuatorConfig
+from sva.node.app import ActuatorNode
+from sva.node.errors import NodeError
 from sva.sim.scenario import load_config
 
 logger = logging.getLogger("sva.svanode")
@@ -56,7 +60,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from sva.node.app import ActuatorNode
     from sva.node.od import default_eds_path
 
     parser = build_parser()
@@ -80,24 +83,45 @@ def main(argv: Sequence[str] | None = None) -> int:
         logger.info("signal %d: stopping", signum)
         stop.set()
 
+    try:
+        bus = bus_from_args(args, parser)
+    except (can.CanError, OSError, ValueError) as exc:
+        print(f"svanode: error: cannot open the bus: {exc}", file=sys.stderr)
+        return 1
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    bus = bus_from_args(args, parser)
+    node: ActuatorNode | None = None
+    status = 0
     try:
         node = ActuatorNode(bus, args.node_id, eds, config, speed=args.speed,
                             test_mode=args.test_mode, parameter_file=args.parameter_file)
         node.start()
         print(f"svanode: node 0x{args.node_id:02X} on {bus.channel_info}, "
               f"loop {1 / node.actuator.dt:.0f} Hz x{args.speed:g}", flush=True)
+        failed = node.failed
+
+        def _watch() -> None:  # a dead loop ends svanode (non-zero), as a signal would
+            failed.wait()
+            stop.set()
+
+        threading.Thread(target=_watch, name="sva-watch", daemon=True).start()
         stop.wait(args.duration)
+        if node.failed.is_set():
+            print(f"svanode: error: the actuator loop failed: {node.error!r}", file=sys.stderr)
+            status = 1
         node.stop()
         st = node.stats
         print(f"svanode: stopped after {st.steps} steps, {st.overruns} overruns, "
               f"max step {st.max_step_us} us, simulated {node.actuator.t:.1f} s", flush=True)
+    except (NodeError, ValueError, OSError, can.CanError) as exc:
+        print(f"svanode: error: {exc}", file=sys.stderr)
+        status = 1 if node is not None else 2
     finally:
+        if node is not None:
+            node.stop()
         bus.shutdown()
         for s, h in old.items():
             signal.signal(s, h)
-    return 0
+    return status
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -331,7 +331,6 @@ class DetectorParams:
     stuck_min_motion_deg: float = 1.0  # twin motion over the window that arms the detector
     stuck_threshold_deg: float = 0.05  # max-min below this while moving = stuck
     stuck_torque_threshold: float = 0.5  # Nm
-    stuck_torque_min_change: float = 15.0  # Nm of twin torque change that arms it
     range_margin_deg: float = 5.0  # valid position: [stop_min - m, stop_max + m]
     torque_valid_abs: float = 980.0  # |torque| above this is out of range (relief: ~935 Nm)
     range_debounce: int = 3  # consecutive samples
@@ -339,7 +338,7 @@ class DetectorParams:
 
     def __post_init__(self) -> None:
         _positive(self, "stuck_window", "stuck_min_motion_deg", "stuck_threshold_deg",
-                  "stuck_torque_threshold", "stuck_torque_min_change", "torque_valid_abs",
+                  "stuck_torque_threshold", "torque_valid_abs",
                   "recovery_time")
         _non_negative(self, "range_margin_deg")
         if self.range_debounce < 1:

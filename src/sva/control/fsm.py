@@ -118,9 +118,14 @@ TRANSITIONS: tuple[Transition, ...] = (
 EVENT_ALIASES: dict[str, Command] = {"hold_reached": Command.HOLD}
 
 # Commands that are accepted without a transition in these states (idempotent requests).
+# OPEN while opening and CLOSE while closing are accepted (a master may retry a command whose
+# answer it lost); GOTO while moving towards the new target re-targets the stroke.
 _NO_OP: dict[Command, tuple[State, ...]] = {
     Command.ESD: (S.S1_OFF, S.S2_INITIALISING, S.S7_ESD, S.S8_SAFE),
     Command.HOLD: (S.S6_HOLDING,),
+    Command.OPEN: (S.S10_OPENING,),
+    Command.CLOSE: (S.S9_CLOSING,),
+    Command.GOTO: (S.S9_CLOSING, S.S10_OPENING),
 }
 
 _GOTO_AS = {True: Command.OPEN, False: Command.CLOSE}

@@ -24,6 +24,7 @@ never holds the application lock while it calls into the device, so the two cann
 from __future__ import annotations
 
 import logging
+import math
 import struct
 import threading
 import time
@@ -66,6 +67,7 @@ OD_ANALOGUE = 0x6105
 EMCY_POSITION_SENSOR = 0x5001
 EMCY_TORQUE_SENSOR = 0x5002
 EMCY_ACTUATOR_FAULT = 0xFF00
+EMCY_SOFTWARE = 0x6000  # the application loop failed
 
 SENSOR_SELECT = {1: "position", 2: "torque"}
 FAULT_ACTION_INJECT = 1
@@ -113,12 +115,16 @@ class ActuatorNode:
         self.stats = LoopStats(period_us=round(self.actuator.dt * 1e6))
         self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
                                     parameter_file=parameter_file)
+        self._after_commit: tuple[Command, float] | None = None
         self.device.set_write_veto(self._veto)
+        self.device.add_batch_write_listener(self._on_rpdo_written)
         self.device.add_reset_hook(self._on_reset_node)
         self._emcy_active: set[int] = set()
         self._generation = 0  # bumped by every remote write that changes the actuator
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self.failed = threading.Event()  # set when the actuator loop died (see error)
+        self.error: BaseException | None = None
         self._initialise_objects()
 
     # ---- life cycle ----------------------------------------------------------------------
@@ -168,13 +174,19 @@ class ActuatorNode:
                 self._stop.wait(min(deadline - now, 0.005))
                 continue
             t0 = clock()
-            with self._lock:
-                snap = self.actuator.step()
-                generation = self._generation
-            st = self.stats
-            st.steps += 1
-            if t0 >= next_publish and self._publish(snap, generation):
-                next_publish = t0 + self.publish_period
+            try:
+                with self._lock:
+                    snap = self.actuator.step()
+                    generation = self._generation
+                st = self.stats
+                st.steps += 1
+                if t0 >= next_publish and self._publish(snap, generation):
+                    next_publish += self.publish_period
+                    if next_publish < t0:  # fell behind: publish on the period from now
+                        next_publish = t0 + self.publish_period
+            except Exception as exc:  # the application failed: say so on the bus, stop it
+                self._fail(exc)
+                return
             self.device.process(t0)
             t1 = clock()
             st.max_step_us = max(st.max_step_us, round((t1 - t0) * 1e6))
@@ -186,6 +198,16 @@ class ActuatorNode:
                     logger.warning("loop %.3f s behind real time: continuing from now",
                                    t1 - deadline)
                     deadline = t1
+
+    def _fail(self, exc: BaseException) -> None:
+        logger.exception("actuator loop failed at step %d: %s", self.stats.steps, exc)
+        self.error = exc
+        try:
+            self.device.raise_error(EMCY_SOFTWARE, ErrorRegister.GENERIC
+                                    | ErrorRegister.MANUFACTURER, b"LOOP")
+        except Exception:  # pragma: no cover - the device itself is broken
+            logger.exception("could not send the EMCY")
+        self.failed.set()
 
     # ---- object dictionary -----------------------------------------------------------------
     def _initialise_objects(self) -> None:
@@ -212,9 +234,15 @@ class ActuatorNode:
             else:
                 dev.set_value(index, sub, value)
         if saved:
-            with self._lock:
-                self.actuator.update_settings(**saved)
-            logger.info("saved settings applied: %s", saved)
+            try:
+                with self._lock:
+                    self.actuator.update_settings(**saved)
+                logger.info("saved settings applied: %s", saved)
+            except (ValueError, OverflowError) as exc:
+                logger.warning("saved settings %s ignored (%s): using the configuration",
+                               saved, exc)
+                for key, value in configured.items():
+                    dev.set_value(key[0], key[1], value)
         dev.set_value(OD_TARGET, 0, self.actuator.target)
         dev.set_value(OD_FAULT_INJECTION, 1, 0)
 
@@ -292,6 +320,12 @@ class ActuatorNode:
     def _veto(self, index: int, subindex: int, value: Value) -> int | None:
         """Check and apply application writes atomically; an abort code refuses the write."""
         if index == OD_COMMAND:
+            pending = self.device.pending_values()
+            if pending:
+                # Part of an RPDO: judge it with the frame's own target, apply it once the whole
+                # frame is committed (all-or-nothing; see _on_remote_write).
+                return self._check_command(int(value), pending)
+            self._after_commit = None
             return self._apply_command(int(value))
         if index == OD_FAULT_INJECTION:
             return self._apply_fault_object(subindex, value)
@@ -304,6 +338,37 @@ class ActuatorNode:
                 except ValueError:
                     return AbortCode.INVALID_VALUE
         return None
+
+    def _check_command(self, code: int, pending: dict[tuple[int, int], Value]) -> int | None:
+        try:
+            cmd = Command(code)
+        except ValueError:
+            return AbortCode.INVALID_VALUE
+        target = float(pending.get((OD_TARGET, 0), self.device.get_value(OD_TARGET, 0)))
+        with self._lock:
+            refusal = self.actuator.check_command(cmd, target if cmd == Command.GOTO else None)
+        if refusal != Refusal.NONE:
+            self.device.set_value(OD_REFUSAL, 0, int(refusal))
+            return AbortCode.DATA_DEVICE_STATE
+        self._after_commit = (cmd, target)
+        return None
+
+    def _on_rpdo_written(self, writes: list[tuple[int, int, Value]]) -> None:
+        """After an RPDO's objects are all stored: apply the command it carried."""
+        deferred, self._after_commit = self._after_commit, None
+        if deferred is None or not any(i == OD_COMMAND for i, _, _ in writes):
+            return  # (a deferred command of a frame that failed later is dropped here)
+        cmd, target = deferred
+        with self._lock:
+            refusal = self.actuator.command(cmd, target if cmd == Command.GOTO else None)
+            self._generation += 1
+            state = self.actuator.state
+        self.device.set_value(OD_REFUSAL, 0, int(refusal))
+        self.device.set_value(OD_STATE, 0, int(state))
+        if refusal == Refusal.NONE:
+            self.device.set_value(OD_LAST_COMMAND, 0, int(cmd))
+        else:  # the state changed between the check and the commit
+            logger.warning("RPDO command %s refused at apply: %s", cmd.name, refusal.name)
 
     def _apply_command(self, code: int) -> int | None:
         with self._lock:
@@ -327,6 +392,8 @@ class ActuatorNode:
         return None
 
     def _apply_fault_object(self, subindex: int, value: Value) -> int | None:
+        if subindex == 4 and not math.isfinite(float(value)):
+            return AbortCode.INVALID_VALUE
         if subindex == 1:
             if int(value) and not self.test_mode:
                 return AbortCode.DATA_LOCAL_CONTROL  # test mode only when the node allows it

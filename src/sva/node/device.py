@@ -300,6 +300,11 @@ class CanopenDevice:
             except SdoAbort as exc:
                 raise NodeError(f"no object 0x{index:04X}:{subindex:02X}") from exc
 
+    def pending_values(self) -> dict[tuple[int, int], Value]:
+        """During a multi-object remote write (an RPDO): the values it brings, by (index, sub).
+        Empty otherwise. For a veto that needs the frame's other objects."""
+        return dict(self._store.pending)
+
     def is_saved(self, index: int, subindex: int) -> bool:
         """Whether the object's power-on value comes from the parameters saved with 0x1010."""
         with self._lock:
@@ -373,6 +378,13 @@ class CanopenDevice:
         """Called after a remote write was stored (e.g. a command in 0x2000)."""
         with self._lock:
             self._write_listeners.append(listener)
+
+    def add_batch_write_listener(
+        self, listener: Callable[[list[tuple[int, int, Value]]], None]
+    ) -> None:
+        """Called once after an RPDO's objects were all stored, with (index, sub, value)s."""
+        with self._lock:
+            self._store.add_batch_observer(lambda writes, _origin: listener(writes))
 
     def remove_write_listener(self, listener: WriteListener) -> None:
         with self._lock:

@@ -12,6 +12,7 @@ The store is not locked itself: the device calls it with its lock held.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections.abc import Callable, Iterable, Mapping
 from enum import Enum
@@ -58,9 +59,18 @@ class ObjectStore:
         self._read_hooks: dict[int, ReadHook] = {}
         self._observers: list[WriteObserver] = []
         self._veto: WriteVeto | None = None
+        #: Decoded values of a multi-object write while it is being checked and committed.
+        self.pending: dict[tuple[int, int], Value] = {}
+        self._batch_observers: list[Callable[[list[tuple[int, int, Value]], Origin], None]] = []
         #: Number of observers that raised (the write itself stood).
         self.observer_errors = 0
         self.reload(range(0, 0x10000))
+
+    def add_batch_observer(
+        self, observer: Callable[[list[tuple[int, int, Value]], Origin], None]
+    ) -> None:
+        """Called once after a multi-object remote write (RPDO) was stored completely."""
+        self._batch_observers.append(observer)
 
     # -- configuration -------------------------------------------------------------------
     def add_check(self, indices: Iterable[int], check: WriteCheck) -> None:
@@ -140,10 +150,28 @@ class ObjectStore:
     def download_many(
         self, writes: Iterable[tuple[int, int, bytes]], origin: Origin
     ) -> list[tuple[Entry, Value]]:
-        """All-or-nothing remote write of several objects (an RPDO)."""
-        validated = [self.validate(index, sub, data, origin) for index, sub, data in writes]
-        for entry, value in validated:
-            self.commit(entry, value, origin)
+        """All-or-nothing remote write of several objects (an RPDO).
+
+        While it runs, :attr:`pending` holds the decoded values of the whole write, so that a
+        veto can judge one object with the values the same frame brings for the others.
+        """
+        writes = list(writes)
+        pending: dict[tuple[int, int], Value] = {}
+        for index, sub, data in writes:
+            with contextlib.suppress(SdoAbort):  # validate() reports it
+                pending[(index, sub)] = self.dictionary.entry(index, sub).decode(bytes(data))
+        self.pending = pending
+        try:
+            validated = [self.validate(index, sub, data, origin) for index, sub, data in writes]
+            for entry, value in validated:
+                self.commit(entry, value, origin)
+        finally:
+            self.pending = {}
+        for observer in list(self._batch_observers):
+            try:
+                observer([(e.index, e.subindex, v) for e, v in validated], origin)
+            except Exception:
+                logger.exception("Batch write observer failed")
         return validated
 
     def commit(self, entry: Entry, value: Value, origin: Origin) -> None:

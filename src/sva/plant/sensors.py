@@ -8,6 +8,7 @@ Noise comes from a seeded :class:`numpy.random.Generator`, drawn in blocks for s
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -95,6 +96,8 @@ class AnalogueSensor:
             elif kind == FaultKind.FROZEN:
                 return self._last
         # 0-10 V transmitter into the ADC: clip to the rails, quantise.
+        if not math.isfinite(value):  # a broken transmitter saturates; NaN reads bottom
+            value = p.range_hi if value > 0.0 else p.range_lo
         code = round((value - p.range_lo) / self._span * self._levels)
         code = min(max(code, 0), self._levels)
         reading = p.range_lo + code * self._span / self._levels

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -148,13 +149,16 @@ class Actuator:
         self.strokes: list[StrokeRecord] = []
         self._stroke: StrokeRecord | None = None
         self._anchor_avg: float | None = None
-        self._prev_feedback = 0.0
         self._omega_meas = 0.0
         self._readings = {"position": 0.0, "torque": 0.0}
         self._p_meas = [0.0, 0.0, 0.0, 0.0]
         self._motion_start = 0.0
         self._n_updates = 0
+        self._creep_design = cfg.controller.creep_speed_rpm
         self._stall_since: float | None = None
+        self._stuck_ref = 0.0
+        self._last_path = 0.0
+        self._recent: deque[float] = deque(maxlen=20)  # feedback over the last 0.2 s
         pos = cfg.sensors.position
         self._anchor_gate = 0.5 + 6.0 * pos.noise_std + 2.0 * pos.quantum  # deg
         # Anchor only once the detectors' windows no longer hold samples from the stroke.
@@ -284,15 +288,17 @@ class Actuator:
         if unknown:
             raise KeyError(f"unknown settings: {', '.join(sorted(unknown))}")
         ctl_changes: dict[str, Any] = {k: v for k, v in changes.items() if k in ctl_keys}
+        if "max_speed_rpm" in ctl_changes:  # the creep speed can't exceed the maximum
+            ctl_changes["creep_speed_rpm"] = min(self._creep_design,
+                                                 float(ctl_changes["max_speed_rpm"]))
         det_changes: dict[str, Any] = {k: (int(v) if k == "range_debounce" else v)
                                        for k, v in changes.items() if k in det_keys}
         ctl = dataclasses.replace(self.config.controller, **ctl_changes)
-        if ctl.creep_speed_rpm > ctl.max_speed_rpm:
-            ctl = dataclasses.replace(ctl, creep_speed_rpm=ctl.max_speed_rpm)
         det = dataclasses.replace(self.config.detector, **det_changes)
         self.config = dataclasses.replace(self.config, controller=ctl, detector=det)
         self.controller.params = ctl
         self.controller.set_max_speed(ctl.max_speed_rpm)
+        self._anchor_delay = max(det.stuck_window, det.range_debounce * ctl.period)
         for ch in self.channels.values():
             ch.recovery_time = det.recovery_time
             for _, _, d in ch.detectors:
@@ -358,7 +364,13 @@ class Actuator:
         twin_deg = math.degrees(twin_out.angle)
         pos_ch = self.channels["position"]
         tq_ch = self.channels["torque"]
-        feedback = pos_ch.update(t, dt, pos_reading, twin_deg, twin.path_deg)
+        # The stuck detector compares the sensor's motion with the twin's modelled motion, but
+        # not while the pressures say the valve is stalled: a jammed valve is not a sensor fault.
+        path = twin.path_deg
+        if abs(p_meas[0] - p_meas[1]) < self.config.controller.stall_dp_bar:
+            self._stuck_ref += path - self._last_path
+        self._last_path = path
+        feedback = pos_ch.update(t, dt, pos_reading, twin_deg, self._stuck_ref)
         torque = tq_ch.update(t, dt, tq_reading, twin_out.torque)
         # Estimation takes only samples every detector vouches for: a fault still being
         # debounced (UNKNOWN) must not reach a Kalman filter.
@@ -373,8 +385,8 @@ class Actuator:
         elif state == S.S9_CLOSING:
             self.est_close.sample(t, self._piston(pos_reading), self._omega_meas, dt, pos_ok,
                                   self.twin.absorbed)
-        if not pos_ok:
-            self.est_open.filter.frozen = self.est_close.filter.frozen = True
+        # Frozen = estimation suspended because its sensor is not healthy (0x2200 sub 9).
+        self.est_open.filter.frozen = self.est_close.filter.frozen = not pos_ok
         if state in _STROKE_STATES:
             e = self.config.estimator
             steady = (t - self._motion_start >= e.settle_time
@@ -383,8 +395,8 @@ class Actuator:
             direction = 1.0 if self.twin.speed > 0.0 else -1.0 if self.twin.speed < 0.0 else 0.0
             self.est_friction.sample(t, tq_reading, direction,
                                      self.twin.viscous * self.twin.speed, tq_ok, steady)
-        elif not tq_ok:
-            self.est_friction.filter.frozen = True
+        else:
+            self.est_friction.filter.frozen = not tq_ok
         n_updates = (len(self.est_open.filter.history) + len(self.est_close.filter.history)
                      + len(self.est_friction.filter.history))
         if n_updates != self._n_updates:
@@ -412,7 +424,7 @@ class Actuator:
             if self.fsm.state != state:  # the new state's outputs take effect at once
                 ctl = self.controller.update(self.fsm.state, self.target, feedback)
             self.u = ctl.plant
-            self._prev_feedback = feedback
+            self._recent.append(feedback)
 
         fo, fc, ff = (self.est_open.filter.frozen, self.est_close.filter.frozen,
                       self.est_friction.filter.frozen)
@@ -456,7 +468,7 @@ class Actuator:
         events: list[str] = []
         if state == S.S2_INITIALISING:
             if age >= c.init_time and feedback <= c.close_target_deg + c.closed_tolerance_deg \
-                    and abs(feedback - self._prev_feedback) < 0.01:
+                    and self._settled():
                 events.append("init_ok")
             elif age >= c.esd_timeout:
                 events.append("init_failed")
@@ -474,7 +486,9 @@ class Actuator:
                 # mechanical stop, a fact the twin is re-anchored to); elsewhere it is jammed.
                 kin = self.config.plant.kinematics
                 stop = kin.angle_max_deg if state == S.S10_OPENING else kin.angle_min_deg
-                if abs(stop - feedback) <= c.stall_zone_deg:
+                # A healthy sensor knows where the valve is; the twin only roughly.
+                zone = c.stall_zone_deg if self.channels["position"].faulty else 2.0
+                if abs(stop - feedback) <= zone:
                     log.warning("t=%.2f stall on the %s stop at feedback %.2f deg", t,
                                 "open" if state == S.S10_OPENING else "closed", feedback)
                     self.twin.anchor(stop)
@@ -487,8 +501,7 @@ class Actuator:
             elif age >= c.stroke_timeout:
                 events.append("stroke_fault")
         elif state == S.S7_ESD and age >= 0.5 and \
-                feedback <= c.close_target_deg + c.closed_tolerance_deg and \
-                abs(feedback - self._prev_feedback) < 0.01:
+                feedback <= c.close_target_deg + c.closed_tolerance_deg and self._settled():
             events.append("closed_by_spring")
         if not events:
             return
@@ -498,6 +511,11 @@ class Actuator:
             tr = fsm.event(name, ctx, t)
             if tr is not None:
                 self._on_transition(before, tr)
+
+    def _settled(self) -> bool:
+        """The feedback has stayed within 0.25 deg for 0.2 s (noise-proof "at rest")."""
+        r = self._recent
+        return len(r) == r.maxlen and max(r) - min(r) <= 0.25
 
     def _end_event(self, state: State) -> str:
         c = self.config.controller
