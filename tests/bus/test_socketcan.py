@@ -6,12 +6,10 @@ machines): ``/work/shared/tools/vcan-vm/run -t 600 .venv/bin/pytest -m socketcan
 
 from __future__ import annotations
 
-import os
-import socket
-
 import can
 import pytest
 
+from canutil import vcan_available
 from sva.bus import open_bus, parse_bus_spec
 
 from .conftest import assert_nothing_more, frame, recv_exactly
@@ -19,20 +17,9 @@ from .conftest import assert_nothing_more, frame, recv_exactly
 CHANNEL = "vcan0"
 
 
-def _vcan_available(name: str) -> bool:
-    if not os.path.exists(f"/sys/class/net/{name}") or not hasattr(socket, "AF_CAN"):
-        return False
-    try:
-        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as sock:
-            sock.bind((name,))
-    except OSError:
-        return False
-    return True
-
-
 pytestmark = [
     pytest.mark.socketcan,
-    pytest.mark.skipif(not _vcan_available(CHANNEL), reason=f"no SocketCAN {CHANNEL} here"),
+    pytest.mark.skipif(not vcan_available(CHANNEL), reason=f"no SocketCAN {CHANNEL} here"),
 ]
 
 

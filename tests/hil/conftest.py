@@ -22,7 +22,6 @@ from __future__ import annotations
 import functools
 import itertools
 import os
-import socket
 import struct
 import threading
 import time
@@ -39,6 +38,7 @@ from canopen.pdo.base import PdoMap
 from canopen.sdo import SdoVariable
 from canopen.sdo.exceptions import SdoAbortedError
 
+from canutil import vcan_available
 from sva.control.types import Command, State
 from sva.node.app import ActuatorNode
 
@@ -78,18 +78,6 @@ TORQUE_FLAGS = (0x2100, 2)
 _channel_numbers = itertools.count()
 
 
-def vcan_available(name: str = VCAN) -> bool:
-    """True where the SocketCAN interface exists and a raw CAN socket can bind to it."""
-    if not os.path.exists(f"/sys/class/net/{name}") or not hasattr(socket, "AF_CAN"):
-        return False
-    try:
-        with socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW) as sock:
-            sock.bind((name,))
-    except OSError:
-        return False
-    return True
-
-
 #: Parametrise a test (or a module, with ``pytestmark``) over both transports.
 TRANSPORTS = [
     pytest.param("virtual", id="virtual"),
@@ -98,7 +86,7 @@ TRANSPORTS = [
         id=VCAN,
         marks=[
             pytest.mark.socketcan,
-            pytest.mark.skipif(not vcan_available(), reason=f"no SocketCAN {VCAN} here"),
+            pytest.mark.skipif(not vcan_available(VCAN), reason=f"no SocketCAN {VCAN} here"),
         ],
     ),
 ]

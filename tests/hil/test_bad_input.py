@@ -6,9 +6,9 @@ from __future__ import annotations
 import random
 import struct
 
-import can
 import pytest
 
+from canutil import random_frame
 from sva.control.types import Command, FaultKind, Refusal, State
 
 from .conftest import (
@@ -177,29 +177,9 @@ FRAMES = 3000
 SEED = 443_2026
 
 
-def _random_frame(rng: random.Random, indices: list[int]) -> can.Message:
-    cob = rng.choice(
-        [0x000, 0x080, 0x200 + NODE_ID, 0x300 + NODE_ID, 0x400 + NODE_ID, 0x500 + NODE_ID]
-        + [COB_SDO_RX] * 5
-        + [0x100, 0x7E5, COB_HEARTBEAT]
-    )
-    if cob == COB_SDO_RX and rng.random() < 0.7:
-        # A plausible request on a real object, random command specifier and payload.
-        index = rng.choice(indices)
-        command = rng.choice([0x00, 0x20, 0x21, 0x23, 0x2B, 0x2F, 0x40, 0x60, 0x80, 0xA0, 0xC0])
-        data = struct.pack("<BHB", command, index, rng.randrange(0, 0x22)) + rng.randbytes(4)
-    elif cob == 0x000 and rng.random() < 0.3:
-        data = bytes([rng.choice([0x01, 0x02, 0x80, 0x81, 0x82]), rng.choice([0, NODE_ID])])
-    else:
-        data = rng.randbytes(rng.randrange(0, 9))
-    remote = rng.random() < 0.02
-    return can.Message(
-        arbitration_id=cob,
-        is_extended_id=rng.random() < 0.01,
-        is_remote_frame=remote,
-        dlc=rng.randrange(0, 9) if remote else len(data),
-        data=None if remote else data,
-    )
+RANDOM_COBS = ([0x000, 0x080, 0x200 + NODE_ID, 0x300 + NODE_ID, 0x400 + NODE_ID, 0x500 + NODE_ID]
+               + [COB_SDO_RX] * 5 + [0x100, 0x7E5, COB_HEARTBEAT])
+RANDOM_SDO_COMMANDS = [0x00, 0x20, 0x21, 0x23, 0x2B, 0x2F, 0x40, 0x60, 0x80, 0xA0, 0xC0]
 
 
 def test_random_frames_while_running(hil: Hil) -> None:
@@ -217,7 +197,8 @@ def test_random_frames_while_running(hil: Hil) -> None:
 
     start = handled()
     for n in range(1, FRAMES + 1):
-        bus.send(_random_frame(rng, indices))
+        bus.send(random_frame(rng, NODE_ID, indices, cobs=RANDOM_COBS,
+                              sdo_commands=RANDOM_SDO_COMMANDS))
         if n % 100 == 0:  # back-pressure, so that no receive queue overflows
             poll_until(lambda n=n: handled() - start >= n - 50, hil.timeout(), "frames handled")
     poll_until(lambda: handled() - start >= FRAMES, hil.timeout(), "all frames handled")

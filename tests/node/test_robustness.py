@@ -5,40 +5,16 @@ from __future__ import annotations
 import random
 import struct
 
-import can
-
+from canutil import random_frame
 from sva.node.nmt import NmtState
 
 from .conftest import NODE_ID, Rig, wait_until
 
 FRAMES = 3000
 SEED = 20250115
-
-
-def random_frame(rng: random.Random, indices: list[int]) -> can.Message:
-    cob = rng.choice(
-        [0x000, 0x080, 0x200 + NODE_ID, 0x300 + NODE_ID, 0x400 + NODE_ID, 0x500 + NODE_ID]
-        + [0x600 + NODE_ID] * 4
-        + [0x720, 0x780 + NODE_ID, 0x100, 0x185]
-    )
-    if cob == 0x600 + NODE_ID and rng.random() < 0.7:
-        # A plausible SDO request on a real object, with random command and payload.
-        index = rng.choice(indices)
-        command = rng.choice([0x00, 0x10, 0x21, 0x22, 0x23, 0x2B, 0x2F, 0x40, 0x60, 0x80, 0xA0])
-        data = struct.pack("<BHB", command, index, rng.randrange(0, 0x30)) + rng.randbytes(4)
-    elif cob == 0x000 and rng.random() < 0.3:
-        # A real NMT command now and then, but never "stop"/"reset" storms only.
-        data = bytes([rng.choice([0x01, 0x80, 0x81, 0x82, 0x02]), rng.choice([0, NODE_ID])])
-    else:
-        data = rng.randbytes(rng.randrange(0, 9))
-    remote = rng.random() < 0.02
-    return can.Message(
-        arbitration_id=cob,
-        is_extended_id=rng.random() < 0.01,
-        is_remote_frame=remote,
-        dlc=len(data) if not remote else rng.randrange(0, 9),
-        data=None if remote else data,
-    )
+COBS = ([0x000, 0x080, 0x200 + NODE_ID, 0x300 + NODE_ID, 0x400 + NODE_ID, 0x500 + NODE_ID]
+        + [0x600 + NODE_ID] * 4 + [0x720, 0x780 + NODE_ID, 0x100, 0x185])
+SDO_COMMANDS = [0x00, 0x10, 0x21, 0x22, 0x23, 0x2B, 0x2F, 0x40, 0x60, 0x80, 0xA0]
 
 
 def test_random_frames_never_crash(rig: Rig) -> None:
@@ -49,7 +25,7 @@ def test_random_frames_never_crash(rig: Rig) -> None:
     bus = rig.network.bus
     assert bus is not None
     for n in range(FRAMES):
-        bus.send(random_frame(rng, indices))
+        bus.send(random_frame(rng, NODE_ID, indices, cobs=COBS, sdo_commands=SDO_COMMANDS))
         if n % 100 == 0:
             rig.tick(0.01)  # timers run during the storm as they would in the loop
     wait_until(
