@@ -6,7 +6,8 @@ import os
 import random
 import socket
 import struct
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Sequence
 
 import can
 
@@ -45,3 +46,80 @@ def random_frame(rng: random.Random, node_id: int, indices: Sequence[int], *,
         dlc=rng.randrange(0, 9) if remote else len(data),
         data=None if remote else data,
     )
+
+
+class FrameLog(can.Listener):
+    """Every frame a master receives, with waits on a condition (never sleeps)."""
+
+    def __init__(self, timeout: float = 3.0) -> None:
+        self._frames: list[can.Message] = []
+        self._cond = threading.Condition()
+        self.timeout = timeout  # default for the waits
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self._cond:
+            self._frames.append(msg)
+            self._cond.notify_all()
+
+    def mark(self) -> int:
+        """Position in the log, to look only at frames received after it."""
+        with self._cond:
+            return len(self._frames)
+
+    def frames(self, can_id: int | None = None, since: int = 0) -> list[can.Message]:
+        with self._cond:
+            return [m for m in self._frames[since:] if can_id is None or m.arbitration_id == can_id]
+
+    def data(self, can_id: int, since: int = 0) -> list[bytes]:
+        return [bytes(m.data) for m in self.frames(can_id, since)]
+
+    def clear(self) -> None:
+        with self._cond:
+            self._frames.clear()
+
+    def wait_for(self, predicate: Callable[[list[can.Message]], bool],
+                 timeout: float | None = None) -> list[can.Message]:
+        timeout = self.timeout if timeout is None else timeout
+        with self._cond:
+            if not self._cond.wait_for(lambda: predicate(self._frames), timeout):
+                ids = [hex(m.arbitration_id) for m in self._frames]
+                raise AssertionError(f"condition not met within {timeout} s; frames: {ids}")
+            return list(self._frames)
+
+    def wait_data(self, can_id: int, predicate: Callable[[bytes], bool],
+                  timeout: float | None = None, since: int = 0) -> bytes:
+        """The first frame on ``can_id`` (after ``since``) whose data matches ``predicate``."""
+        return self.wait_frame(can_id, predicate, timeout, since)[1]
+
+    def wait_frame(self, can_id: int, predicate: Callable[[bytes], bool],
+                   timeout: float | None = None, since: int = 0) -> tuple[int, bytes]:
+        """Like :meth:`wait_data`, with the frame's position in the log."""
+        timeout = self.timeout if timeout is None else timeout
+
+        def find() -> tuple[int, bytes] | None:
+            for i in range(since, len(self._frames)):
+                m = self._frames[i]
+                if m.arbitration_id == can_id and predicate(bytes(m.data)):
+                    return i, bytes(m.data)
+            return None
+
+        with self._cond:
+            found = self._cond.wait_for(find, timeout)
+            if found is None:
+                seen = [bytes(m.data).hex() for m in self._frames[since:]
+                        if m.arbitration_id == can_id][-10:]
+                raise AssertionError(
+                    f"no matching frame on 0x{can_id:03X} within {timeout:.1f} s; last: {seen}")
+            return found
+
+    def wait_count(self, can_id: int, count: int, timeout: float | None = None,
+                   since: int = 0) -> list[bytes]:
+        timeout = self.timeout if timeout is None else timeout
+        with self._cond:
+            ok = self._cond.wait_for(
+                lambda: sum(m.arbitration_id == can_id for m in self._frames[since:]) >= count,
+                timeout)
+        if not ok:
+            got = len(self.frames(can_id, since))
+            raise AssertionError(f"{got} of {count} frames on 0x{can_id:03X} in {timeout:.1f} s")
+        return self.data(can_id, since)

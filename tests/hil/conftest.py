@@ -38,7 +38,7 @@ from canopen.pdo.base import PdoMap
 from canopen.sdo import SdoVariable
 from canopen.sdo.exceptions import SdoAbortedError
 
-from canutil import vcan_available
+from canutil import FrameLog, vcan_available
 from sva.control.types import Command, State
 from sva.node.app import ActuatorNode
 
@@ -109,71 +109,6 @@ def poll_until(condition: Callable[[], bool], timeout: float, what: str = "condi
         if time.monotonic() >= deadline:
             raise AssertionError(f"{what} not met within {timeout:.1f} s")
         event.wait(0.005)
-
-
-class FrameLog(can.Listener):
-    """Every frame the master receives, with waits on a condition."""
-
-    def __init__(self) -> None:
-        self._frames: list[can.Message] = []
-        self._cond = threading.Condition()
-
-    def on_message_received(self, msg: can.Message) -> None:
-        with self._cond:
-            self._frames.append(msg)
-            self._cond.notify_all()
-
-    def mark(self) -> int:
-        """Position in the log, to look only at frames received after it."""
-        with self._cond:
-            return len(self._frames)
-
-    def frames(self, can_id: int | None = None, since: int = 0) -> list[can.Message]:
-        with self._cond:
-            return [m for m in self._frames[since:] if can_id is None or m.arbitration_id == can_id]
-
-    def data(self, can_id: int, since: int = 0) -> list[bytes]:
-        return [bytes(m.data) for m in self.frames(can_id, since)]
-
-    def wait_data(
-        self, can_id: int, predicate: Callable[[bytes], bool], timeout: float, since: int = 0
-    ) -> bytes:
-        """The first frame on ``can_id`` (after ``since``) whose data matches ``predicate``."""
-        return self.wait_frame(can_id, predicate, timeout, since)[1]
-
-    def wait_frame(
-        self, can_id: int, predicate: Callable[[bytes], bool], timeout: float, since: int = 0
-    ) -> tuple[int, bytes]:
-        """Like :meth:`wait_data`, with the frame's position in the log."""
-
-        def find() -> tuple[int, bytes] | None:
-            for i in range(since, len(self._frames)):
-                m = self._frames[i]
-                if m.arbitration_id == can_id and predicate(bytes(m.data)):
-                    return i, bytes(m.data)
-            return None
-
-        with self._cond:
-            found = self._cond.wait_for(find, timeout)
-            if found is None:
-                seen = [
-                    bytes(m.data).hex() for m in self._frames[since:] if m.arbitration_id == can_id
-                ][-10:]
-                raise AssertionError(
-                    f"no matching frame on 0x{can_id:03X} within {timeout:.1f} s; last: {seen}"
-                )
-            return found
-
-    def wait_count(self, can_id: int, count: int, timeout: float, since: int = 0) -> list[bytes]:
-        with self._cond:
-            ok = self._cond.wait_for(
-                lambda: sum(m.arbitration_id == can_id for m in self._frames[since:]) >= count,
-                timeout,
-            )
-        if not ok:
-            got = len(self.frames(can_id, since))
-            raise AssertionError(f"{got} of {count} frames on 0x{can_id:03X} in {timeout:.1f} s")
-        return self.data(can_id, since)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ import pytest
 from can.interfaces import virtual
 from canopen.sdo.exceptions import SdoAbortedError
 
+from canutil import FrameLog
 from sva.node.device import CanopenDevice
 
 EDS = Path(__file__).resolve().parents[2] / "eds" / "sva.eds"
@@ -39,45 +40,6 @@ class FakeClock:
         with self._lock:
             self.now += seconds
             return self.now
-
-
-class FrameLog(can.Listener):
-    """Every frame the master sees, with waits that time out instead of sleeping."""
-
-    def __init__(self) -> None:
-        self._frames: list[can.Message] = []
-        self._cond = threading.Condition()
-
-    def on_message_received(self, msg: can.Message) -> None:
-        with self._cond:
-            self._frames.append(msg)
-            self._cond.notify_all()
-
-    def frames(self, can_id: int | None = None) -> list[can.Message]:
-        with self._cond:
-            return [m for m in self._frames if can_id is None or m.arbitration_id == can_id]
-
-    def data(self, can_id: int) -> list[bytes]:
-        return [bytes(m.data) for m in self.frames(can_id)]
-
-    def clear(self) -> None:
-        with self._cond:
-            self._frames.clear()
-
-    def wait_for(
-        self, predicate: Callable[[list[can.Message]], bool], timeout: float = TIMEOUT
-    ) -> list[can.Message]:
-        with self._cond:
-            if not self._cond.wait_for(lambda: predicate(self._frames), timeout):
-                ids = [hex(m.arbitration_id) for m in self._frames]
-                raise AssertionError(f"condition not met within {timeout} s; frames: {ids}")
-            return list(self._frames)
-
-    def wait_count(self, can_id: int, count: int, timeout: float = TIMEOUT) -> list[bytes]:
-        self.wait_for(
-            lambda frames: sum(m.arbitration_id == can_id for m in frames) >= count, timeout
-        )
-        return self.data(can_id)
 
 
 @functools.cache
