@@ -78,14 +78,16 @@ def test_publishes_snapshot_and_raises_emcy_on_substitution(bus: can.BusABC) -> 
 
 
 def test_refused_command_veto_records_reason_and_changes_nothing(bus: can.BusABC) -> None:
+    # The veto's own effects; that the store then keeps 0x2000 unchanged is the device's
+    # all-or-nothing write path (tests/node/test_sdo.py) and is checked end to end over SDO
+    # in tests/hil/test_bad_input.py.
     node = ActuatorNode(bus, 0x20, default_eds_path())
     node.device.start()
     try:
-        before = node.device.get_value(OD_COMMAND, 0)
         assert node._veto(OD_COMMAND, 0, int(Command.CLOSE)) == 0x08000022
         assert node.device.get_value(OD_REFUSAL, 0) == int(Refusal.ALREADY_THERE)
-        assert node.device.get_value(OD_COMMAND, 0) == before
-        assert node.actuator.state == State.S4_CLOSED
+        assert node.device.get_value(0x2004, 0) == int(Command.NONE)  # nothing accepted
+        assert node.actuator.state == State.S4_CLOSED and node.actuator.transitions == []
         assert node._veto(OD_COMMAND, 0, int(Command.OPEN)) is None
         assert node.actuator.state == State.S10_OPENING
     finally:
@@ -108,7 +110,8 @@ def test_reset_node_restarts_the_application(bus: can.BusABC) -> None:
         node.stop()
 
 
-def test_settings_written_by_the_bus_reach_the_actuator(bus: can.BusABC) -> None:
+def test_settings_accepted_by_the_veto_reach_the_actuator(bus: can.BusABC) -> None:
+    # (the SDO path itself is covered by tests/hil: bad-input table and saved settings)
     node = ActuatorNode(bus, 0x20, default_eds_path())
     node.device.start()
     try:
