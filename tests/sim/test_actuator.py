@@ -136,3 +136,20 @@ def test_open_while_opening_is_accepted_and_goto_retargets() -> None:
     assert a.command(Command.GOTO, 40.0) == 0
     run_until(a, lambda a: a.state != State.S10_OPENING, 10.0)
     assert a.state == State.S6_HOLDING and abs(a.snapshot.position_true - 40.0) < 1.0
+
+
+def test_twin_is_trusted_for_a_bounded_number_of_open_loop_strokes() -> None:
+    from sva.config.schema import TwinParams
+
+    a = Actuator(ActuatorConfig(twin=TwinParams(max_open_loop_strokes=2)))
+    a.inject_fault("position", FaultKind.ZERO_VOLT)
+    run_until(a, lambda a: a.channels["position"].faulty, 1.0)
+    assert a.command(Command.OPEN) == 0
+    run_until(a, lambda a: a.state == State.S5_OPEN, 20.0)
+    assert a.command(Command.CLOSE) == 0
+    run_until(a, lambda a: a.state == State.S4_CLOSED, 20.0)
+    assert a.command(Command.OPEN) == 5  # Refusal.NO_POSITION_SOURCE
+    a.clear_fault("position")
+    run_until(a, lambda a: not a.channels["position"].faulty, 10.0)
+    run_until(a, lambda a: a._open_loop_strokes == 0, 2.0)  # re-anchored at rest
+    assert a.command(Command.OPEN) == 0

@@ -293,8 +293,11 @@ class TwinParams:
     process_torque_init: float = 0.0  # Nm
     speed_ref_rpm: float = 3000.0  # the efficiencies are referred to this speed
     anchor_time_constant: float = 2.0  # s, averaging of the sensor while at rest
+    max_open_loop_strokes: int = 20  # strokes on the twin alone before it is no longer trusted
 
     def __post_init__(self) -> None:
+        if self.max_open_loop_strokes < 1:
+            raise ValueError("max_open_loop_strokes must be >= 1")
         _fraction(self, "eta_open_init", "eta_close_init")
         _non_negative(self, "coulomb_init")
         _positive(self, "speed_ref_rpm", "anchor_time_constant")

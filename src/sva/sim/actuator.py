@@ -154,6 +154,7 @@ class Actuator:
         self._p_meas = [0.0, 0.0, 0.0, 0.0]
         self._motion_start = 0.0
         self._n_updates = 0
+        self._open_loop_strokes = 0  # strokes since the twin was last anchored to the sensor
         self._creep_design = cfg.controller.creep_speed_rpm
         self._stall_since: float | None = None
         self._stuck_ref = 0.0
@@ -222,7 +223,9 @@ class Actuator:
         return GuardContext(
             position=self.feedback(), target=target, open_target=c.open_target_deg,
             close_target=c.close_target_deg,
-            position_source_ok=self.twin.anchored or not self.channels["position"].faulty,
+            position_source_ok=not self.channels["position"].faulty or (
+                self.twin.anchored
+                and self._open_loop_strokes < self.config.twin.max_open_loop_strokes),
             preloaded=self._p_meas[2] * BAR >= self.model.p_s_hi - 2.0 * BAR,
             eos_tolerance=c.eos_tolerance_deg)
 
@@ -415,6 +418,7 @@ class Actuator:
                     pos_reading - avg)
             if self._anchor_avg is not None and t - self.fsm.since >= self._anchor_delay:
                 self.twin.anchor(self._anchor_avg)
+                self._open_loop_strokes = 0
         elif state not in _REST_STATES:
             self._anchor_avg = None
 
@@ -549,6 +553,8 @@ class Actuator:
         self.controller.start_stroke(self.target, feedback)
         self._motion_start = self.t
         self._stall_since = None
+        if self.channels["position"].faulty:
+            self._open_loop_strokes += 1
         est = self.est_open if state == S.S10_OPENING else self.est_close
         est.abort()
         self._stroke = StrokeRecord(
