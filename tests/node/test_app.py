@@ -222,3 +222,25 @@ def test_rpdo_command_is_all_or_nothing(bus: can.BusABC, channel: str, command: 
     finally:
         node.stop()
         master.shutdown()
+
+
+def test_corrupt_saved_settings_are_ignored_and_the_node_starts(bus: can.BusABC,
+                                                               tmp_path) -> None:
+    import json
+    import struct
+
+    params = tmp_path / "parameters.json"
+    params.write_text(json.dumps({"format": "sva-node-parameters", "version": 1, "parameters": {
+        "2300:01": "0000",  # 0 rpm: below the EDS LowLimit (100)
+        "2300:02": struct.pack("<f", float("nan")).hex(),  # not a number
+        "2301:02": struct.pack("<I", 1234).hex(),  # a valid one: kept
+    }}))
+    node = ActuatorNode(bus, 0x20, default_eds_path(), parameter_file=params)
+    node.device.start()
+    try:
+        c = node.actuator.config
+        assert c.controller.max_speed_rpm == 3000.0 and c.controller.eos_tolerance_deg == 0.3
+        assert c.detector.recovery_time == pytest.approx(1.234)
+        assert node.device.get_value(0x2300, 1) == 3000
+    finally:
+        node.stop()

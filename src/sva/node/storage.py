@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 from collections.abc import Mapping
 from os import PathLike
@@ -111,13 +112,31 @@ class ParameterStorage:
                 index_text, sub_text = text.split(":")
                 key = (int(index_text, 16), int(sub_text, 16))
                 if key in self._store.dictionary and is_parameter(self._store.entry(*key)):
-                    saved[key] = bytes.fromhex(hexdata)
+                    data = bytes.fromhex(hexdata)
+                    problem = self._check_saved(key, data)
+                    if problem is None:
+                        saved[key] = data
+                    else:
+                        logger.warning("Ignoring saved value of %s: %s", text, problem)
                 else:
                     logger.warning("Ignoring saved value of unknown parameter %s", text)
             return saved
         except (OSError, ValueError, KeyError, AttributeError) as exc:
             logger.error("Cannot read parameter file %s: %s", self.path, exc)
             return {}
+
+    def _check_saved(self, key: Key, data: bytes) -> str | None:
+        """Type, length and Low/High limits of a value read back from the file (a file can be
+        edited or corrupted: what it holds is checked like a write)."""
+        entry = self._store.entry(*key)
+        try:
+            value = entry.decode(data)
+        except SdoAbort as exc:
+            return f"abort 0x{exc.code:08X}"
+        if isinstance(value, float) and not math.isfinite(value):
+            return "not a finite number"
+        code = entry.check_limits(value)
+        return None if code is None else f"abort 0x{code:08X}"
 
     def _write_file(self, saved: Mapping[Key, bytes]) -> None:
         if self.path is None:
