@@ -323,7 +323,7 @@ class ActuatorNode:
             pending = self.device.pending_values()
             if pending:
                 # Part of an RPDO: judge it with the frame's own target, apply it once the whole
-                # frame is committed (all-or-nothing; see _on_remote_write).
+                # frame is committed (all-or-nothing; see _on_rpdo_written).
                 return self._check_command(int(value), pending)
             self._after_commit = None
             return self._apply_command(int(value))
@@ -359,37 +359,35 @@ class ActuatorNode:
         if deferred is None or not any(i == OD_COMMAND for i, _, _ in writes):
             return  # (a deferred command of a frame that failed later is dropped here)
         cmd, target = deferred
+        refusal = self._execute(cmd, target)
+        if refusal != Refusal.NONE:  # the state changed between the check and the commit
+            logger.warning("RPDO command %s refused at apply: %s", cmd.name, refusal.name)
+
+    def _apply_command(self, code: int) -> int | None:
+        try:
+            cmd = Command(code)
+        except ValueError:
+            with self._lock:
+                self.actuator.last_refusal = Refusal.UNKNOWN_COMMAND
+            self.device.set_value(OD_REFUSAL, 0, int(Refusal.UNKNOWN_COMMAND))
+            return AbortCode.INVALID_VALUE
+        refusal = self._execute(cmd, float(self.device.get_value(OD_TARGET, 0)))
+        if refusal != Refusal.NONE:
+            logger.info("command %s refused: %s", cmd.name, refusal.name)
+            return AbortCode.DATA_DEVICE_STATE
+        return None
+
+    def _execute(self, cmd: Command, target: float) -> Refusal:
+        """Apply a command to the actuator and show the outcome in 0x2002-0x2004."""
         with self._lock:
             refusal = self.actuator.command(cmd, target if cmd == Command.GOTO else None)
-            self._generation += 1
             state = self.actuator.state
+            self._generation += 1
         self.device.set_value(OD_REFUSAL, 0, int(refusal))
         self.device.set_value(OD_STATE, 0, int(state))
         if refusal == Refusal.NONE:
             self.device.set_value(OD_LAST_COMMAND, 0, int(cmd))
-        else:  # the state changed between the check and the commit
-            logger.warning("RPDO command %s refused at apply: %s", cmd.name, refusal.name)
-
-    def _apply_command(self, code: int) -> int | None:
-        with self._lock:
-            a = self.actuator
-            try:
-                cmd = Command(code)
-            except ValueError:
-                a.last_refusal = Refusal.UNKNOWN_COMMAND
-                self.device.set_value(OD_REFUSAL, 0, int(a.last_refusal))
-                return AbortCode.INVALID_VALUE
-            target = float(self.device.get_value(OD_TARGET, 0))
-            refusal = a.command(cmd, target if cmd == Command.GOTO else None)
-            snap_state = a.state
-            self._generation += 1
-        self.device.set_value(OD_REFUSAL, 0, int(refusal))
-        self.device.set_value(OD_STATE, 0, int(snap_state))
-        if refusal != Refusal.NONE:
-            logger.info("command %s refused: %s", cmd.name, refusal.name)
-            return AbortCode.DATA_DEVICE_STATE
-        self.device.set_value(OD_LAST_COMMAND, 0, int(cmd))
-        return None
+        return refusal
 
     def _apply_fault_object(self, subindex: int, value: Value) -> int | None:
         if subindex == 4 and not math.isfinite(float(value)):

@@ -70,12 +70,7 @@ class AnalogueSensor:
     def read(self, true_value: float, t: float) -> float:
         """Sample the sensor at time t for the physical value ``true_value``."""
         p = self.params
-        noise = self._noise
-        if noise._i >= len(noise._buf):
-            noise.normal()
-            noise._i -= 1
-        value = true_value + p.noise_std * noise._buf[noise._i]
-        noise._i += 1
+        value = true_value + p.noise_std * self._noise.normal()
         f = self.fault
         if f is not None:
             kind = f.kind

@@ -20,7 +20,7 @@ import dataclasses
 import logging
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -109,12 +109,6 @@ class StrokeRecord:
     leak0: float = 0.0
 
 
-@dataclass(slots=True)
-class _Episode:
-    stroke: StrokeRecord | None = None
-    finished: list[StrokeRecord] = field(default_factory=list)
-
-
 class Actuator:
     """The whole simulated actuator with a single step API."""
 
@@ -150,7 +144,7 @@ class Actuator:
         self._stroke: StrokeRecord | None = None
         self._anchor_avg: float | None = None
         self._omega_meas = 0.0
-        self._readings = {"position": 0.0, "torque": 0.0}
+        self._pos_reading = 0.0  # the latest position-sensor reading (ends a stroke's window)
         self._p_meas = [0.0, 0.0, 0.0, 0.0]
         self._motion_start = 0.0
         self._n_updates = 0
@@ -355,8 +349,7 @@ class Actuator:
         pos_sensor, tq_sensor = self.sensors["position"], self.sensors["torque"]
         pos_reading = pos_sensor.read(true_deg, t)
         tq_reading = tq_sensor.read(out.stem_torque, t)
-        self._readings["position"] = pos_reading
-        self._readings["torque"] = tq_reading
+        self._pos_reading = pos_reading
         ps = self.pressure_sensors
         p_meas = [ps[0].read(out.p_a / BAR, t), ps[1].read(out.p_b / BAR, t),
                   ps[2].read(out.p_s / BAR, t), ps[3].read(out.p_comp / BAR, t)]
@@ -564,7 +557,7 @@ class Actuator:
 
     def _end_stroke(self, state: State, new: State) -> None:
         est = self.est_open if state == S.S10_OPENING else self.est_close
-        reading = self._readings["position"]
+        reading = self._pos_reading
         est.finish(self.t, self._piston(reading), self.channels["position"].sample_ok,
                    self.twin.absorbed)
         self._push_parameters()
