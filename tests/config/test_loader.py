@@ -9,7 +9,7 @@ import pytest
 
 from sva.config.loader import ConfigError, load_file, load_text, to_plain
 from sva.config.schema import ActuatorConfig, PlantParams
-from sva.control.types import Command, FaultKind
+from sva.profile import Command, FaultKind
 from sva.sim.scenario import Scenario, load_scenario
 
 

@@ -6,7 +6,7 @@ import pytest
 
 from sva.config.schema import RPM, ControllerParams
 from sva.control.controller import PositionController
-from sva.control.types import State
+from sva.profile import State
 
 
 def test_profile_full_speed_far_creep_near() -> None:

@@ -10,7 +10,7 @@ import pytest
 
 from sva.config.schema import ActuatorConfig, ControllerParams, FailSafeParams, PlantParams
 from sva.control.fsm import TRANSITIONS, GuardContext, StateMachine, markdown_table
-from sva.control.types import Command, Refusal, State
+from sva.profile import Command, Refusal, State
 from sva.sim.actuator import Actuator
 
 S = State

@@ -39,8 +39,8 @@ from canopen.sdo import SdoVariable
 from canopen.sdo.exceptions import SdoAbortedError
 
 from canutil import FrameLog, vcan_available
-from sva.control.types import Command, State
 from sva.node.app import ActuatorNode
+from sva.profile import Command, State
 
 EDS = Path(__file__).resolve().parents[2] / "eds" / "sva.eds"
 NODE_ID = 0x20

@@ -9,7 +9,7 @@ import struct
 import pytest
 
 from canutil import random_frame
-from sva.control.types import Command, FaultKind, Refusal, State
+from sva.profile import Command, FaultKind, Refusal, State
 
 from .conftest import (
     COB_EMCY,

@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from sva.control.types import Command, FaultKind, Refusal, State
+from sva.profile import Command, FaultKind, Refusal, State
 
 from .conftest import (
     COB_HEARTBEAT,

@@ -15,9 +15,9 @@ from sva.cli.svamaster import (
     EXIT_UNEXPECTED,
     main,
 )
-from sva.control.types import REFUSAL_TEXT, Refusal, State
 from sva.master import SvaMaster
 from sva.node.app import ActuatorNode
+from sva.profile import REFUSAL_TEXT, Refusal, State
 
 from .conftest import TIMEOUT, BusFactory, make_node, wait_until
 

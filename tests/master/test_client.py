@@ -8,7 +8,6 @@ import time
 import can
 import pytest
 
-from sva.control.types import REFUSAL_TEXT, Command, Refusal, Source, State
 from sva.master import (
     EMCY_ACTUATOR_FAULT,
     EMCY_POSITION_SENSOR,
@@ -25,6 +24,7 @@ from sva.master import (
     UnexpectedState,
 )
 from sva.node.app import ActuatorNode
+from sva.profile import REFUSAL_TEXT, Command, Refusal, Source, State
 
 from .conftest import (
     NODE_ID,

@@ -11,7 +11,6 @@ import can
 import pytest
 
 from sva.config.schema import ActuatorConfig, DetectorParams
-from sva.control.types import Command, FaultKind, Refusal, State
 from sva.node.app import (
     EMCY_POSITION_SENSOR,
     OD_COMMAND,
@@ -23,6 +22,7 @@ from sva.node.app import (
 )
 from sva.node.device import STATUS_SUBSTITUTED
 from sva.node.od import default_eds_path
+from sva.profile import Command, FaultKind, Refusal, State
 
 _n = itertools.count()
 

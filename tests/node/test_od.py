@@ -6,8 +6,8 @@ import canopen
 import pytest
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable, datatypes
 
-from sva.control.types import Command, FaultKind, State
 from sva.node.od import load_object_dictionary
+from sva.profile import Command, FaultKind, State
 
 from .conftest import EDS, NODE_ID
 

@@ -6,7 +6,7 @@ import struct
 
 import pytest
 
-from sva.control.types import Command
+from sva.profile import Command
 
 from .conftest import NODE_ID, Rig, wait_until
 

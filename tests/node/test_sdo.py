@@ -8,8 +8,8 @@ import struct
 
 import pytest
 
-from sva.control.types import Command
 from sva.node.device import CanopenDevice
+from sva.profile import Command
 
 from .conftest import EDS, NODE_ID, Rig, make_rig, wait_until
 

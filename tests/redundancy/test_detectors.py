@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from sva.config.schema import SensorParams
-from sva.control.types import FaultKind, Source
 from sva.plant.sensors import AnalogueSensor, Fault, NoiseSource
+from sva.profile import FaultKind, Source
 from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector, Verdict
 from sva.redundancy.manager import FLAG_FAULTY, FLAG_SUBSTITUTED, SensorChannel
 

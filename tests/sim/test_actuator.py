@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from sva.config.schema import ActuatorConfig, DetectorParams
-from sva.control.types import Command, FaultKind, Source, State
+from sva.profile import Command, FaultKind, Source, State
 from sva.sim.actuator import Actuator
 
 

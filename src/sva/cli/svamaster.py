@@ -41,7 +41,6 @@ from sva.cli.common import (
     configure_logging,
     parse_node_id,
 )
-from sva.control.types import Command, FaultKind, State
 from sva.master import (
     NMT_COMMANDS,
     CommandRefused,
@@ -55,6 +54,7 @@ from sva.master import (
     Timeout,
     UnexpectedState,
 )
+from sva.profile import Command, FaultKind, State
 
 logger = logging.getLogger("sva.svamaster")
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from sva.config.schema import RPM, ControllerParams
-from sva.control.types import State
 from sva.plant.model import PlantInput
+from sva.profile import State
 
 S = State
 

@@ -4,7 +4,7 @@ The table below is the single definition; ``docs/state-machine.md`` is generated
 (``python -m sva.control.fsm``) and a test keeps the two in step.  A transition fires either on
 a command (from the bus or a scenario) or on an event computed by the actuator loop; its guard is
 checked against a :class:`GuardContext`.  Commands that no transition accepts are refused with a
-:class:`~sva.control.types.Refusal` reason.
+:class:`~sva.profile.Refusal` reason.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from sva.control.types import Command, Refusal, State
+from sva.profile import Command, Refusal, State
 
 S = State
 

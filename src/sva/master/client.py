@@ -63,7 +63,6 @@ import canopen
 from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError, SdoCommunicationError, SdoVariable
 
-from sva.control.types import REFUSAL_TEXT, Command, FaultKind, Refusal, State
 from sva.master.errors import (
     ABORT_DEVICE_STATE,
     ABORT_LOCAL_CONTROL,
@@ -101,6 +100,7 @@ from sva.master.records import (
     TpdoConfig,
     TwinEstimates,
 )
+from sva.profile import REFUSAL_TEXT, Command, FaultKind, Refusal, State
 
 logger = logging.getLogger(__name__)
 
@@ -723,7 +723,7 @@ class SvaMaster:
         """Inject a sensor fault through 0x2101 (the node must run in test mode).
 
         :param sensor: ``position`` or ``torque``.
-        :param kind: a :class:`~sva.control.types.FaultKind` (or its name / number).
+        :param kind: a :class:`~sva.profile.FaultKind` (or its name / number).
         :param value: the fault's value (stuck value, bias, amplitude...).
         :raises TestModeRefused: the node does not allow fault injection.
         """

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from sva.control.types import REFUSAL_TEXT, Command, Refusal, State
+from sva.profile import REFUSAL_TEXT, Command, Refusal, State
 
 __all__ = [
     "ABORT_DEVICE_STATE",
@@ -41,8 +41,8 @@ class CommandRefused(MasterError):
     """The actuator refused a command; ``reason`` is the device's 0x2003 after the abort.
 
     :ivar command: the refused command.
-    :ivar reason: why (:class:`~sva.control.types.Refusal`).
-    :ivar text: the human-readable reason (:data:`~sva.control.types.REFUSAL_TEXT`).
+    :ivar reason: why (:class:`~sva.profile.Refusal`).
+    :ivar text: the human-readable reason (:data:`~sva.profile.REFUSAL_TEXT`).
     """
 
     def __init__(self, command: Command | int, reason: Refusal, text: str | None = None) -> None:

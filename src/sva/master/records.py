@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from enum import IntFlag
 from typing import Any, NamedTuple
 
-from sva.control.types import Refusal, Source, State
+from sva.profile import Refusal, Source, State
 
 __all__ = [
     "EMCY_ACTUATOR_FAULT",

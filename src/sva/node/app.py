@@ -35,11 +35,11 @@ from os import PathLike
 import can
 
 from sva.config.schema import ActuatorConfig
-from sva.control.types import Command, FaultKind, Refusal, Source, State
 from sva.node.device import CanopenDevice
 from sva.node.emcy import ErrorRegister
 from sva.node.errors import AbortCode
 from sva.node.od import Value
+from sva.profile import Command, FaultKind, Refusal, Source, State
 from sva.redundancy.manager import FLAG_FAULTY
 from sva.sim.actuator import Actuator, Snapshot
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from sva.config.schema import SensorParams
-from sva.control.types import FaultKind
+from sva.profile import FaultKind
 
 
 @dataclass(frozen=True, slots=True)

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from sva.control.types import Source
+from sva.profile import Source
 from sva.redundancy.detectors import Verdict
 
 FLAG_FAULTY = 0x01

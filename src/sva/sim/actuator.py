@@ -28,9 +28,9 @@ import numpy as np
 from sva.config.schema import BAR, RPM, ActuatorConfig
 from sva.control.controller import PositionController
 from sva.control.fsm import GuardContext, StateMachine, Transition
-from sva.control.types import Command, FaultKind, Refusal, Source, State
 from sva.plant.model import PlantModel, PlantState, step
 from sva.plant.sensors import AnalogueSensor, Fault, NoiseSource
+from sva.profile import Command, FaultKind, Refusal, Source, State
 from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector
 from sva.redundancy.manager import FLAG_RANGE, FLAG_STUCK, RedundancyEvent, SensorChannel
 from sva.twin.estimators import EfficiencyEstimator, FrictionEstimator, displacement_sigma

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sva.config.loader import to_plain
-from sva.control.types import Command, Source, State
+from sva.profile import Command, Source, State
 from sva.sim.actuator import Actuator, Snapshot, StrokeRecord
 from sva.sim.scenario import Scenario
 

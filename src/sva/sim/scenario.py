@@ -29,7 +29,7 @@ from typing import Literal
 
 from sva.config.loader import ConfigError, load_file, load_text
 from sva.config.schema import ActuatorConfig
-from sva.control.types import Command, FaultKind
+from sva.profile import Command, FaultKind
 
 BUILTIN = ("paper-1", "paper-2", "healthy-1h")
 

@@ -1,0 +1,77 @@
+"""The SVA device profile: the device's interface as data.
+
+* :mod:`sva.profile.enums`: every code that travels on the bus (states, commands, refusal
+  reasons, sensor flags, EMCY codes, fault kinds and sensors, NMT);
+* :mod:`sva.profile.objects`: the object dictionary entries by name (:class:`Sva`,
+  :class:`Cia301`), the CiA 443 channel layout, the live settings;
+* :mod:`sva.profile.cob`: the CANopen service CAN-IDs;
+* :mod:`sva.profile.emcy`: the layout of the device's EMCY manufacturer bytes;
+* :func:`eds_path`: the EDS shipped with the package.
+
+This package imports nothing else of the project: the node, the master, the firmware, the
+world and the docs all build on it.
+"""
+
+from __future__ import annotations
+
+from sva.profile.enums import (
+    EMCY_OF_SENSOR,
+    REFUSAL_TEXT,
+    ChannelStatus,
+    Command,
+    EmcyCode,
+    ErrorRegister,
+    EstimatorFlags,
+    FaultAction,
+    FaultKind,
+    NmtCommand,
+    NmtState,
+    Refusal,
+    SensorFlags,
+    SensorId,
+    Source,
+    State,
+    emcy_description,
+)
+from sva.profile.objects import (
+    CHANNELS,
+    OBJECTS,
+    SETTINGS,
+    Access,
+    Channel,
+    Cia301,
+    DataType,
+    Obj,
+    Setting,
+    Sva,
+)
+
+__all__ = [
+    "CHANNELS",
+    "EMCY_OF_SENSOR",
+    "OBJECTS",
+    "REFUSAL_TEXT",
+    "SETTINGS",
+    "Access",
+    "Channel",
+    "ChannelStatus",
+    "Cia301",
+    "Command",
+    "DataType",
+    "EmcyCode",
+    "ErrorRegister",
+    "EstimatorFlags",
+    "FaultAction",
+    "FaultKind",
+    "NmtCommand",
+    "NmtState",
+    "Obj",
+    "Refusal",
+    "SensorFlags",
+    "SensorId",
+    "Setting",
+    "Source",
+    "State",
+    "Sva",
+    "emcy_description",
+]

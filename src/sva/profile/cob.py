@@ -1,0 +1,34 @@
+"""CAN identifiers of the CANopen services (CiA 301 pre-defined connection set, CiA 305)."""
+
+from __future__ import annotations
+
+NMT = 0x000
+SYNC = 0x080
+EMCY_BASE = 0x080  # + node-ID
+TPDO_BASE = (0x180, 0x280, 0x380, 0x480)  # + node-ID
+RPDO_BASE = (0x200, 0x300, 0x400, 0x500)
+SDO_TX_BASE = 0x580  # server -> client
+SDO_RX_BASE = 0x600  # client -> server
+HEARTBEAT_BASE = 0x700  # + node-ID: boot-up and heartbeat
+LSS_SLAVE = 0x7E4  # slave -> master
+LSS_MASTER = 0x7E5  # master -> slave
+#: COB-ID bits (CiA 301): bit 31 "valid" (set = not valid / disabled), bit 30, bit 29.
+COB_ID_INVALID = 1 << 31
+COB_ID_NO_RTR = 1 << 30
+COB_ID_EXTENDED = 1 << 29
+
+
+def emcy(node_id: int) -> int:
+    return EMCY_BASE + node_id
+
+
+def heartbeat(node_id: int) -> int:
+    return HEARTBEAT_BASE + node_id
+
+
+def sdo_rx(node_id: int) -> int:
+    return SDO_RX_BASE + node_id
+
+
+def sdo_tx(node_id: int) -> int:
+    return SDO_TX_BASE + node_id
