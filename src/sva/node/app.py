@@ -122,6 +122,7 @@ class ActuatorNode:
         self._emcy_active: set[int] = set()
         self._generation = 0  # bumped by every remote write that changes the actuator
         self._thread: threading.Thread | None = None
+        self._next_publish = -math.inf
         self._stop = threading.Event()
         self.failed = threading.Event()  # set when the actuator loop died (see error)
         self.error: BaseException | None = None
@@ -164,7 +165,7 @@ class ActuatorNode:
         period = self.actuator.dt / self.speed
         start = clock()
         deadline = start + period
-        next_publish = start
+        self._next_publish = start
         while not self._stop.is_set():
             now = clock()
             if duration is not None and now - start >= duration:
@@ -174,21 +175,10 @@ class ActuatorNode:
                 self._stop.wait(min(deadline - now, 0.005))
                 continue
             t0 = clock()
-            try:
-                with self._lock:
-                    snap = self.actuator.step()
-                    generation = self._generation
-                st = self.stats
-                st.steps += 1
-                if t0 >= next_publish and self._publish(snap, generation):
-                    next_publish += self.publish_period
-                    if next_publish < t0:  # fell behind: publish on the period from now
-                        next_publish = t0 + self.publish_period
-            except Exception as exc:  # the application failed: say so on the bus, stop it
-                self._fail(exc)
+            if not self.step(t0):
                 return
-            self.device.process(t0)
             t1 = clock()
+            st = self.stats
             st.max_step_us = max(st.max_step_us, round((t1 - t0) * 1e6))
             deadline += period
             if t1 > deadline:
@@ -198,6 +188,30 @@ class ActuatorNode:
                     logger.warning("loop %.3f s behind real time: continuing from now",
                                    t1 - deadline)
                     deadline = t1
+
+    def step(self, now: float | None = None) -> bool:
+        """One control period at ``now`` (default: the node's clock): step the actuator,
+        publish (at most every ``publish_period``), run the device's timers.
+
+        :meth:`run` calls it in real time; a test may call it directly, with a fake clock,
+        to drive the node deterministically. Returns False if the application failed (the
+        EMCY 0x6000 is sent and :attr:`failed` is set).
+        """
+        t0 = self._clock() if now is None else now
+        try:
+            with self._lock:
+                snap = self.actuator.step()
+                generation = self._generation
+            self.stats.steps += 1
+            if t0 >= self._next_publish and self._publish(snap, generation):
+                self._next_publish += self.publish_period
+                if self._next_publish < t0:  # fell behind: publish on the period from now
+                    self._next_publish = t0 + self.publish_period
+        except Exception as exc:  # the application failed: say so on the bus, stop it
+            self._fail(exc)
+            return False
+        self.device.process(t0)
+        return True
 
     def _fail(self, exc: BaseException) -> None:
         logger.exception("actuator loop failed at step %d: %s", self.stats.steps, exc)
