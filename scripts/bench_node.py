@@ -30,6 +30,7 @@ import canopen
 from sva.bus import Hub
 from sva.node.app import ActuatorNode
 from sva.node.od import default_eds_path
+from sva.world import World
 
 EDS = str(default_eds_path())
 
@@ -57,7 +58,7 @@ def _pct(values: list[float], q: float) -> float:
 def bench_sdo(n: int) -> dict[str, float]:
     ch_a, ch_b = f"bench-{uuid.uuid4().hex}", f"bench-{uuid.uuid4().hex}"
     node_bus = can.Bus(interface="virtual", channel=ch_a)
-    sva = ActuatorNode(node_bus, 0x20, EDS)
+    sva = ActuatorNode(node_bus, 0x20, EDS, io=World())
     sva.start()
     bare_bus = can.Bus(interface="virtual", channel=ch_b)
     bare_net = canopen.Network(bare_bus)
@@ -93,7 +94,7 @@ def bench_sdo(n: int) -> dict[str, float]:
 def bench_heartbeat(count: int, period_ms: int = 100) -> dict[str, float]:
     ch = f"bench-{uuid.uuid4().hex}"
     node_bus = can.Bus(interface="virtual", channel=ch)
-    sva = ActuatorNode(node_bus, 0x20, EDS)
+    sva = ActuatorNode(node_bus, 0x20, EDS, io=World())
     sva.start()
     bus, net, node = _master(ch, 0x20)
     stamps: list[float] = []
@@ -123,7 +124,7 @@ def bench_heartbeat(count: int, period_ms: int = 100) -> dict[str, float]:
 def bench_overruns(seconds: float, speed: float) -> dict[str, float]:
     ch = f"bench-{uuid.uuid4().hex}"
     node_bus = can.Bus(interface="virtual", channel=ch)
-    sva = ActuatorNode(node_bus, 0x20, EDS, speed=speed)
+    sva = ActuatorNode(node_bus, 0x20, EDS, io=World(), speed=speed)
     sva.start()
     bus, net, node = _master(ch, 0x20)
     try:

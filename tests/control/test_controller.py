@@ -23,10 +23,10 @@ def test_ramp_limit_and_end_of_stroke() -> None:
     c = PositionController(p)
     c.start_stroke(90.0, 0.0)
     out = c.update(State.S10_OPENING, 90.0, 0.0)
-    assert out.plant.blocking_open and not out.reached
-    assert out.plant.omega_cmd == pytest.approx(p.accel_rpm_per_s * RPM * p.period)
+    assert out.drive.blocking_open and not out.reached
+    assert out.drive.omega_cmd == pytest.approx(p.accel_rpm_per_s * RPM * p.period)
     done = c.update(State.S10_OPENING, 90.0, 89.8)
-    assert done.reached and not done.plant.blocking_open and done.plant.omega_cmd == 0.0
+    assert done.reached and not done.drive.blocking_open and done.drive.omega_cmd == 0.0
     overshoot = PositionController(p)
     overshoot.start_stroke(90.0, 0.0)
     assert overshoot.update(State.S10_OPENING, 90.0, 91.0).reached
@@ -43,6 +43,6 @@ def test_ramp_limit_and_end_of_stroke() -> None:
     (State.S11_FAULT, False, True, False, True),
 ])
 def test_valve_block_outputs_per_state(state, blocking, solenoid, preload, powered) -> None:
-    u = PositionController(ControllerParams()).update(state, 0.0, 0.0).plant
+    u = PositionController(ControllerParams()).update(state, 0.0, 0.0).drive
     assert (u.blocking_open, u.solenoid_energised, u.preload, u.powered) == (
         blocking, solenoid, preload, powered)

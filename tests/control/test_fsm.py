@@ -53,13 +53,13 @@ def test_full_life_cycle_covers_the_normal_transitions() -> None:
     until(a, lambda a: a.feedback() > 55.0, 10.0)
     assert a.command(Command.CLOSE) == Refusal.NONE  # T14
     until(a, in_state(S.S4_CLOSED), 20.0)  # T9
-    assert abs(a.snapshot.position_true - 0.0) < 1.0
+    assert abs(a.truth.position - 0.0) < 1.0
     assert a.command(Command.OPEN) == Refusal.NONE
     until(a, lambda a: a.feedback() > 60.0, 15.0)
     assert a.command(Command.ESD) == Refusal.NONE  # T16
     assert a.state == S.S7_ESD
     until(a, in_state(S.S8_SAFE), 15.0)  # T17
-    assert a.snapshot.position_true < 1.0
+    assert a.truth.position < 1.0
     assert fired(a) >= {0, 1, 3, 4, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17}
 
 

@@ -41,6 +41,7 @@ from canopen.sdo.exceptions import SdoAbortedError
 from canutil import FrameLog, vcan_available
 from sva.node.app import ActuatorNode
 from sva.profile import Command, State
+from sva.world import World
 
 EDS = Path(__file__).resolve().parents[2] / "eds" / "sva.eds"
 NODE_ID = 0x20
@@ -382,7 +383,8 @@ def hil_factory(transport: str, request: pytest.FixtureRequest) -> Iterator[Call
         network.add_node(remote)
         remote.sdo.RESPONSE_TIMEOUT = scaled(BASE_TIMEOUT)
         node = ActuatorNode(
-            node_bus, NODE_ID, EDS, speed=speed, test_mode=test_mode, parameter_file=parameter_file
+            node_bus, NODE_ID, EDS, io=World(), speed=speed, test_mode=test_mode,
+            parameter_file=parameter_file
         )
         rig = Hil(transport, node, network, remote, log, TpdoRecorder(), speed)
         rigs.append(rig)

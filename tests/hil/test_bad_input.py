@@ -217,11 +217,19 @@ def test_random_frames_while_running(hil: Hil) -> None:
         0x580 + NODE_ID, lambda d: d[:4] == bytes([0x43, 0x00, 0x10, 0x00]), hil.timeout(), barrier
     )
     assert hil.read(0x1000) == 0x000001BB
-    assert hil.read(0x2002) == State.S4_CLOSED
+    # Reset node restarts the firmware, not the valve: the storm's OPEN stroke was cut short,
+    # so the firmware comes back holding where the valve is (or closed/open at an end).
+    state = State(hil.read(0x2002))
+    position = float(hil.read(0x6103, 1))
+    expected = State.S4_CLOSED if position < 1.5 else State.S5_OPEN if position > 88.5 \
+        else State.S6_HOLDING
+    assert state == expected, (state, position)
     assert hil.write(0x1017, 0, 100) is None
     hil.start_operational()
     mark = hil.tpdo.mark()
-    assert hil.command(Command.OPEN) is None
-    hil.wait_state(State.S10_OPENING, since=mark)
-    hil.wait_position(lambda v: v > 10.0, STROKE, since=mark, what="> 10")
+    command = Command.CLOSE if state == State.S5_OPEN else Command.OPEN
+    assert hil.command(command) is None
+    moving = State.S9_CLOSING if command == Command.CLOSE else State.S10_OPENING
+    hil.wait_state(moving, since=mark)
+    hil.wait_position(lambda v: abs(v - position) > 5.0, STROKE, since=mark, what="moves 5 deg")
     assert hil.node.device.stats.handler_errors == 0

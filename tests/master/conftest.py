@@ -15,6 +15,7 @@ from can.interfaces import virtual
 from sva.master import SvaMaster
 from sva.node.app import ActuatorNode
 from sva.node.od import default_eds_path
+from sva.world import World
 
 NODE_ID = 0x20
 #: Simulated seconds per wall-clock second: a ~10 s stroke takes ~0.5 s.
@@ -66,7 +67,8 @@ def buses(channel: str) -> Iterator[BusFactory]:
 
 def make_node(buses: BusFactory, *, test_mode: bool = True, speed: float = SPEED
               ) -> ActuatorNode:
-    return ActuatorNode(buses(), NODE_ID, default_eds_path(), speed=speed, test_mode=test_mode)
+    return ActuatorNode(buses(), NODE_ID, default_eds_path(), io=World(), speed=speed,
+                        test_mode=test_mode)
 
 
 @pytest.fixture

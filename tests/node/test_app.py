@@ -6,25 +6,32 @@ import itertools
 import threading
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import can
 import pytest
 
 from sva.config.schema import ActuatorConfig, DetectorParams
-from sva.node.app import (
-    EMCY_POSITION_SENSOR,
-    OD_COMMAND,
-    OD_LOOP,
-    OD_REFUSAL,
-    OD_ROTATIONAL,
-    OD_STATE,
-    ActuatorNode,
-)
+from sva.node.app import ActuatorNode
 from sva.node.device import STATUS_SUBSTITUTED
 from sva.node.od import default_eds_path
-from sva.profile import Command, FaultKind, Refusal, State
+from sva.profile import Command, EmcyCode, FaultKind, Refusal, State, Sva
+from sva.profile.objects import Obj
+from sva.world import World
 
 _n = itertools.count()
+
+
+class FakeClock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def advance(self, seconds: float) -> float:
+        self.now += seconds
+        return self.now
 
 
 @pytest.fixture
@@ -39,9 +46,23 @@ def bus(channel: str) -> Iterator[can.BusABC]:
     b.shutdown()
 
 
+def make(bus: can.BusABC, config: ActuatorConfig | None = None, **kwargs: Any) -> ActuatorNode:
+    """A node whose I/O is a simulated world built from the same configuration."""
+    return ActuatorNode(bus, 0x20, default_eds_path(), config, io=World(config), **kwargs)
+
+
+def value(node: ActuatorNode, obj: Obj) -> Any:
+    return node.device.get_value(obj.index, obj.subindex)
+
+
+def steps(node: ActuatorNode, clock: FakeClock, n: int) -> None:
+    for _ in range(n):
+        assert node.step(clock.advance(node.firmware.dt))
+
+
 def test_overloaded_loop_counts_overruns_and_never_skips_a_step(bus: can.BusABC) -> None:
     # 1000x real time asks for a step every 10 us: every step overruns, none is skipped.
-    node = ActuatorNode(bus, 0x20, default_eds_path(), speed=1000.0, max_lag=0.05)
+    node = make(bus, speed=1000.0, max_lag=0.05)
     node.device.start()
     try:
         node.run(duration=0.3)
@@ -51,28 +72,29 @@ def test_overloaded_loop_counts_overruns_and_never_skips_a_step(bus: can.BusABC)
     assert st.steps > 50
     assert st.overruns >= st.steps - 1
     assert st.lag_resets >= 1
-    assert node.actuator.t == pytest.approx(st.steps * node.actuator.dt)
-    assert node.device.get_value(OD_LOOP, 1) == 10_000  # period in us
+    assert node.io.t == pytest.approx(st.steps * node.firmware.dt)  # type: ignore[attr-defined]
+    assert value(node, Sva.LOOP_PERIOD_US) == 10_000
 
 
 def test_publishes_snapshot_and_raises_emcy_on_substitution(bus: can.BusABC) -> None:
     cfg = ActuatorConfig(detector=DetectorParams(recovery_time=0.5))
-    node = ActuatorNode(bus, 0x20, default_eds_path(), cfg, test_mode=True)
+    clock = FakeClock()
+    node = make(bus, cfg, test_mode=True, clock=clock)
+    world: World = node.io  # type: ignore[assignment]
     node.device.start()
     try:
-        a = node.actuator
-        a.inject_fault("position", FaultKind.ZERO_VOLT)
-        for _ in range(5):
-            node._publish(a.step())
-        assert node.device.get_value(OD_STATE, 0) == int(State.S4_CLOSED)
-        assert EMCY_POSITION_SENSOR in node.device.active_errors
-        assert node.device.get_value(OD_ROTATIONAL, 3) & STATUS_SUBSTITUTED
-        assert node.device.get_value(OD_ROTATIONAL, 9) == pytest.approx(-30.0)
-        a.clear_fault("position")
-        for _ in range(80):
-            node._publish(a.step())
-        assert EMCY_POSITION_SENSOR not in node.device.active_errors
-        assert not node.device.get_value(OD_ROTATIONAL, 3) & STATUS_SUBSTITUTED
+        world.inject_fault("position", FaultKind.ZERO_VOLT)
+        steps(node, clock, 5)
+        assert value(node, Sva.STATE) == int(State.S4_CLOSED)
+        assert EmcyCode.POSITION_SENSOR in node.device.active_errors
+        assert value(node, Sva.POSITION.status) & STATUS_SUBSTITUTED
+        assert value(node, Sva.POSITION_SENSOR.value) == pytest.approx(-30.0)
+        assert value(node, Sva.POSITION_FLAGS) & 0x10  # INJECTED, from the world in test mode
+        world.clear_fault("position")
+        steps(node, clock, 80)
+        assert EmcyCode.POSITION_SENSOR not in node.device.active_errors
+        assert not value(node, Sva.POSITION.status) & STATUS_SUBSTITUTED
+        assert not value(node, Sva.POSITION_FLAGS) & 0x10
     finally:
         node.stop()
 
@@ -81,45 +103,67 @@ def test_refused_command_veto_records_reason_and_changes_nothing(bus: can.BusABC
     # The veto's own effects; that the store then keeps 0x2000 unchanged is the device's
     # all-or-nothing write path (tests/node/test_sdo.py) and is checked end to end over SDO
     # in tests/hil/test_bad_input.py.
-    node = ActuatorNode(bus, 0x20, default_eds_path())
+    node = make(bus)
     node.device.start()
     try:
-        assert node._veto(OD_COMMAND, 0, int(Command.CLOSE)) == 0x08000022
-        assert node.device.get_value(OD_REFUSAL, 0) == int(Refusal.ALREADY_THERE)
-        assert node.device.get_value(0x2004, 0) == int(Command.NONE)  # nothing accepted
-        assert node.actuator.state == State.S4_CLOSED and node.actuator.transitions == []
-        assert node._veto(OD_COMMAND, 0, int(Command.OPEN)) is None
-        assert node.actuator.state == State.S10_OPENING
+        assert node._veto(*Sva.COMMAND.key, int(Command.CLOSE)) == 0x08000022
+        assert value(node, Sva.REFUSAL) == int(Refusal.ALREADY_THERE)
+        assert value(node, Sva.LAST_COMMAND) == int(Command.NONE)  # nothing accepted
+        assert node.firmware.state == State.S4_CLOSED and node.firmware.fsm.history == []
+        assert node._veto(*Sva.COMMAND.key, int(Command.OPEN)) is None
+        assert node.firmware.state == State.S10_OPENING
     finally:
         node.stop()
 
 
-def test_reset_node_restarts_the_application(bus: can.BusABC) -> None:
-    node = ActuatorNode(bus, 0x20, default_eds_path())
+def test_reset_node_mid_stroke_restarts_the_firmware_not_the_valve(
+        bus: can.BusABC, channel: str) -> None:
+    """NMT reset node (a real frame) in mid-stroke: the firmware reboots and finds the valve
+    where it is; the reported position stays continuous and the state says HOLDING."""
+    master = can.Bus(interface="virtual", channel=channel)
+    clock = FakeClock()
+    node = make(bus, clock=clock)
+    world: World = node.io  # type: ignore[assignment]
     node.device.start()
     try:
-        node._veto(OD_COMMAND, 0, int(Command.OPEN))
-        for _ in range(100):
-            node.actuator.step()
-        old = node.actuator
-        node._on_reset_node()
-        assert node.actuator is not old
-        assert node.actuator.state == State.S4_CLOSED and node.actuator.t == 0.0
-        assert node.device.get_value(OD_STATE, 0) == int(State.S4_CLOSED)
+        assert node._veto(*Sva.COMMAND.key, int(Command.OPEN)) is None
+        while node.firmware.feedback() < 45.0:
+            steps(node, clock, 1)
+        before = float(value(node, Sva.POSITION.value))
+        old = node.firmware
+        while master.recv(0) is not None:  # drain
+            pass
+        master.send(can.Message(arbitration_id=0x000, data=[0x81, 0x20], is_extended_id=False))
+        boot = master.recv(3.0)
+        while boot is not None and boot.arbitration_id != 0x720:
+            boot = master.recv(3.0)
+        assert boot is not None and bytes(boot.data) == b"\x00"  # boot-up after the reset
+        assert node.firmware is not old
+        after = float(value(node, Sva.POSITION.value))
+        noise = 6 * world.config.sensors.position.noise_std + 0.01
+        assert after == pytest.approx(before, abs=noise)  # no jump to 0 deg
+        assert node.firmware.state == State.S6_HOLDING
+        assert value(node, Sva.STATE) == int(State.S6_HOLDING)
+        steps(node, clock, 200)  # 2 s later the valve has stopped where it was
+        true = world.truth().position
+        assert abs(true - before) < 1.5 and node.firmware.state == State.S6_HOLDING
+        assert abs(float(value(node, Sva.POSITION.value)) - true) < noise
+        assert node._veto(*Sva.COMMAND.key, int(Command.OPEN)) is None  # and can go on
     finally:
         node.stop()
+        master.shutdown()
 
 
 def test_settings_accepted_by_the_veto_reach_the_actuator(bus: can.BusABC) -> None:
     # (the SDO path itself is covered by tests/hil: bad-input table and saved settings)
-    node = ActuatorNode(bus, 0x20, default_eds_path())
+    node = make(bus)
     node.device.start()
     try:
-        assert node._veto(0x2300, 1, 1500) is None
-        assert node.actuator.config.controller.max_speed_rpm == 1500.0
-        assert node.actuator.config.controller.creep_speed_rpm <= 1500.0
-        assert node._veto(0x2301, 2, 250) is None
-        assert node.actuator.channels["position"].recovery_time == pytest.approx(0.25)
+        assert node._veto(*Sva.MAX_SPEED_RPM.key, 1500) is None
+        assert node.firmware.config.controller.max_speed_rpm == 1500.0
+        assert node.firmware.config.controller.creep_speed_rpm <= 1500.0
+        assert node._veto(*Sva.RECOVERY_TIME_MS.key, 250) is None
+        assert node.firmware.channels["position"].recovery_time == pytest.approx(0.25)
     finally:
         node.stop()
 
@@ -127,7 +171,9 @@ def test_settings_accepted_by_the_veto_reach_the_actuator(bus: can.BusABC) -> No
 def test_a_publish_is_one_consistent_tpdo(bus: can.BusABC, channel: str) -> None:
     """TPDO2 maps the position status byte and the sensor flags: one publish, one frame."""
     master = can.Bus(interface="virtual", channel=channel)
-    node = ActuatorNode(bus, 0x20, default_eds_path(), test_mode=True)
+    clock = FakeClock()
+    node = make(bus, test_mode=True, clock=clock)
+    world: World = node.io  # type: ignore[assignment]
     operational = threading.Event()
     node.device.add_state_listener(
         lambda _old, new: operational.set() if new.name == "OPERATIONAL" else None)
@@ -135,14 +181,17 @@ def test_a_publish_is_one_consistent_tpdo(bus: can.BusABC, channel: str) -> None
     try:
         master.send(can.Message(arbitration_id=0x000, data=[0x01, 0x20], is_extended_id=False))
         assert operational.wait(3.0)
-        a = node.actuator
-        node._publish(a.step())
+        steps(node, clock, 1)
         while master.recv(0.05) is not None:  # drain boot-up and the first TPDOs
             pass
-        a.inject_fault("position", FaultKind.ZERO_VOLT)
-        for _ in range(4):
-            a.step()
-        assert node._publish(a.step())
+        world.inject_fault("position", FaultKind.ZERO_VOLT)
+        node.publish_period = 1.0  # no publish while the fault is debounced
+        steps(node, clock, 4)
+        while master.recv(0.05) is not None:
+            pass
+        node.publish_period = 0.01
+        node._next_publish = clock.now  # the next step publishes once
+        steps(node, clock, 1)
         frames = []
         while (msg := master.recv(0.1)) is not None:
             if msg.arbitration_id == 0x2A0:
@@ -156,30 +205,30 @@ def test_a_publish_is_one_consistent_tpdo(bus: can.BusABC, channel: str) -> None
 
 
 def test_a_failing_loop_raises_emcy_and_signals_failure(bus: can.BusABC) -> None:
-    node = ActuatorNode(bus, 0x20, default_eds_path())
+    node = make(bus)
     node.device.start()
 
-    def broken() -> None:
+    def broken(*_args: object) -> None:
         raise ArithmeticError("boom")
 
-    node.actuator.step = broken  # type: ignore[method-assign]
+    node.firmware.step = broken  # type: ignore[method-assign,assignment]
     try:
         node.run(duration=1.0)
         assert node.failed.is_set() and isinstance(node.error, ArithmeticError)
-        assert 0x6000 in node.device.active_errors
+        assert EmcyCode.DEVICE_SOFTWARE in node.device.active_errors
     finally:
         node.stop()
 
 
 def test_non_finite_fault_value_and_low_speed_limit(bus: can.BusABC) -> None:
-    node = ActuatorNode(bus, 0x20, default_eds_path(), test_mode=True)
+    node = make(bus, test_mode=True)
     node.device.start()
     try:
-        assert node._veto(0x2101, 4, float("nan")) == 0x06090030
-        assert node._veto(0x2300, 1, 500) is None  # within the EDS limits 100..3000
-        assert node.actuator.config.controller.creep_speed_rpm == 500.0
-        assert node._veto(0x2300, 1, 3000) is None
-        assert node.actuator.config.controller.creep_speed_rpm == 900.0  # design value back
+        assert node._veto(*Sva.FAULT_VALUE.key, float("nan")) == 0x06090030
+        assert node._veto(*Sva.MAX_SPEED_RPM.key, 500) is None  # within the EDS limits
+        assert node.firmware.config.controller.creep_speed_rpm == 500.0
+        assert node._veto(*Sva.MAX_SPEED_RPM.key, 3000) is None
+        assert node.firmware.config.controller.creep_speed_rpm == 900.0  # design value back
     finally:
         node.stop()
 
@@ -208,7 +257,7 @@ def test_rpdo_command_is_all_or_nothing(bus: can.BusABC, channel: str, command: 
     import struct
 
     master = can.Bus(interface="virtual", channel=channel)
-    node = ActuatorNode(bus, 0x20, default_eds_path())
+    node = make(bus)
     node.device.start()
     try:
         _operational(node, master)
@@ -216,9 +265,9 @@ def test_rpdo_command_is_all_or_nothing(bus: can.BusABC, channel: str, command: 
         master.send(can.Message(arbitration_id=0x220, is_extended_id=False,
                                 data=struct.pack("<Bf", int(command), target)))
         _rpdo_applied(node, before)
-        assert node.actuator.state == state
-        assert (node.actuator.target == target) is applied
-        assert (node.device.get_value(0x2004, 0) == int(command)) is applied
+        assert node.firmware.state == state
+        assert (node.firmware.target == target) is applied
+        assert (value(node, Sva.LAST_COMMAND) == int(command)) is applied
     finally:
         node.stop()
         master.shutdown()
@@ -235,12 +284,12 @@ def test_corrupt_saved_settings_are_ignored_and_the_node_starts(bus: can.BusABC,
         "2300:02": struct.pack("<f", float("nan")).hex(),  # not a number
         "2301:02": struct.pack("<I", 1234).hex(),  # a valid one: kept
     }}))
-    node = ActuatorNode(bus, 0x20, default_eds_path(), parameter_file=params)
+    node = make(bus, parameter_file=params)
     node.device.start()
     try:
-        c = node.actuator.config
+        c = node.firmware.config
         assert c.controller.max_speed_rpm == 3000.0 and c.controller.eos_tolerance_deg == 0.3
         assert c.detector.recovery_time == pytest.approx(1.234)
-        assert node.device.get_value(0x2300, 1) == 3000
+        assert value(node, Sva.MAX_SPEED_RPM) == 3000
     finally:
         node.stop()

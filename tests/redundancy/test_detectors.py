@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from sva.config.schema import SensorParams
-from sva.plant.sensors import AnalogueSensor, Fault, NoiseSource
 from sva.profile import FaultKind, Source
 from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector, Verdict
 from sva.redundancy.manager import FLAG_FAULTY, FLAG_SUBSTITUTED, SensorChannel
+from sva.world.sensors import AnalogueSensor, Fault, NoiseSource
 
 DT = 0.01
 POS = SensorParams(-30.0, 120.0, 0.03, 14)

@@ -47,25 +47,25 @@ def test_fault_during_a_stroke_is_detected_and_substituted(sensor, kind, value, 
     assert a.state == State.S10_OPENING
     t0 = a.t
     a.inject_fault(sensor, kind, value)
-    run_until(a, lambda a: a.channels[sensor].faulty, 1.0)
+    run_until(a, lambda a: a.firmware.channels[sensor].faulty, 1.0)
     (event,) = [e for e in a.redundancy_events() if e.kind == "fault" and e.t >= t0]
     assert event.t - t0 <= limit and detector in event.detectors
-    snap = a.snapshot
+    snap = a.status
     src = snap.position_source if sensor == "position" else snap.torque_source
     assert src == Source.TWIN
     run_until(a, lambda a: a.state == State.S5_OPEN, 20.0)
-    assert abs(a.snapshot.position_true - 90.0) < 1.0  # stroke completed on the twin
+    assert abs(a.truth.position - 90.0) < 1.0  # stroke completed on the twin
 
 
 def test_sensor_recovers_after_the_configured_healthy_time() -> None:
     a = Actuator(ActuatorConfig(seed=6, detector=DetectorParams(recovery_time=2.0)))
     a.inject_fault("position", FaultKind.ZERO_VOLT)
-    run_until(a, lambda a: a.channels["position"].faulty, 1.0)
+    run_until(a, lambda a: a.firmware.channels["position"].faulty, 1.0)
     a.clear_fault("position")
     t_clear = a.t
-    run_until(a, lambda a: not a.channels["position"].faulty, 5.0)
+    run_until(a, lambda a: not a.firmware.channels["position"].faulty, 5.0)
     assert a.t - t_clear == pytest.approx(2.0, abs=0.05)
-    assert a.snapshot.position_source == Source.SENSOR
+    assert a.status.position_source == Source.SENSOR
     assert [e.kind for e in a.redundancy_events()] == ["fault", "recovered"]
 
 
@@ -81,7 +81,7 @@ def test_same_seed_same_run() -> None:
     def run(seed: int) -> tuple[float, float]:
         a = Actuator(ActuatorConfig(seed=seed))
         settle_open_stroke(a, 5.0)
-        return a.snapshot.position_sensor, a.snapshot.eta_open
+        return a.status.position_sensor, a.status.eta_open
 
     assert run(9) == run(9)
     assert run(9) != run(10)
@@ -98,9 +98,9 @@ def test_untrained_twin_stalls_on_the_stop_and_is_re_anchored() -> None:
     a.command(Command.CLOSE)
     run_until(a, lambda a: a.state != State.S9_CLOSING, 30.0)
     assert a.state == State.S4_CLOSED
-    assert a.snapshot.position_twin == pytest.approx(-1.0)  # on the closed stop
-    assert a.snapshot.position_true == pytest.approx(-1.0, abs=0.01)
-    assert not a.channels["torque"].faulty  # the stall torque is not a torque-sensor fault
+    assert a.status.position_twin == pytest.approx(-1.0)  # on the closed stop
+    assert a.truth.position == pytest.approx(-1.0, abs=0.01)
+    assert not a.firmware.channels["torque"].faulty  # the stall torque is not a torque-sensor fault
 
 
 def test_stall_in_mid_travel_is_a_jam() -> None:
@@ -120,11 +120,11 @@ def test_jam_near_the_end_is_a_jam_not_a_sensor_fault() -> None:
     a.command(Command.OPEN)
     run_until(a, lambda a: a.feedback() > 30.0, 10.0)
     # the valve starts to jam: friction rises steeply over its last 15 deg (stall near 80)
-    a.model.load = LoadParams(seat_factor=20.0, seat_width_deg=15.0)
+    a.world.model.load = LoadParams(seat_factor=20.0, seat_width_deg=15.0)
     run_until(a, lambda a: a.state != State.S10_OPENING, 30.0)
     assert a.state == State.S11_FAULT
-    assert 70.0 < a.snapshot.position_true < 89.0
-    assert not a.channels["position"].faulty  # the healthy sensor is not blamed
+    assert 70.0 < a.truth.position < 89.0
+    assert not a.firmware.channels["position"].faulty  # the healthy sensor is not blamed
     assert a.redundancy_events() == []
 
 
@@ -135,7 +135,7 @@ def test_open_while_opening_is_accepted_and_goto_retargets() -> None:
     assert a.command(Command.OPEN) == 0  # a retried command is not an error
     assert a.command(Command.GOTO, 40.0) == 0
     run_until(a, lambda a: a.state != State.S10_OPENING, 10.0)
-    assert a.state == State.S6_HOLDING and abs(a.snapshot.position_true - 40.0) < 1.0
+    assert a.state == State.S6_HOLDING and abs(a.truth.position - 40.0) < 1.0
 
 
 def test_twin_is_trusted_for_a_bounded_number_of_open_loop_strokes() -> None:
@@ -143,13 +143,13 @@ def test_twin_is_trusted_for_a_bounded_number_of_open_loop_strokes() -> None:
 
     a = Actuator(ActuatorConfig(twin=TwinParams(max_open_loop_strokes=2)))
     a.inject_fault("position", FaultKind.ZERO_VOLT)
-    run_until(a, lambda a: a.channels["position"].faulty, 1.0)
+    run_until(a, lambda a: a.firmware.channels["position"].faulty, 1.0)
     assert a.command(Command.OPEN) == 0
     run_until(a, lambda a: a.state == State.S5_OPEN, 20.0)
     assert a.command(Command.CLOSE) == 0
     run_until(a, lambda a: a.state == State.S4_CLOSED, 20.0)
     assert a.command(Command.OPEN) == 5  # Refusal.NO_POSITION_SOURCE
     a.clear_fault("position")
-    run_until(a, lambda a: not a.channels["position"].faulty, 10.0)
-    run_until(a, lambda a: a._open_loop_strokes == 0, 2.0)  # re-anchored at rest
+    run_until(a, lambda a: not a.firmware.channels["position"].faulty, 10.0)
+    run_until(a, lambda a: a.firmware.open_loop_strokes == 0, 2.0)  # re-anchored at rest
     assert a.command(Command.OPEN) == 0

@@ -33,6 +33,7 @@ from sva.config.schema import ActuatorConfig
 from sva.node.app import ActuatorNode
 from sva.node.errors import NodeError
 from sva.sim.scenario import load_config
+from sva.world import World
 
 logger = logging.getLogger("sva.svanode")
 
@@ -92,11 +93,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     node: ActuatorNode | None = None
     status = 0
     try:
-        node = ActuatorNode(bus, args.node_id, eds, config, speed=args.speed,
+        # The simulated world is the node's I/O: it outlives firmware resets (NMT reset node).
+        world = World(config)
+        node = ActuatorNode(bus, args.node_id, eds, config, io=world, speed=args.speed,
                             test_mode=args.test_mode, parameter_file=args.parameter_file)
         node.start()
         print(f"svanode: node 0x{args.node_id:02X} on {bus.channel_info}, "
-              f"loop {1 / node.actuator.dt:.0f} Hz x{args.speed:g}", flush=True)
+              f"loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}", flush=True)
         failed = node.failed
 
         def _watch() -> None:  # a dead loop ends svanode (non-zero), as a signal would
@@ -111,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         node.stop()
         st = node.stats
         print(f"svanode: stopped after {st.steps} steps, {st.overruns} overruns, "
-              f"max step {st.max_step_us} us, simulated {node.actuator.t:.1f} s", flush=True)
+              f"max step {st.max_step_us} us, simulated {world.t:.1f} s", flush=True)
     except (NodeError, ValueError, OSError, can.CanError) as exc:
         print(f"svanode: error: {exc}", file=sys.stderr)
         status = 1 if node is not None else 2

@@ -203,6 +203,24 @@ class PlantParams:
             raise ValueError("failsafe.spring_area * spring_stroke must be >= the cylinder's "
                              "swept volume, or ESD cannot close the valve")
 
+    @property
+    def spring_full_pressure(self) -> float:
+        """Pa abs in the spring cylinder with the spring fully compressed (design data: the
+        plant integrates it, the firmware compares its pressure reading with it)."""
+        fs = self.failsafe
+        return self.environment.compensator_pressure + fs.spring_force_max / fs.spring_area
+
+    @property
+    def spring_relaxed_pressure(self) -> float:
+        """Pa abs in the spring cylinder at the relaxed end stop."""
+        fs = self.failsafe
+        return self.environment.compensator_pressure + fs.spring_force_min / fs.spring_area
+
+    @property
+    def preloaded_pressure(self) -> float:
+        """Pa abs at which preloading stops (full compression plus the preload margin)."""
+        return self.spring_full_pressure + self.failsafe.preload_margin_bar * BAR
+
 
 # --------------------------------------------------------------------------------------------
 # Sensors
@@ -268,19 +286,36 @@ class ControllerParams:
     stall_dp_bar: float = 100.0  # |p_A - p_B| above this while stroking = stalled
     stall_time: float = 0.2  # s of stall before it ends the stroke
     stall_zone_deg: float = 20.0  # a stall this close to the stop ahead is the end stop
+    # With a healthy sensor the valve's position is known: only a stall this close to the stop
+    # ahead is the end stop (the wider zone above covers a twin that runs ahead or behind).
+    stall_zone_healthy_deg: float = 2.0
+    settle_window: float = 0.2  # s: "at rest" = the feedback stayed inside settle_band_deg
+    settle_band_deg: float = 0.25  # over the last settle_window (noise-proof, 8 sigma)
+    esd_min_time: float = 0.5  # s in S7 before "closed by the spring" may be declared
+    # The guard "spring preloaded" accepts a spring-cylinder reading this far below the
+    # fully compressed pressure (sensor noise, a little creep while holding).
+    preloaded_margin_bar: float = 2.0
 
     def __post_init__(self) -> None:
         _positive(self, "period", "max_speed_rpm", "creep_speed_rpm", "slow_zone_deg",
                   "accel_rpm_per_s", "eos_tolerance_deg", "stroke_timeout", "preload_speed_rpm",
                   "preload_timeout", "esd_timeout", "closed_tolerance_deg", "stall_dp_bar",
-                  "stall_time", "stall_zone_deg")
-        _non_negative(self, "init_time")
+                  "stall_time", "stall_zone_deg", "stall_zone_healthy_deg", "settle_window",
+                  "settle_band_deg")
+        _non_negative(self, "init_time", "esd_min_time", "preloaded_margin_bar")
         if self.plant_substeps < 1:
             raise ValueError("plant_substeps must be >= 1")
         if self.creep_speed_rpm > self.max_speed_rpm:
             raise ValueError("creep_speed_rpm must be <= max_speed_rpm")
         if not self.close_target_deg < self.open_target_deg:
             raise ValueError("close_target_deg must be < open_target_deg")
+        if self.settle_window < self.period:
+            raise ValueError("settle_window must be >= period")
+
+    @property
+    def settle_samples(self) -> int:
+        """Control periods in the settle window."""
+        return max(1, round(self.settle_window / self.period))
 
 
 @dataclass(frozen=True, slots=True)
@@ -294,6 +329,10 @@ class TwinParams:
     speed_ref_rpm: float = 3000.0  # the efficiencies are referred to this speed
     anchor_time_constant: float = 2.0  # s, averaging of the sensor while at rest
     max_open_loop_strokes: int = 20  # strokes on the twin alone before it is no longer trusted
+    # At rest, a reading further than this from the running anchor average is a jump (a fault
+    # being debounced), not the valve: anchor_gate_deg + anchor_gate_sigmas * noise + 2 ADC steps.
+    anchor_gate_deg: float = 0.5
+    anchor_gate_sigmas: float = 6.0
 
     def __post_init__(self) -> None:
         if self.max_open_loop_strokes < 1:
@@ -301,6 +340,7 @@ class TwinParams:
         _fraction(self, "eta_open_init", "eta_close_init")
         _non_negative(self, "coulomb_init")
         _positive(self, "speed_ref_rpm", "anchor_time_constant")
+        _non_negative(self, "anchor_gate_deg", "anchor_gate_sigmas")
 
 
 @dataclass(frozen=True, slots=True)
@@ -317,6 +357,11 @@ class EstimatorParams:
     friction_r_floor: float = 0.25  # Nm^2
     min_speed_rpm: float = 300.0  # no torque observation below this motor speed
     settle_time: float = 0.5  # s after the start of motion before torque is observed
+    steady_min_deg: float = 6.0  # torque is observed only inside this window of the travel,
+    steady_max_deg: float = 84.0  # away from the seats (the twin has no seat friction)
+    # An observation whose innovation exceeds this many standard deviations is rejected: wide,
+    # because the tiling of a stroke needs every window, but it stops a wild value.
+    innovation_gate: float = 25.0
 
     def __post_init__(self) -> None:
         _positive(self, "window", "min_window", "eta_var_init", "eta_r_floor",
@@ -324,6 +369,9 @@ class EstimatorParams:
         _non_negative(self, "eta_q", "friction_q", "min_speed_rpm", "settle_time")
         if self.min_window > self.window:
             raise ValueError("min_window must be <= window")
+        if not self.steady_min_deg < self.steady_max_deg:
+            raise ValueError("steady_min_deg must be < steady_max_deg")
+        _positive(self, "innovation_gate")
 
 
 @dataclass(frozen=True, slots=True)
@@ -338,12 +386,16 @@ class DetectorParams:
     torque_valid_abs: float = 980.0  # |torque| above this is out of range (relief: ~935 Nm)
     range_debounce: int = 3  # consecutive samples
     recovery_time: float = 5.0  # s healthy before switching back to the sensor
+    # While the twin moves, a sensor must follow at least this fraction of the twin's motion
+    # over the stuck window, or it is stuck (a frozen or stuck-at transmitter).
+    stuck_follow_ratio: float = 0.2
 
     def __post_init__(self) -> None:
         _positive(self, "stuck_window", "stuck_min_motion_deg", "stuck_threshold_deg",
                   "stuck_torque_threshold", "torque_valid_abs",
                   "recovery_time")
         _non_negative(self, "range_margin_deg")
+        _fraction(self, "stuck_follow_ratio")
         if self.range_debounce < 1:
             raise ValueError("range_debounce must be >= 1")
 

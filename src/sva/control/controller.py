@@ -12,18 +12,18 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from sva.config.schema import RPM, ControllerParams
-from sva.plant.model import PlantInput
+from sva.firmware.io import DriveCommand
 from sva.profile import State
 
 S = State
 
-_HOLD = PlantInput(omega_cmd=0.0, blocking_open=False, solenoid_energised=True)
-_RELEASED = PlantInput(omega_cmd=0.0, blocking_open=False, solenoid_energised=False)
-_OFF = PlantInput(omega_cmd=0.0, blocking_open=False, solenoid_energised=False, powered=False)
+_HOLD = DriveCommand(omega_cmd=0.0, blocking_open=False, solenoid_energised=True)
+_RELEASED = DriveCommand(omega_cmd=0.0, blocking_open=False, solenoid_energised=False)
+_OFF = DriveCommand(omega_cmd=0.0, blocking_open=False, solenoid_energised=False, powered=False)
 
 
 class ControlOutput(NamedTuple):
-    plant: PlantInput
+    drive: DriveCommand
     reached: bool  # end of stroke detected this period
 
 
@@ -64,10 +64,10 @@ class PositionController:
             want = self.profile(error)
             step = max(-self.ramp, min(self.ramp, want - self.command))
             self.command += step
-            return ControlOutput(PlantInput(omega_cmd=self.command, blocking_open=True), False)
+            return ControlOutput(DriveCommand(omega_cmd=self.command, blocking_open=True), False)
         self.command = 0.0
         if state == S.S3_PRELOADING:
-            return ControlOutput(PlantInput(omega_cmd=p.preload_speed_rpm * RPM, preload=True),
+            return ControlOutput(DriveCommand(omega_cmd=p.preload_speed_rpm * RPM, preload=True),
                                  False)
         if state in (S.S2_INITIALISING, S.S7_ESD, S.S8_SAFE):
             return ControlOutput(_RELEASED, False)

@@ -12,10 +12,25 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from enum import Enum
 
 from sva.profile import Command, Refusal, State
 
 S = State
+
+
+class Event(Enum):
+    """Events the firmware's supervision raises (the other kind of trigger is a Command)."""
+
+    INIT_OK = "init_ok"
+    INIT_FAILED = "init_failed"
+    PRELOADED = "preloaded"
+    PRELOAD_TIMEOUT = "preload_timeout"
+    OPEN_REACHED = "open_reached"
+    CLOSE_REACHED = "close_reached"
+    HOLD_REACHED = "hold_reached"  # an intermediate (GOTO) target reached
+    STROKE_FAULT = "stroke_fault"
+    CLOSED_BY_SPRING = "closed_by_spring"
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,7 +70,7 @@ class Transition:
     tid: int  # T-number
     sources: tuple[State, ...]
     target: State
-    trigger: Command | str  # a command, or the name of an event from the actuator loop
+    trigger: Command | Event
     guard: Guard
     guard_text: str
     description: str
@@ -71,25 +86,25 @@ _MOVING_OR_READY = (S.S3_PRELOADING, S.S4_CLOSED, S.S5_OPEN, S.S6_HOLDING, S.S9_
 TRANSITIONS: tuple[Transition, ...] = (
     Transition(0, (S.S1_OFF,), S.S2_INITIALISING, Command.POWER_ON, _always, "-",
                "power applied: self-test, fail-safe spring released"),
-    Transition(1, (S.S2_INITIALISING,), S.S8_SAFE, "init_ok", _always, "-",
+    Transition(1, (S.S2_INITIALISING,), S.S8_SAFE, Event.INIT_OK, _always, "-",
                "self-test passed and valve closed by the spring"),
-    Transition(2, (S.S2_INITIALISING,), S.S11_FAULT, "init_failed", _always, "-",
+    Transition(2, (S.S2_INITIALISING,), S.S11_FAULT, Event.INIT_FAILED, _always, "-",
                "self-test failed or valve not closed within the ESD timeout"),
     Transition(3, (S.S8_SAFE,), S.S3_PRELOADING, Command.PRELOAD, _always, "-",
                "preload the fail-safe spring (function 1)"),
-    Transition(4, (S.S3_PRELOADING,), S.S4_CLOSED, "preloaded", _always, "-",
+    Transition(4, (S.S3_PRELOADING,), S.S4_CLOSED, Event.PRELOADED, _always, "-",
                "spring cylinder at preload pressure; solenoid holds it"),
-    Transition(5, (S.S3_PRELOADING,), S.S11_FAULT, "preload_timeout", _always, "-",
+    Transition(5, (S.S3_PRELOADING,), S.S11_FAULT, Event.PRELOAD_TIMEOUT, _always, "-",
                "preload pressure not reached in time"),
     Transition(6, (S.S4_CLOSED,), S.S10_OPENING, Command.OPEN, _ready_to_open,
                "spring preloaded, position source valid, target above position",
                "open (function 2), or GOTO a target above the position"),
-    Transition(7, (S.S10_OPENING,), S.S5_OPEN, "open_reached", _always, "-",
+    Transition(7, (S.S10_OPENING,), S.S5_OPEN, Event.OPEN_REACHED, _always, "-",
                "end of stroke at the open target"),
     Transition(8, (S.S5_OPEN,), S.S9_CLOSING, Command.CLOSE, _target_below,
                "position source valid, target below position",
                "close (function 3), or GOTO a target below the position"),
-    Transition(9, (S.S9_CLOSING,), S.S4_CLOSED, "close_reached", _always, "-",
+    Transition(9, (S.S9_CLOSING,), S.S4_CLOSED, Event.CLOSE_REACHED, _always, "-",
                "end of stroke at the close target"),
     Transition(10, (S.S10_OPENING,), S.S6_HOLDING, Command.HOLD, _always, "-",
                "hold position (function 5) while opening; also an intermediate GOTO target "
@@ -106,16 +121,16 @@ TRANSITIONS: tuple[Transition, ...] = (
                "position source valid, target above position", "reverse: open while closing"),
     Transition(16, _MOVING_OR_READY, S.S7_ESD, Command.ESD, _always, "-",
                "emergency shutdown (function 4): solenoid released, spring closes the valve"),
-    Transition(17, (S.S7_ESD,), S.S8_SAFE, "closed_by_spring", _always, "-",
+    Transition(17, (S.S7_ESD,), S.S8_SAFE, Event.CLOSED_BY_SPRING, _always, "-",
                "valve closed by the spring; ESD latched until PRELOAD"),
-    Transition(18, (S.S9_CLOSING, S.S10_OPENING), S.S11_FAULT, "stroke_fault", _always, "-",
+    Transition(18, (S.S9_CLOSING, S.S10_OPENING), S.S11_FAULT, Event.STROKE_FAULT, _always, "-",
                "stroke timeout, or no valid position source while moving"),
     Transition(19, (S.S11_FAULT,), S.S2_INITIALISING, Command.RESET, _always, "-",
                "fault acknowledged: re-initialise (the spring closes the valve)"),
 )
 
 # Events that reuse a command's transition (the same edge, a different trigger).
-EVENT_ALIASES: dict[str, Command] = {"hold_reached": Command.HOLD}
+EVENT_ALIASES: dict[Event, Command] = {Event.HOLD_REACHED: Command.HOLD}
 
 # Commands that are accepted without a transition in these states (idempotent requests).
 # OPEN while opening and CLOSE while closing are accepted (a master may retry a command whose
@@ -177,7 +192,7 @@ class StateMachine:
         self.history.append((now, tr))
         return tr
 
-    def find(self, trigger: Command | str, ctx: GuardContext) -> Transition | None:
+    def find(self, trigger: Command | Event, ctx: GuardContext) -> Transition | None:
         for tr in TRANSITIONS:
             if tr.trigger == trigger and self.state in tr.sources and tr.guard(ctx):
                 return tr
@@ -199,9 +214,13 @@ class StateMachine:
             return Refusal.NONE, None
         return refusal_for(self.state, cmd, ctx), None
 
-    def event(self, name: str, ctx: GuardContext, now: float) -> Transition | None:
-        """Apply an event from the actuator loop; unknown or inapplicable events do nothing."""
-        trigger: Command | str = EVENT_ALIASES.get(name, name)
+    def event(self, event: Event, ctx: GuardContext, now: float) -> Transition | None:
+        """Apply an event from the firmware's supervision; one that no transition takes in
+        the present state does nothing. Anything but an :class:`Event` is a programming
+        error (TypeError), never silently ignored."""
+        if not isinstance(event, Event):
+            raise TypeError(f"not an FSM event: {event!r}")
+        trigger: Command | Event = EVENT_ALIASES.get(event, event)
         tr = self.find(trigger, ctx)
         return None if tr is None else self._fire(tr, now)
 
@@ -220,7 +239,7 @@ def markdown_table() -> str:
     for tr in TRANSITIONS:
         src = ", ".join(s.name for s in tr.sources)
         trig = f"command {tr.trigger.name}" if isinstance(tr.trigger, Command) else \
-            f"event `{tr.trigger}`"
+            f"event `{tr.trigger.value}`"
         lines.append(f"| T{tr.tid} | {src} | {tr.target.name} | {trig} | {tr.guard_text} | "
                      f"{tr.description} |")
     states = ["| state | name |", "|---|---|"]

@@ -100,8 +100,8 @@ class PlantModel:
         self.a_s = fs.spring_area
         self.s_max = fs.spring_stroke
         self.k_spring = (fs.spring_force_max - fs.spring_force_min) / fs.spring_stroke
-        self.p_s_lo = self.p_comp + fs.spring_force_min / fs.spring_area
-        self.p_s_hi = self.p_comp + fs.spring_force_max / fs.spring_area
+        self.p_s_lo = p.spring_relaxed_pressure
+        self.p_s_hi = p.spring_full_pressure
         self.vs0 = fs.dead_volume
         self.c_s_lo = fs.dead_volume / self.beta
         self.c_s_free = fs.spring_area**2 / self.k_spring + fs.dead_volume / self.beta
@@ -111,7 +111,7 @@ class PlantModel:
         self.orifice_k = fs.orifice_cd * fs.orifice_area * math.sqrt(2.0 / fs.oil_density)
         self.orifice_dp_tr = fs.orifice_transition_bar * BAR
         self.g_vent = fs.vent_conductance
-        self.preloaded_pressure = self.p_s_hi + fs.preload_margin_bar * BAR
+        self.preloaded_pressure = p.preloaded_pressure
         self.load = p.load
         self.proc_torque = p.load.process_torque
         self.load_viscous = p.load.viscous

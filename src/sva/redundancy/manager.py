@@ -11,14 +11,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from sva.profile import Source
+from sva.profile import SensorFlags, Source
 from sva.redundancy.detectors import Verdict
 
-FLAG_FAULTY = 0x01
-FLAG_STUCK = 0x02
-FLAG_RANGE = 0x04
-FLAG_SUBSTITUTED = 0x08
-FLAG_INJECTED = 0x10
+# The sensor flag bits of 0x2100 (the device profile's numbering).
+FLAG_FAULTY = int(SensorFlags.FAULTY)
+FLAG_STUCK = int(SensorFlags.STUCK)
+FLAG_RANGE = int(SensorFlags.OUT_OF_RANGE)
+FLAG_SUBSTITUTED = int(SensorFlags.SUBSTITUTED)
 
 
 class Detector(Protocol):
@@ -99,10 +99,9 @@ class SensorChannel:
         self.value = twin if self.faulty else reading
         return self.value
 
-    def flags(self, injected: bool = False) -> int:
+    def flags(self) -> int:
+        """The 0x2100 flags as the firmware knows them (INJECTED is the test bench's)."""
         f = self.active_flags
         if self.faulty:
             f |= FLAG_FAULTY | FLAG_SUBSTITUTED
-        if injected:
-            f |= FLAG_INJECTED
         return f

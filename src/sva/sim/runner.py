@@ -9,7 +9,7 @@ from typing import Any
 
 from sva.config.loader import to_plain
 from sva.profile import Command, Source, State
-from sva.sim.actuator import Actuator, Snapshot, StrokeRecord
+from sva.sim.actuator import Actuator, Sample, StrokeRecord
 from sva.sim.scenario import Scenario
 
 S = State
@@ -34,13 +34,14 @@ class Trace:
     state: list[int] = field(default_factory=list)
     position_source: list[int] = field(default_factory=list)
 
-    def add(self, s: Snapshot) -> None:
+    def add(self, sample: Sample) -> None:
+        s, truth = sample
         self.t.append(s.t)
-        self.position_true.append(s.position_true)
+        self.position_true.append(truth.position)
         self.position_sensor.append(s.position_sensor)
         self.position_twin.append(s.position_twin)
         self.position.append(s.position)
-        self.torque_true.append(s.torque_true)
+        self.torque_true.append(truth.torque)
         self.torque_twin.append(s.torque_twin)
         self.torque_sensor.append(s.torque_sensor)
         self.eta_open.append(s.eta_open)
@@ -133,7 +134,8 @@ def run_scenario(scenario: Scenario) -> RunResult:
             fo += 1
         if cycle is not None:
             cycle.poll(a)
-        s = a.step()
+        sample = a.step()
+        s = sample.status
         # Cycles start with each opening stroke.
         if s.state == S.S10_OPENING and prev_state != S.S10_OPENING and \
                 prev_state != S.S9_CLOSING:
@@ -141,25 +143,33 @@ def run_scenario(scenario: Scenario) -> RunResult:
             cycles.append(cur)
         prev_state = s.state
         if cur is not None:
-            _accumulate(cur, s, a)
+            _accumulate(cur, sample, a)
         if s.t >= next_trace - 1e-9:
-            trace.add(s)
+            trace.add(sample)
             next_trace += scenario.trace_period
     wall = time.perf_counter() - wall0
     report = _report(scenario, a, cycles, injected, wall, steps)
     return RunResult(report, trace, a)
 
 
-def _accumulate(c: _CycleStats, s: Snapshot, a: Actuator) -> None:
-    diff = abs(s.position_true - s.position_twin)
+#: The torque comparison (paper Fig. 8) takes steady motion only: a second after the start of
+#: the stroke, away from the seats.
+TORQUE_SETTLE_S = 1.0
+TORQUE_WINDOW_DEG = (6.0, 84.0)
+
+
+def _accumulate(c: _CycleStats, sample: Sample, a: Actuator) -> None:
+    s, truth = sample
+    diff = abs(truth.position - s.position_twin)
     if diff > c.max_angle_diff:
         c.max_angle_diff = diff
         c.t_max_angle_diff = s.t
-    if s.state in (S.S9_CLOSING, S.S10_OPENING) and s.t - a.fsm.since >= 1.0 and \
-            6.0 <= s.position_true <= 84.0:
-        d = abs(s.torque_true - s.torque_twin)
+    lo, hi = TORQUE_WINDOW_DEG
+    if s.state in (S.S9_CLOSING, S.S10_OPENING) and \
+            s.t - a.firmware.fsm.since >= TORQUE_SETTLE_S and lo <= truth.position <= hi:
+        d = abs(truth.torque - s.torque_twin)
         c.torque_n += 1
-        c.torque_plant_sum += abs(s.torque_true)
+        c.torque_plant_sum += abs(truth.torque)
         c.torque_twin_sum += abs(s.torque_twin)
         c.torque_absdiff_sum += d
         c.torque_absdiff_max = max(c.torque_absdiff_max, d)
@@ -227,7 +237,7 @@ def _report(sc: Scenario, a: Actuator, cycles: list[_CycleStats],
             for f in injected)]
     first_fault = min((f["t_injected"] for f in injected), default=None)
     after = [s for s in strokes if first_fault is not None and s["t_start"] >= first_fault]
-    s = a.snapshot
+    s = a.status
     return {
         "report_version": REPORT_VERSION,
         "scenario": sc.name, "description": sc.description,

@@ -100,8 +100,8 @@ class EfficiencyEstimator:
 
     def __init__(self, eta0: float, var0: float, q: float, r_floor: float, *, window: float,
                  min_window: float, disp: float, area: float, omega_ref: float,
-                 sigma_dx: float) -> None:
-        self.filter = RandomWalkKF(np.array([eta0]), np.array([[var0]]), np.array([[q]]))
+                 sigma_dx: float, gate: float = 25.0) -> None:
+        self.filter = RandomWalkKF(np.array([eta0]), np.array([[var0]]), np.array([[q]]), gate)
         self.window = window
         self.min_window = min_window
         self.disp = disp
@@ -173,9 +173,10 @@ class FrictionEstimator:
     """Coulomb friction and process torque of the valve load from the torque sensor."""
 
     def __init__(self, coulomb0: float, process0: float, var0: float, q: float,
-                 r_floor: float, *, window: float, sigma_torque: float) -> None:
+                 r_floor: float, *, window: float, sigma_torque: float,
+                 gate: float = 25.0) -> None:
         self.filter = RandomWalkKF(np.array([coulomb0, process0]), np.eye(2) * var0,
-                                   np.eye(2) * q)
+                                   np.eye(2) * q, gate)
         self.window = window
         self.r_floor = r_floor
         self.sigma = sigma_torque

@@ -35,8 +35,8 @@ import math
 from typing import NamedTuple
 
 from sva.config.schema import BAR, RPM, PlantParams, TwinParams
+from sva.firmware.io import DriveCommand
 from sva.plant.kinematics import Kinematics
-from sva.plant.model import PlantInput
 
 
 class TwinOutputs(NamedTuple):
@@ -119,7 +119,7 @@ class DigitalTwin:
         return q
 
     # ---- step ------------------------------------------------------------------------------
-    def step(self, u: PlantInput, omega_meas: float, dt: float) -> None:
+    def step(self, u: DriveCommand, omega_meas: float, dt: float) -> None:
         """Advance by dt with the controller's valve commands and the measured motor speed."""
         x = self.x
         arm = self.kin.arm(x)

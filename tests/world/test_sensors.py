@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from sva.config.schema import SensorParams
-from sva.plant.sensors import AnalogueSensor, Fault, NoiseSource
 from sva.profile import FaultKind
+from sva.world.sensors import AnalogueSensor, Fault, NoiseSource
 
 
 @pytest.fixture

@@ -1,0 +1,458 @@
+"""The actuator controller's firmware: everything that runs inside the SVA's controller.
+
+:meth:`Firmware.step` is the one entry point of a control period::
+
+    drive, status = firmware.step(readings, dt)
+
+It sees only its :class:`~sva.firmware.io.Readings` and the commands it is given, and it owns
+all of its state: constructing a new :class:`Firmware` is a reset (NMT reset node), after which
+:meth:`Firmware.boot` finds the valve where it is.
+
+Order within a period ending at ``readings.t``:
+  1. the twin integrates the last drive command with the drive's measured speed;
+  2. detectors and the redundancy manager choose each value's source (sensor or twin);
+  3. the estimators take their observations (only in their causal state, only from vouched
+     samples); at rest, a vouched position sensor re-anchors the twin;
+  4. the supervision raises the period's events; the controller computes the next drive.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+from sva.config.schema import BAR, RPM, ActuatorConfig
+from sva.control.controller import PositionController
+from sva.control.fsm import Event, GuardContext, StateMachine, Transition
+from sva.firmware.io import DriveCommand, Readings
+from sva.firmware.parts import build_channels, build_estimators, position_band
+from sva.firmware.status import Status, StrokeSummary
+from sva.firmware.supervision import REST_STATES, STROKE_STATES, Stall, Supervisor
+from sva.profile import Command, EstimatorFlags, Refusal, State
+from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector
+from sva.redundancy.manager import RedundancyEvent
+from sva.twin.model import DigitalTwin
+
+log = logging.getLogger(__name__)
+
+S = State
+
+#: ``(t, state before, transition)`` after every transition.
+TransitionListener = Callable[[float, State, Transition], None]
+
+
+class StrokeStart(NamedTuple):
+    kind: str  # "open" or "close"
+    t: float
+    target: float
+
+
+#: Called with a :class:`StrokeStart` when a stroke begins and a :class:`StrokeSummary` when
+#: it ends (a reversal gives the end of one and the start of the next, in that order).
+StrokeListener = Callable[[StrokeStart | StrokeSummary], None]
+
+
+class Firmware:
+    """The controller: redundancy channels, twin, estimators, state machine, position control."""
+
+    def __init__(self, config: ActuatorConfig | None = None) -> None:
+        cfg = config or ActuatorConfig()
+        self.config = cfg
+        self.dt = cfg.controller.period
+        self.twin = DigitalTwin(cfg.plant, cfg.twin)
+        self.controller = PositionController(cfg.controller)
+        self.fsm = StateMachine(S.S1_OFF)
+        self.channels = build_channels(cfg)
+        self.est_open, self.est_close, self.est_friction = build_estimators(cfg, self.twin)
+        self.supervisor = Supervisor(cfg)
+        self.drive = DriveCommand(powered=False, solenoid_energised=False)
+        self.target = cfg.controller.close_target_deg
+        self.last_refusal = Refusal.NONE
+        self.last_command = Command.NONE
+        self.booted = False
+        self.readings: Readings | None = None
+        self.status: Status | None = None
+        self.transition_listeners: list[TransitionListener] = []
+        self.stroke_listeners: list[StrokeListener] = []
+        self._t = 0.0
+        self._anchor_avg: float | None = None
+        self._motion_start = 0.0
+        self._n_updates = 0
+        self._open_loop_strokes = 0  # strokes since the twin was last anchored to the sensor
+        self._creep_design = cfg.controller.creep_speed_rpm
+        self._stuck_ref = 0.0
+        self._last_path = 0.0
+        self._stroke: StrokeStart | None = None
+        pos = cfg.sensors.position
+        tw = cfg.twin
+        self._anchor_gate = tw.anchor_gate_deg + tw.anchor_gate_sigmas * pos.noise_std \
+            + 2.0 * pos.quantum  # deg
+        self._anchor_delay = self._compute_anchor_delay()
+
+    def _compute_anchor_delay(self) -> float:
+        # Anchor only once the detectors' windows no longer hold samples from the stroke.
+        d, c = self.config.detector, self.config.controller
+        return max(d.stuck_window, d.range_debounce * c.period)
+
+    # ---- boot and step -------------------------------------------------------------------------
+    def boot(self, readings: Readings) -> Status:
+        """Power-on (or reset) with the first readings: find the valve where it is.
+
+        The spring cylinder's pressure says whether the fail-safe spring is preloaded; a
+        plausible position reading anchors the twin. Preloaded: S4 at the closed end, S5 at the
+        open end, S6 (holding) in between or with no plausible position (motion is then refused
+        with NO_POSITION_SOURCE until a sensor is vouched for). Not preloaded: S1 (off).
+        """
+        c = self.config.controller
+        preloaded = self._preloaded(readings)
+        lo, hi = position_band(self.config)
+        plausible = lo <= readings.position <= hi
+        if not preloaded:
+            state = S.S1_OFF
+        elif plausible and readings.position <= c.close_target_deg + c.closed_tolerance_deg:
+            state = S.S4_CLOSED
+        elif plausible and readings.position >= c.open_target_deg - c.closed_tolerance_deg:
+            state = S.S5_OPEN
+            self.target = c.open_target_deg
+        else:
+            state = S.S6_HOLDING
+            if plausible:
+                self.target = readings.position
+        self.twin.set_spring(preloaded)
+        self.fsm.reset(state, readings.t)
+        self.booted = True
+        status = self._process(readings, self.dt, anchor=plausible)
+        self.drive = self.controller.update(state, self.target, status.position).drive
+        log.info("t=%.2f firmware booted in %s at %.2f deg%s", readings.t, state.name,
+                 readings.position, "" if plausible else " (position implausible)")
+        return status
+
+    def step(self, readings: Readings, dt: float) -> tuple[DriveCommand, Status]:
+        """One control period that ended with ``readings``: the next drive and the status."""
+        if not self.booted:
+            return self.drive, self.boot(readings)
+        self.twin.step(self.drive, readings.motor_speed, dt)
+        status = self._process(readings, dt, control=True)
+        return self.drive, status
+
+    # ---- commands ----------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return self._t
+
+    @property
+    def state(self) -> State:
+        return self.fsm.state
+
+    @property
+    def open_loop_strokes(self) -> int:
+        """Strokes since the twin was last anchored to a vouched sensor."""
+        return self._open_loop_strokes
+
+    def feedback(self) -> float:
+        """The controller's position feedback (deg)."""
+        return self.channels["position"].value
+
+    def check_command(self, cmd: Command | int, target: float | None = None) -> Refusal:
+        """Would ``cmd`` be accepted now? No side effects."""
+        try:
+            cmd = Command(cmd)
+        except ValueError:
+            return Refusal.UNKNOWN_COMMAND
+        if cmd == Command.NONE:
+            return Refusal.NONE
+        probe = StateMachine(self.fsm.state)
+        ref, _ = probe.command(cmd, self._guard_context(self._target_for(cmd, target)), self.t)
+        return ref
+
+    def command(self, cmd: Command | int, target: float | None = None) -> Refusal:
+        """Apply a command; returns Refusal.NONE if accepted (the reason otherwise)."""
+        try:
+            cmd = Command(cmd)
+        except ValueError:
+            self.last_refusal = Refusal.UNKNOWN_COMMAND
+            return self.last_refusal
+        if cmd == Command.NONE:
+            return Refusal.NONE
+        tgt = self._target_for(cmd, target)
+        before = self.fsm.state
+        ref, tr = self.fsm.command(cmd, self._guard_context(tgt), self.t)
+        self.last_refusal = ref
+        if ref == Refusal.NONE:
+            self.last_command = cmd
+            if cmd in (Command.OPEN, Command.CLOSE, Command.GOTO):
+                self.target = tgt
+            if tr is not None:
+                self._on_transition(before, tr)
+            log.info("t=%.2f command %s accepted (%s)", self.t, cmd.name,
+                     tr.name if tr else "no transition")
+        else:
+            log.info("t=%.2f command %s refused in %s: %s", self.t, cmd.name,
+                     self.fsm.state.name, ref.name)
+        return ref
+
+    def set_target(self, deg: float) -> None:
+        self.target = float(deg)
+
+    def update_settings(self, **changes: float) -> None:
+        """Change controller/detector settings live (from the bus).
+
+        Keys: max_speed_rpm, eos_tolerance_deg, stroke_timeout (controller); stuck_window,
+        recovery_time, range_debounce (detector). Values are validated by the dataclasses.
+        """
+        ctl_keys = {"max_speed_rpm", "eos_tolerance_deg", "stroke_timeout"}
+        det_keys = {"stuck_window", "recovery_time", "range_debounce"}
+        unknown = set(changes) - ctl_keys - det_keys
+        if unknown:
+            raise KeyError(f"unknown settings: {', '.join(sorted(unknown))}")
+        ctl_changes: dict[str, Any] = {k: v for k, v in changes.items() if k in ctl_keys}
+        if "max_speed_rpm" in ctl_changes:  # the creep speed can't exceed the maximum
+            ctl_changes["creep_speed_rpm"] = min(self._creep_design,
+                                                 float(ctl_changes["max_speed_rpm"]))
+        det_changes: dict[str, Any] = {k: (int(v) if k == "range_debounce" else v)
+                                       for k, v in changes.items() if k in det_keys}
+        ctl = dataclasses.replace(self.config.controller, **ctl_changes)
+        det = dataclasses.replace(self.config.detector, **det_changes)
+        self.config = dataclasses.replace(self.config, controller=ctl, detector=det)
+        self.supervisor.config = self.config
+        self.controller.params = ctl
+        self.controller.set_max_speed(ctl.max_speed_rpm)
+        self._anchor_delay = self._compute_anchor_delay()
+        for ch in self.channels.values():
+            ch.recovery_time = det.recovery_time
+            for _, _, d in ch.detectors:
+                if isinstance(d, StuckAtDetector):
+                    d.window = det.stuck_window
+                elif isinstance(d, OutOfRangeDetector):
+                    d.debounce = det.range_debounce
+
+    def redundancy_events(self) -> list[RedundancyEvent]:
+        return sorted(self.channels["position"].events + self.channels["torque"].events,
+                      key=lambda e: e.t)
+
+    # ---- one period ------------------------------------------------------------------------
+    def _process(self, r: Readings, dt: float, *, anchor: bool = False,
+                 control: bool = False) -> Status:
+        t = r.t
+        self._t = t
+        self.readings = r
+        twin = self.twin
+        twin_out = twin.outputs()
+        if anchor:
+            twin.anchor(r.position)
+            self._anchor_avg = r.position
+        twin_deg = math.degrees(twin_out.angle)
+        pos_ch, tq_ch = self.channels["position"], self.channels["torque"]
+        # The stuck detector compares the sensor's motion with the twin's modelled motion, but
+        # not while the pressures say the valve is stalled: a jammed valve is not a sensor fault.
+        path = twin.path_deg
+        if abs(r.p_a - r.p_b) < self.config.controller.stall_dp_bar:
+            self._stuck_ref += path - self._last_path
+        self._last_path = path
+        feedback = pos_ch.update(t, dt, r.position, twin_deg, self._stuck_ref)
+        torque = tq_ch.update(t, dt, r.torque, twin_out.torque)
+        state = self.fsm.state
+        self._estimate(state, r, twin_deg)
+        self._anchor_at_rest(state, r, dt)
+        if control:
+            ctl = self.controller.update(state, self.target, feedback)
+            self._events(r, feedback, ctl.reached)
+            if self.fsm.state != state:  # the new state's outputs take effect at once
+                ctl = self.controller.update(self.fsm.state, self.target, feedback)
+            self.drive = ctl.drive
+            self.supervisor.record(feedback)
+        self.status = self._status(r, feedback, torque, twin_out.torque)
+        return self.status
+
+    def _estimate(self, state: State, r: Readings, twin_deg: float) -> None:
+        """Estimation, only in the causal states, only from samples every detector vouches for:
+        a fault still being debounced (UNKNOWN) must not reach a Kalman filter."""
+        t, dt = r.t, self.dt
+        pos_ok = self.channels["position"].sample_ok
+        tq_ok = self.channels["torque"].sample_ok
+        twin = self.twin
+        if state == S.S10_OPENING:
+            self.est_open.sample(t, self._piston(r.position), r.motor_speed, dt, pos_ok,
+                                 twin.absorbed)
+        elif state == S.S9_CLOSING:
+            self.est_close.sample(t, self._piston(r.position), r.motor_speed, dt, pos_ok,
+                                  twin.absorbed)
+        # Frozen = estimation suspended because its sensor is not healthy (0x2200 sub 9).
+        self.est_open.filter.frozen = self.est_close.filter.frozen = not pos_ok
+        if state in STROKE_STATES:
+            e = self.config.estimator
+            steady = (t - self._motion_start >= e.settle_time
+                      and abs(r.motor_speed) >= e.min_speed_rpm * RPM
+                      and e.steady_min_deg <= twin_deg <= e.steady_max_deg)
+            direction = 1.0 if twin.speed > 0.0 else -1.0 if twin.speed < 0.0 else 0.0
+            self.est_friction.sample(t, r.torque, direction, twin.viscous * twin.speed, tq_ok,
+                                     steady)
+        else:
+            self.est_friction.filter.frozen = not tq_ok
+        n_updates = (len(self.est_open.filter.history) + len(self.est_close.filter.history)
+                     + len(self.est_friction.filter.history))
+        if n_updates != self._n_updates:
+            self._n_updates = n_updates
+            self._push_parameters()
+
+    def _anchor_at_rest(self, state: State, r: Readings, dt: float) -> None:
+        """Digital shadow: a healthy sensor re-anchors the twin while the valve is at rest.
+        Only samples every detector vouches for, and plausible for a valve at rest (a jump is
+        a fault still being debounced, not motion)."""
+        if state in REST_STATES and self.channels["position"].sample_ok:
+            avg = self._anchor_avg
+            if avg is None:
+                self._anchor_avg = r.position
+            elif abs(r.position - avg) <= self._anchor_gate:
+                self._anchor_avg = avg + dt / self.config.twin.anchor_time_constant * (
+                    r.position - avg)
+            if self._anchor_avg is not None and r.t - self.fsm.since >= self._anchor_delay:
+                self.twin.anchor(self._anchor_avg)
+                self._open_loop_strokes = 0
+        elif state not in REST_STATES:
+            self._anchor_avg = None
+
+    def _status(self, r: Readings, feedback: float, torque: float, twin_torque: float
+                ) -> Status:
+        pos_ch, tq_ch = self.channels["position"], self.channels["torque"]
+        eo, ec, ef = self.est_open, self.est_close, self.est_friction
+        fvar = ef.filter.variance
+        flags = (EstimatorFlags.OPEN_FROZEN if eo.filter.frozen else 0) \
+            | (EstimatorFlags.CLOSE_FROZEN if ec.filter.frozen else 0) \
+            | (EstimatorFlags.FRICTION_FROZEN if ef.filter.frozen else 0)
+        return Status(
+            t=r.t, state=self.fsm.state, last_refusal=self.last_refusal,
+            last_command=self.last_command, target=self.target,
+            position=feedback, position_source=pos_ch.source, position_sensor=r.position,
+            position_twin=self.twin.angle_deg,
+            torque=torque, torque_source=tq_ch.source, torque_sensor=r.torque,
+            torque_twin=twin_torque,
+            p_a=r.p_a, p_b=r.p_b, p_spring=r.p_spring, p_comp=r.p_comp,
+            oil_temperature=r.oil_temperature,
+            motor_speed_rpm=r.motor_speed / RPM,
+            motor_current=r.motor_current,
+            eta_open=eo.eta, eta_open_var=eo.variance, eta_close=ec.eta,
+            eta_close_var=ec.variance, coulomb=ef.coulomb, coulomb_var=float(fvar[0]),
+            process_torque=ef.process_torque, process_torque_var=float(fvar[1]),
+            estimator_flags=int(flags), position_flags=pos_ch.flags(),
+            torque_flags=tq_ch.flags())
+
+    # ---- supervision -----------------------------------------------------------------------
+    def _preloaded(self, r: Readings) -> bool:
+        c, p = self.config.controller, self.config.plant
+        return r.p_spring * BAR >= p.spring_full_pressure - c.preloaded_margin_bar * BAR
+
+    def _guard_context(self, target: float) -> GuardContext:
+        c = self.config.controller
+        r = self.readings
+        return GuardContext(
+            position=self.feedback(), target=target, open_target=c.open_target_deg,
+            close_target=c.close_target_deg,
+            position_source_ok=not self.channels["position"].faulty or (
+                self.twin.anchored
+                and self._open_loop_strokes < self.config.twin.max_open_loop_strokes),
+            preloaded=r is not None and self._preloaded(r),
+            eos_tolerance=c.eos_tolerance_deg)
+
+    def _target_for(self, cmd: Command, target: float | None) -> float:
+        c = self.config.controller
+        if cmd == Command.OPEN:
+            return c.open_target_deg
+        if cmd == Command.CLOSE:
+            return c.close_target_deg
+        if cmd == Command.GOTO:
+            return self.target if target is None else target
+        return self.target
+
+    def _events(self, r: Readings, feedback: float, reached: bool) -> None:
+        sup = self.supervisor
+        state = self.fsm.state
+        t = r.t
+        events: list[Event] = []
+        if state in STROKE_STATES:
+            stalled = sup.stalled(t, r)  # every period: it times the stall
+            if reached:
+                events.append(sup.end_event(state, self.target))
+            elif stalled:
+                events.append(self._on_stall(state, t, feedback))
+            elif t - self.fsm.since >= self.config.controller.stroke_timeout:
+                events.append(Event.STROKE_FAULT)
+        else:
+            events = sup.rest_events(state, t - self.fsm.since, feedback, r)
+        if not events:
+            return
+        ctx = self._guard_context(self.target)
+        for event in events:
+            before = self.fsm.state
+            tr = self.fsm.event(event, ctx, t)
+            if tr is not None:
+                self._on_transition(before, tr)
+
+    def _on_stall(self, state: State, t: float, feedback: float) -> Event:
+        # Stalled: on the stop ahead this is the end of the stroke (the valve is on a
+        # mechanical stop, a fact the twin is re-anchored to); elsewhere it is jammed.
+        pos_ch = self.channels["position"]
+        kind = self.supervisor.stall_kind(state, feedback, pos_ch.faulty)
+        if kind == Stall.JAMMED:
+            log.warning("t=%.2f valve stalled at %.2f deg: jammed", t, feedback)
+            return Event.STROKE_FAULT
+        stop = self.supervisor.stop_ahead(state)
+        log.warning("t=%.2f stall on the %s stop at feedback %.2f deg", t,
+                    "open" if state == S.S10_OPENING else "closed", feedback)
+        self.twin.anchor(stop)
+        pos_ch.value = stop if pos_ch.faulty else feedback
+        return self.supervisor.end_event(state, self.target)
+
+    # ---- transitions and strokes -----------------------------------------------------------
+    def _piston(self, deg: float) -> float:
+        return self.twin.kin.position(math.radians(deg))
+
+    def _push_parameters(self) -> None:
+        tw = self.twin
+        tw.eta_open = self.est_open.eta
+        tw.eta_close = self.est_close.eta
+        tw.coulomb = self.est_friction.coulomb
+        tw.process_torque = self.est_friction.process_torque
+
+    def _on_transition(self, before: State, tr: Transition) -> None:
+        t = self.t
+        log.debug("t=%.2f %s: %s -> %s", t, tr.name, before.name, tr.target.name)
+        for listener in list(self.transition_listeners):
+            listener(t, before, tr)
+        if before in STROKE_STATES:
+            self._end_stroke(before, tr.target)
+        if tr.target in STROKE_STATES:
+            self._begin_stroke(tr.target)
+
+    def _begin_stroke(self, state: State) -> None:
+        self.controller.start_stroke(self.target, self.feedback())
+        self._motion_start = self.t
+        self.supervisor.start_stroke()
+        if self.channels["position"].faulty:
+            self._open_loop_strokes += 1
+        est = self.est_open if state == S.S10_OPENING else self.est_close
+        est.abort()
+        self._stroke = StrokeStart("open" if state == S.S10_OPENING else "close", self.t,
+                                   self.target)
+        for listener in list(self.stroke_listeners):
+            listener(self._stroke)
+
+    def _end_stroke(self, state: State, new: State) -> None:
+        est = self.est_open if state == S.S10_OPENING else self.est_close
+        r = self.readings
+        reading = r.position if r is not None else self.feedback()
+        pos_ch = self.channels["position"]
+        est.finish(self.t, self._piston(reading), pos_ch.sample_ok, self.twin.absorbed)
+        self._push_parameters()
+        start, self._stroke = self._stroke, None
+        if start is None:
+            return
+        summary = StrokeSummary(
+            kind=start.kind, t_start=start.t, t_end=self.t, target=start.target, end_state=new,
+            twin_end=self.twin.angle_deg, sensor_end=reading, feedback_end=self.feedback(),
+            feedback_source=pos_ch.source, eta_estimate=est.eta, eta_variance=est.variance)
+        for listener in list(self.stroke_listeners):
+            listener(summary)

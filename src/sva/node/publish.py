@@ -1,0 +1,124 @@
+"""The firmware's status written into the object dictionary, by the device profile's names.
+
+One table (:data:`CHANNEL_VALUES`, :data:`PLAIN_VALUES`) says which :class:`Status` field goes
+into which object; the node writes them as one batch per publish, so a TPDO never carries half
+an update. EMCY follows the sensors' and the actuator's fault state.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+
+from sva.firmware.status import Status
+from sva.profile import (
+    EMCY_OF_SENSOR,
+    EmcyCode,
+    ErrorRegister,
+    SensorFlags,
+    SensorId,
+    Source,
+    State,
+    Sva,
+)
+from sva.profile.emcy import EmcyDetail
+from sva.profile.objects import Channel, Obj
+
+logger = logging.getLogger(__name__)
+
+Getter = Callable[[Status], float]
+
+#: CiA 443 channels and the status field each carries.
+CHANNEL_VALUES: tuple[tuple[Channel, Getter], ...] = (
+    (Sva.POSITION, lambda s: s.position),
+    (Sva.POSITION_SENSOR, lambda s: s.position_sensor),
+    (Sva.POSITION_TWIN, lambda s: s.position_twin),
+    (Sva.TORQUE, lambda s: s.torque),
+    (Sva.TORQUE_SENSOR, lambda s: s.torque_sensor),
+    (Sva.TORQUE_TWIN, lambda s: s.torque_twin),
+    (Sva.P_A, lambda s: s.p_a),
+    (Sva.P_B, lambda s: s.p_b),
+    (Sva.P_SPRING, lambda s: s.p_spring),
+    (Sva.P_COMP, lambda s: s.p_comp),
+    (Sva.OIL_TEMPERATURE, lambda s: s.oil_temperature),
+)
+#: Reported channels whose status bit 1 says "substituted by the twin", and their source.
+SUBSTITUTED: dict[Channel, Callable[[Status], Source]] = {
+    Sva.POSITION: lambda s: s.position_source,
+    Sva.TORQUE: lambda s: s.torque_source,
+}
+#: Raw sensor channels whose status bit 0 says "invalid" while the sensor is declared faulty.
+INVALID_WHEN_FAULTY: dict[Channel, SensorId] = {
+    Sva.POSITION_SENSOR: SensorId.POSITION,
+    Sva.TORQUE_SENSOR: SensorId.TORQUE,
+}
+
+#: Plain objects: (object, value).
+PLAIN_VALUES: tuple[tuple[Obj, Callable[[Status], float | int]], ...] = (
+    (Sva.STATE, lambda s: int(s.state)),
+    (Sva.REFUSAL, lambda s: int(s.last_refusal)),
+    (Sva.LAST_COMMAND, lambda s: int(s.last_command)),
+    (Sva.ETA_OPEN, lambda s: s.eta_open),
+    (Sva.ETA_OPEN_VAR, lambda s: s.eta_open_var),
+    (Sva.ETA_CLOSE, lambda s: s.eta_close),
+    (Sva.ETA_CLOSE_VAR, lambda s: s.eta_close_var),
+    (Sva.COULOMB, lambda s: s.coulomb),
+    (Sva.COULOMB_VAR, lambda s: s.coulomb_var),
+    (Sva.PROCESS_TORQUE, lambda s: s.process_torque),
+    (Sva.PROCESS_TORQUE_VAR, lambda s: s.process_torque_var),
+    (Sva.ESTIMATOR_FLAGS, lambda s: s.estimator_flags),
+    (Sva.MOTOR_SPEED_RPM, lambda s: s.motor_speed_rpm),
+    (Sva.MOTOR_CURRENT_A, lambda s: s.motor_current),
+)
+
+
+class StatusWriter:
+    """Writes a status into the device and keeps the device's EMCY in step with it."""
+
+    def __init__(self, set_value: Callable[[Obj, float | int], None],
+                 publish_channel: Callable[..., int],
+                 raise_error: Callable[[int, int, bytes], bool],
+                 clear_error: Callable[[int], bool]) -> None:
+        self._set = set_value
+        self._channel = publish_channel
+        self._raise = raise_error
+        self._clear = clear_error
+        self.emcy_active: set[int] = set()
+
+    def write(self, s: Status, position_flags: int, torque_flags: int) -> None:
+        """``*_flags``: the 0x2100 flags to show (the firmware's, plus INJECTED in test mode)."""
+        for obj, get in PLAIN_VALUES:
+            self._set(obj, get(s))
+        flags = {SensorId.POSITION: position_flags, SensorId.TORQUE: torque_flags}
+        for ch, value in CHANNEL_VALUES:
+            source = SUBSTITUTED.get(ch)
+            sensor = INVALID_WHEN_FAULTY.get(ch)
+            self._channel(ch, value(s),
+                          invalid=sensor is not None and bool(flags[sensor] & SensorFlags.FAULTY),
+                          substituted=source is not None and source(s) == Source.TWIN)
+        self._set(Sva.POSITION_FLAGS, position_flags)
+        self._set(Sva.TORQUE_FLAGS, torque_flags)
+        self._update_emcy(s, position_flags, torque_flags)
+
+    def _update_emcy(self, s: Status, position_flags: int, torque_flags: int) -> None:
+        flags = {SensorId.POSITION: position_flags, SensorId.TORQUE: torque_flags}
+        wanted: dict[int, tuple[bool, int, bool]] = {
+            EMCY_OF_SENSOR[sid]: (bool(f & SensorFlags.FAULTY), f, True)
+            for sid, f in flags.items()}
+        wanted[EmcyCode.DEVICE_SPECIFIC] = (s.state == State.S11_FAULT, int(s.state), False)
+        for code, (active, detail_flags, substituted) in wanted.items():
+            if active and code not in self.emcy_active:
+                # manufacturer bytes: which sensor, its flags, substituted by the twin
+                data = EmcyDetail(code & 0xFF, detail_flags, substituted, round(s.t)).pack()
+                reg = ErrorRegister.GENERIC | ErrorRegister.MANUFACTURER
+                self._raise(code, reg, data)
+                self.emcy_active.add(code)
+                logger.warning("t=%.2f EMCY 0x%04X raised", s.t, code)
+            elif not active and code in self.emcy_active:
+                self._clear(code)
+                self.emcy_active.discard(code)
+                logger.info("t=%.2f EMCY 0x%04X cleared", s.t, code)
+
+    def forget(self) -> None:
+        """After a reset node (the device dropped its active errors itself)."""
+        self.emcy_active.clear()
