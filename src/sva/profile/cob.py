@@ -16,6 +16,11 @@ LSS_MASTER = 0x7E5  # master -> slave
 COB_ID_INVALID = 1 << 31
 COB_ID_NO_RTR = 1 << 30
 COB_ID_EXTENDED = 1 << 29
+#: In the SYNC COB-ID (0x1005) bit 30 means "this device generates SYNC" instead.
+COB_ID_SYNC_GENERATE = 1 << 30
+#: The 11-bit CAN-ID in a COB-ID, and the bits 11-28 a 29-bit CAN-ID would use.
+CAN_ID_MASK = 0x7FF
+EXTENDED_ID_BITS = 0x1FFFF800
 
 
 def emcy(node_id: int) -> int:

@@ -246,6 +246,19 @@ class NmtState(IntEnum):
     PRE_OPERATIONAL = 0x7F
 
 
+class ErrorBehaviour(IntEnum):
+    """0x1029 sub 1: the NMT state to enter on a communication error (CiA 301)."""
+
+    PRE_OPERATIONAL = 0  # only from OPERATIONAL
+    NO_CHANGE = 1
+    STOPPED = 2
+
+
+#: 0x1010 / 0x1011 signatures: "save" and "load" as little-endian ASCII (CiA 301).
+STORE_SIGNATURE = 0x65766173
+RESTORE_SIGNATURE = 0x64616F6C
+
+
 class NmtCommand(IntEnum):
     """NMT command specifiers (CiA 301)."""
 

@@ -16,10 +16,14 @@ from enum import Enum, IntEnum
 from typing import Any
 
 __all__ = [
+    "ALL_INDICES",
+    "APPLICATION_RANGE",
     "CHANNELS",
     "CHANNEL_FIELDS",
     "COMMUNICATION_INDICES",
+    "COMMUNICATION_RANGE",
     "OBJECTS",
+    "PDO_COUNT",
     "SETTINGS",
     "Access",
     "Channel",
@@ -235,6 +239,11 @@ class Cia301:
 
 #: Number of RPDOs and TPDOs the device has.
 PDO_COUNT = 4
+#: The index ranges of the CiA 301 areas: communication objects, application objects
+#: (manufacturer-specific and device profile), and the whole dictionary.
+COMMUNICATION_RANGE = range(0x1000, 0x2000)
+APPLICATION_RANGE = range(0x2000, 0xA000)
+ALL_INDICES = range(0x0000, 0x10000)
 #: Every communication index the EDS holds (the profile-vs-EDS test checks this both ways).
 COMMUNICATION_INDICES: frozenset[int] = frozenset({
     Cia301.DEVICE_TYPE.index, Cia301.ERROR_REGISTER.index, Cia301.ERROR_HISTORY,
