@@ -9,7 +9,7 @@ import time
 
 import can
 
-from sva.node.nmt import NmtState
+from sva.profile import NmtState
 
 from .conftest import NODE_ID, Rig, make_rig, wait_until
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import struct
 
-from sva.node.nmt import NmtState
+from sva.profile import NmtState
 
 from .conftest import NODE_ID, Rig, wait_until
 

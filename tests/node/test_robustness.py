@@ -6,7 +6,7 @@ import random
 import struct
 
 from canutil import random_frame
-from sva.node.nmt import NmtState
+from sva.profile import NmtState
 
 from .conftest import NODE_ID, Rig, wait_until
 

@@ -22,51 +22,36 @@ from types import TracebackType
 import can
 import canopen
 
-from sva.node.emcy import (
-    EMCY_COB_ID_INDEX,
-    EMCY_INHIBIT_INDEX,
-    ActiveError,
-    EmcyCode,
-    EmcyProducer,
-    ErrorRegister,
-)
+from sva.node.dispatch import FrameDispatcher
+from sva.node.emcy import ActiveError, EmcyProducer
 from sva.node.errors import NodeError, SdoAbort
-from sva.node.heartbeat import (
-    CONSUMER_INDEX,
-    PRODUCER_INDEX,
-    HeartbeatConsumer,
-    HeartbeatProducer,
-)
-from sva.node.nmt import NMT_COB_ID, NmtSlave, NmtState, StateListener
+from sva.node.heartbeat import HeartbeatProducer
+from sva.node.nmt import NmtSlave, StateListener
 from sva.node.objects import ObjectStore, Origin, WriteVeto
-from sva.node.od import (
-    APPLICATION_RANGE,
-    COMMUNICATION_RANGE,
-    DeviceDictionary,
-    Entry,
-    Value,
-    load_object_dictionary,
-)
+from sva.node.od import DeviceDictionary, Entry, Value, load_object_dictionary
 from sva.node.pdo import PdoService
 from sva.node.sdo import SdoService
 from sva.node.storage import ParameterStorage
-from sva.node.sync import SYNC_INDEX, SyncConsumer, check_cob_id
+from sva.node.supervision import HeartbeatSupervision
+from sva.node.sync import SyncConsumer, check_cob_id
+from sva.profile import ChannelStatus, Cia301, ErrorRegister, NmtState, cob
+from sva.profile.enums import EMCY_MONITORING_CLASS
+from sva.profile.objects import (
+    ALL_INDICES,
+    APPLICATION_RANGE,
+    CHANNEL_FIELDS,
+    COMMUNICATION_RANGE,
+)
 
 logger = logging.getLogger(__name__)
 
-ERROR_BEHAVIOUR_INDEX = 0x1029
-#: 0x1029 sub 1 values (CiA 301).
-BEHAVIOUR_PRE_OPERATIONAL = 0
-BEHAVIOUR_NO_CHANGE = 1
-BEHAVIOUR_STOPPED = 2
+#: Re-exported for tests/node/test_app.py (owned elsewhere): use ChannelStatus.SUBSTITUTED.
+STATUS_SUBSTITUTED = ChannelStatus.SUBSTITUTED
+#: Offsets of a CiA 443 channel's sub-objects from 8*(n-1) (the profile's channel layout).
+_VALUE, _STATUS, _UPPER, _LOWER = (
+    CHANNEL_FIELDS.index(name) + 1 for name in ("value", "status", "upper_limit", "lower_limit")
+)
 
-#: Status byte bits of a CiA 443 process channel (documented in the EDS comments).
-STATUS_INVALID = 0x01
-STATUS_SUBSTITUTED = 0x02
-STATUS_ABOVE_UPPER = 0x04
-STATUS_BELOW_LOWER = 0x08
-
-Handler = Callable[[int, bytes, float], None]
 #: ``(index, subindex, value)`` after a remote (SDO or RPDO) write was stored.
 WriteListener = Callable[[int, int, Value], None]
 
@@ -86,41 +71,6 @@ class DeviceStats:
     tpdo_sent: int = 0
     emcy_overflows: int = 0
     observer_errors: int = 0
-
-
-class _Dispatcher(can.Listener):
-    """Routes received frames by COB-ID to guarded handlers."""
-
-    def __init__(self, device: CanopenDevice) -> None:
-        self._device = device
-        self._handlers: dict[int, tuple[Handler, ...]] = {}
-        self._lock = threading.Lock()
-
-    def subscribe(self, can_id: int, handler: Handler) -> None:
-        with self._lock:
-            current = self._handlers.get(can_id, ())
-            if handler not in current:
-                self._handlers = {**self._handlers, can_id: (*current, handler)}
-
-    def unsubscribe(self, can_id: int, handler: Handler) -> None:
-        with self._lock:
-            current = tuple(h for h in self._handlers.get(can_id, ()) if h != handler)
-            handlers = dict(self._handlers)
-            if current:
-                handlers[can_id] = current
-            else:
-                handlers.pop(can_id, None)
-            self._handlers = handlers
-
-    def clear(self) -> None:
-        with self._lock:
-            self._handlers = {}
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self._device._on_frame(msg, self._handlers.get(msg.arbitration_id, ()))
-
-    def on_error(self, exc: Exception) -> None:
-        self._device._on_bus_error(exc)
 
 
 class CanopenDevice:
@@ -155,7 +105,7 @@ class CanopenDevice:
         self._lock = threading.RLock()
         self._running = False
         self._notifier: can.Notifier | None = None
-        self._dispatcher = _Dispatcher(self)
+        self._dispatcher = FrameDispatcher(self._lock, lambda: self._running)
         self._stats = DeviceStats()
         self._write_listeners: list[WriteListener] = []
         self._reset_hooks: list[Callable[[], None]] = []
@@ -163,7 +113,7 @@ class CanopenDevice:
         self.dictionary: DeviceDictionary = load_object_dictionary(eds_path, node_id)
         self._store = ObjectStore(self.dictionary)
         self._storage = ParameterStorage(self._store, parameter_file)
-        self._store.reload(range(0x10000), self._storage.saved)  # power-on values
+        self._store.reload(ALL_INDICES, self._storage.saved)  # power-on values
         self._network = canopen.Network(bus)  # used to send (and by LocalNode's SDO server)
 
         self._nmt = NmtSlave(
@@ -175,8 +125,16 @@ class CanopenDevice:
         self._nmt.add_listener(self._on_state_change)
         self._sdo = SdoService(node_id, self._store, self._network, self._sdo_served)
         self._heartbeat = HeartbeatProducer(node_id, self._send)
-        self._consumer = HeartbeatConsumer(self._on_heartbeat_timeout, self._on_heartbeat_back)
         self._emcy = EmcyProducer(self._store, self._send, self._emcy_allowed)
+        self._supervision = HeartbeatSupervision(
+            self._store,
+            self._emcy,
+            self._nmt,
+            clock,
+            subscribe=self._dispatcher.subscribe,
+            unsubscribe=self._dispatcher.unsubscribe,
+        )
+        self._consumer = self._supervision.consumer
         self._sync = SyncConsumer(self._on_sync, clock)
         self._pdo = PdoService(
             self._store,
@@ -188,8 +146,9 @@ class CanopenDevice:
             subscribe=lambda cob: self._dispatcher.subscribe(cob, self._pdo.on_rpdo),
             unsubscribe=lambda cob: self._dispatcher.unsubscribe(cob, self._pdo.on_rpdo),
         )
-        self._store.add_check((SYNC_INDEX,), lambda entry, value: check_cob_id(int(value)))
-        self._store.add_check((CONSUMER_INDEX,), self._check_consumer_entry)
+        self._store.add_check(
+            (Cia301.SYNC_COB_ID.index,), lambda entry, value: check_cob_id(int(value))
+        )
         self._store.add_observer(self._on_object_written)
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -201,8 +160,8 @@ class CanopenDevice:
             self._running = True
             self._dispatcher.clear()
             self._pdo.forget_subscriptions()
-            self._consumer.configure(())
-            self._dispatcher.subscribe(NMT_COB_ID, self._nmt.on_command)
+            self._supervision.forget()
+            self._dispatcher.subscribe(cob.NMT, self._nmt.on_command)
             self._dispatcher.subscribe(self._sdo.rx_cobid, self._sdo.on_request)
             if self._use_notifier:
                 self._notifier = can.Notifier(self.bus, [self._dispatcher], timeout=0.02)
@@ -253,6 +212,10 @@ class CanopenDevice:
     def stats(self) -> DeviceStats:
         with self._lock:
             stats = DeviceStats(**vars(self._stats))
+            stats.frames_received = self._dispatcher.frames_received
+            stats.frames_ignored = self._dispatcher.frames_ignored
+            stats.handler_errors += self._dispatcher.handler_errors
+            stats.bus_errors = self._dispatcher.bus_errors
             stats.sdo_dropped = self._sdo.dropped
             stats.rpdo_refused = self._pdo.rpdo_refused
             stats.rpdo_length_errors = self._pdo.rpdo_length_errors
@@ -271,7 +234,7 @@ class CanopenDevice:
                 now = self._clock()
             state = self._nmt.state
             self._heartbeat.process(now, state)
-            self._consumer.process(now)
+            self._supervision.process(now)
             self._emcy.process(now)
             self._pdo.process(now)
 
@@ -331,18 +294,22 @@ class CanopenDevice:
         """
         if channel < 1:
             raise ValueError(f"channels are numbered from 1, not {channel}")
-        base = 8 * (channel - 1)
+        base = len(CHANNEL_FIELDS) * (channel - 1)
         with self._lock:
-            upper = float(self._store.value(index, base + 4))
-            lower = float(self._store.value(index, base + 5))
-            status = (STATUS_INVALID if invalid else 0) | (STATUS_SUBSTITUTED if substituted else 0)
+            upper = float(self._store.value(index, base + _UPPER))
+            lower = float(self._store.value(index, base + _LOWER))
+            status = ChannelStatus(0)
+            if invalid:
+                status |= ChannelStatus.INVALID
+            if substituted:
+                status |= ChannelStatus.SUBSTITUTED
             if value > upper:
-                status |= STATUS_ABOVE_UPPER
+                status |= ChannelStatus.ABOVE_UPPER
             if value < lower:
-                status |= STATUS_BELOW_LOWER
-            self._store.set(index, base + 1, float(value), Origin.APPLICATION)
-            self._store.set(index, base + 3, status, Origin.APPLICATION)
-            return status
+                status |= ChannelStatus.BELOW_LOWER
+            self._store.set(index, base + _VALUE, float(value), Origin.APPLICATION)
+            self._store.set(index, base + _STATUS, int(status), Origin.APPLICATION)
+            return int(status)
 
     # -- errors --------------------------------------------------------------------------
     def raise_error(
@@ -402,33 +369,6 @@ class CanopenDevice:
             self._nmt.add_listener(listener)
 
     # -- frames --------------------------------------------------------------------------
-    def _on_frame(self, msg: can.Message, handlers: tuple[Handler, ...]) -> None:
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
-            with self._lock:
-                self._stats.frames_ignored += 1
-            return
-        with self._lock:
-            if not self._running:
-                return
-            self._stats.frames_received += 1
-            data = bytes(msg.data)
-            for handler in handlers:
-                try:
-                    handler(msg.arbitration_id, data, msg.timestamp)
-                except Exception:
-                    self._stats.handler_errors += 1
-                    logger.exception(
-                        "Handler failed for frame 0x%03X %s", msg.arbitration_id, data.hex()
-                    )
-
-    def _on_bus_error(self, exc: Exception) -> None:
-        with self._lock:
-            self._stats.bus_errors += 1
-            running = self._running
-        logger.error("Bus receive error: %s", exc)
-        if running:
-            time.sleep(0.01)  # a dead bus raises at once: do not spin
-
     def _send(self, can_id: int, data: bytes) -> None:
         try:
             self._network.send_message(can_id, data)
@@ -447,8 +387,8 @@ class CanopenDevice:
         )
 
     def _configure_services(self, now: float) -> None:
-        self._heartbeat.configure(int(self._store.value(PRODUCER_INDEX)), now)
-        self._configure_consumer()
+        self._heartbeat.configure(int(self._store.value(Cia301.HEARTBEAT_PRODUCER.index)), now)
+        self._supervision.configure()
         self._configure_sync()
         self._emcy.configure()
         self._pdo.configure_all()
@@ -456,27 +396,8 @@ class CanopenDevice:
     def _configure_sync(self) -> None:
         old = self._sync.cob_id
         self._dispatcher.unsubscribe(old, self._sync.on_message)
-        self._sync.configure(int(self._store.value(SYNC_INDEX)))
+        self._sync.configure(int(self._store.value(Cia301.SYNC_COB_ID.index)))
         self._dispatcher.subscribe(self._sync.cob_id, self._sync.on_message)
-
-    def _consumer_entries(self) -> dict[int, int]:
-        entries: dict[int, int] = {}
-        for entry in self.dictionary.entries_in(range(CONSUMER_INDEX, CONSUMER_INDEX + 1)):
-            if entry.subindex > 0:
-                entries[entry.subindex] = int(self._store.value(CONSUMER_INDEX, entry.subindex))
-        return entries
-
-    def _configure_consumer(self) -> None:
-        for cob in self._consumer.cob_ids:
-            self._dispatcher.unsubscribe(cob, self._on_heartbeat_frame)
-        self._consumer.configure(self._consumer_entries().values())
-        for cob in self._consumer.cob_ids:
-            self._dispatcher.subscribe(cob, self._on_heartbeat_frame)
-
-    def _check_consumer_entry(self, entry: Entry, value: Value) -> int | None:
-        if entry.subindex == 0:
-            return None
-        return HeartbeatConsumer.check_entry(int(value), entry.subindex, self._consumer_entries())
 
     def _on_object_written(self, index: int, subindex: int, value: Value, origin: Origin) -> None:
         now = self._clock()
@@ -484,13 +405,13 @@ class CanopenDevice:
             self._pdo.on_parameter_written(index)
             if self._pdo.operational:
                 self._pdo.process(now)
-        elif index == PRODUCER_INDEX:
+        elif index == Cia301.HEARTBEAT_PRODUCER.index:
             self._heartbeat.configure(int(value), now)
-        elif index == CONSUMER_INDEX:
-            self._configure_consumer()
-        elif index == SYNC_INDEX:
+        elif index == Cia301.HEARTBEAT_CONSUMER:
+            self._supervision.configure()
+        elif index == Cia301.SYNC_COB_ID.index:
             self._configure_sync()
-        elif index in (EMCY_COB_ID_INDEX, EMCY_INHIBIT_INDEX):
+        elif index in (Cia301.EMCY_COB_ID.index, Cia301.EMCY_INHIBIT.index):
             self._emcy.configure()
         if self._running:
             self._pdo.on_value_changed(index, subindex, now)
@@ -512,24 +433,6 @@ class CanopenDevice:
     def _on_sync(self, counter: int | None, now: float) -> None:
         self._pdo.on_sync(now)
 
-    def _on_heartbeat_frame(self, can_id: int, data: bytes, timestamp: float) -> None:
-        self._consumer.on_heartbeat(can_id, data, self._clock())
-
-    def _on_heartbeat_timeout(self, node_id: int) -> None:
-        now = self._clock()
-        self._emcy.raise_error(
-            EmcyCode.HEARTBEAT, ErrorRegister.COMMUNICATION, bytes([node_id]), now=now
-        )
-        behaviour = int(self._store.value(ERROR_BEHAVIOUR_INDEX, 1))
-        if behaviour == BEHAVIOUR_PRE_OPERATIONAL and self._nmt.state == NmtState.OPERATIONAL:
-            self._nmt.set_state(NmtState.PRE_OPERATIONAL)
-        elif behaviour == BEHAVIOUR_STOPPED:
-            self._nmt.set_state(NmtState.STOPPED)
-
-    def _on_heartbeat_back(self, node_id: int) -> None:
-        if not self._consumer.any_timed_out:
-            self._emcy.clear_error(EmcyCode.HEARTBEAT, now=self._clock())
-
     # -- resets --------------------------------------------------------------------------
     def _reset_node(self) -> None:
         logger.info("Node %d: reset node", self.node_id)
@@ -549,7 +452,8 @@ class CanopenDevice:
         self._sdo.reset()
         self._store.reload(COMMUNICATION_RANGE, self._storage.saved)
         # Communication errors belong to the communication objects that were just reset.
-        self._emcy.forget(lambda code: code & 0xF000 == 0x8000)
+        value, mask = EMCY_MONITORING_CLASS
+        self._emcy.forget(lambda code: code & mask == value)
         self._emcy.reset_communication()
         self._configure_services(now)
         self._nmt.boot()

@@ -20,50 +20,22 @@ import struct
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import IntFlag
 
 from sva.node.errors import AbortCode, SdoAbort
 from sva.node.objects import ObjectStore, Origin
 from sva.node.od import Entry, Value
+from sva.profile import Cia301, EmcyCode, ErrorRegister
+from sva.profile.cob import CAN_ID_MASK, COB_ID_INVALID
+
+# ErrorRegister is re-exported for sva.node.app, which is being rewritten elsewhere.
+__all__ = ["ActiveError", "EmcyProducer", "ErrorRegister"]
 
 logger = logging.getLogger(__name__)
 
-ERROR_REGISTER_INDEX = 0x1001
-ERROR_HISTORY_INDEX = 0x1003
-EMCY_COB_ID_INDEX = 0x1014
-EMCY_INHIBIT_INDEX = 0x1015
-COB_ID_INVALID = 1 << 31
-ERROR_RESET = 0x0000
 #: Most frames kept waiting for the inhibit time; older ones are dropped beyond this.
 QUEUE_LENGTH = 16
 #: Slack on time comparisons (float sums of periods are not exact).
 TIME_TOLERANCE = 1e-6
-
-
-class ErrorRegister(IntFlag):
-    """Bits of 0x1001."""
-
-    GENERIC = 0x01
-    CURRENT = 0x02
-    VOLTAGE = 0x04
-    TEMPERATURE = 0x08
-    COMMUNICATION = 0x10
-    DEVICE_PROFILE = 0x20
-    MANUFACTURER = 0x80
-
-
-class EmcyCode:
-    """Error codes used by the device (CiA 301 table 21)."""
-
-    ERROR_RESET = 0x0000
-    GENERIC = 0x1000
-    DEVICE_HARDWARE = 0x5000
-    DEVICE_SOFTWARE = 0x6000
-    CAN_OVERRUN = 0x8110
-    HEARTBEAT = 0x8130
-    PDO_LENGTH = 0x8210
-    PDO_LENGTH_EXCEEDED = 0x8220
-    DEVICE_SPECIFIC = 0xFF00
 
 
 @dataclass(frozen=True)
@@ -88,24 +60,24 @@ class EmcyProducer:
         self.cob_id = 0
         self.enabled = False
         self._inhibit = 0.0
-        history = store.dictionary.od[ERROR_HISTORY_INDEX]
+        history = store.dictionary.od[Cia301.ERROR_HISTORY]
         self.history_length = max(sub for sub in getattr(history, "subindices", {0: None}))
         #: Frames dropped because the inhibit queue was full.
         self.overflows = 0
         #: Frames not sent (STOPPED or EMCY disabled).
         self.suppressed = 0
-        store.add_check((ERROR_HISTORY_INDEX,), self._check_history_write)
-        store.set_action(ERROR_HISTORY_INDEX, self._history_write)
-        store.set_read_hook(ERROR_HISTORY_INDEX, self._history_read)
+        store.add_check((Cia301.ERROR_HISTORY,), self._check_history_write)
+        store.set_action(Cia301.ERROR_HISTORY, self._history_write)
+        store.set_read_hook(Cia301.ERROR_HISTORY, self._history_read)
         self.configure()
 
     # -- configuration -------------------------------------------------------------------
     def configure(self) -> None:
         """Re-read 0x1014 and 0x1015."""
-        cob = int(self._store.value(EMCY_COB_ID_INDEX))
+        cob = int(self._store.value(Cia301.EMCY_COB_ID.index))
         self.enabled = not cob & COB_ID_INVALID
-        self.cob_id = cob & 0x7FF
-        self._inhibit = int(self._store.value(EMCY_INHIBIT_INDEX)) * 100e-6
+        self.cob_id = cob & CAN_ID_MASK
+        self._inhibit = int(self._store.value(Cia301.EMCY_INHIBIT.index)) * 100e-6
 
     def reset_communication(self) -> None:
         """After 0x1000-0x1FFF were reloaded: history empty, register from the active errors."""
@@ -165,7 +137,7 @@ class EmcyProducer:
         self._update_register()
         logger.info("EMCY 0x%04X cleared", code)
         if not self._active:
-            self._emit(ERROR_RESET, bytes(5), now)
+            self._emit(EmcyCode.ERROR_RESET, bytes(5), now)
         return True
 
     def forget(self, predicate: Callable[[int], bool]) -> None:
@@ -200,13 +172,14 @@ class EmcyProducer:
         self._send(self.cob_id, frame)
 
     def _update_register(self) -> None:
-        self._store.set(ERROR_REGISTER_INDEX, 0, self.error_register, Origin.DEVICE)
+        register = Cia301.ERROR_REGISTER
+        self._store.set(register.index, register.subindex, self.error_register, Origin.DEVICE)
 
     def _write_history(self) -> None:
         for sub in range(1, self.history_length + 1):
             value = self._history[sub - 1] if sub <= len(self._history) else 0
-            self._store.set(ERROR_HISTORY_INDEX, sub, value, Origin.DEVICE)
-        self._store.set(ERROR_HISTORY_INDEX, 0, len(self._history), Origin.DEVICE)
+            self._store.set(Cia301.ERROR_HISTORY, sub, value, Origin.DEVICE)
+        self._store.set(Cia301.ERROR_HISTORY, 0, len(self._history), Origin.DEVICE)
 
     def _check_history_write(self, entry: Entry, value: Value) -> int | None:
         if entry.subindex == 0 and value != 0:
@@ -220,5 +193,7 @@ class EmcyProducer:
 
     def _history_read(self, entry: Entry) -> bytes | None:
         if entry.subindex > len(self._history):
-            raise SdoAbort(AbortCode.NO_DATA, f"0x1003 holds {len(self._history)} errors")
+            raise SdoAbort(
+                AbortCode.NO_DATA, f"0x{Cia301.ERROR_HISTORY:04X} holds {len(self._history)} errors"
+            )
         return None

@@ -11,12 +11,10 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 from sva.node.errors import AbortCode
-from sva.node.nmt import HEARTBEAT_BASE
+from sva.profile import cob
 
 logger = logging.getLogger(__name__)
 
-PRODUCER_INDEX = 0x1017
-CONSUMER_INDEX = 0x1016
 #: Slack on time comparisons (float sums of periods are not exact).
 TIME_TOLERANCE = 1e-6
 
@@ -27,7 +25,7 @@ class HeartbeatProducer:
     """Sends the NMT state every 0x1017 milliseconds (0 disables)."""
 
     def __init__(self, node_id: int, send: Send) -> None:
-        self.cob_id = HEARTBEAT_BASE + node_id
+        self.cob_id = cob.heartbeat(node_id)
         self._send = send
         self._period = 0.0
         self._next: float | None = None
@@ -89,7 +87,7 @@ class HeartbeatConsumer:
 
     @property
     def cob_ids(self) -> set[int]:
-        return {HEARTBEAT_BASE + node_id for node_id in self._monitors}
+        return {cob.heartbeat(node_id) for node_id in self._monitors}
 
     @property
     def any_timed_out(self) -> bool:
@@ -125,7 +123,7 @@ class HeartbeatConsumer:
         return None
 
     def on_heartbeat(self, can_id: int, data: bytes, now: float) -> None:
-        monitor = self._monitors.get(can_id - HEARTBEAT_BASE)
+        monitor = self._monitors.get(can_id - cob.HEARTBEAT_BASE)
         if monitor is None or len(data) != 1:
             return
         monitor.last = now

@@ -10,31 +10,10 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from enum import IntEnum
+
+from sva.profile import NmtCommand, NmtState, cob
 
 logger = logging.getLogger(__name__)
-
-NMT_COB_ID = 0x000
-HEARTBEAT_BASE = 0x700
-
-
-class NmtState(IntEnum):
-    """NMT states, numbered as in the heartbeat / boot-up byte."""
-
-    INITIALISING = 0x00
-    STOPPED = 0x04
-    OPERATIONAL = 0x05
-    PRE_OPERATIONAL = 0x7F
-
-
-class NmtCommand(IntEnum):
-    """NMT command specifiers."""
-
-    START = 0x01
-    STOP = 0x02
-    ENTER_PRE_OPERATIONAL = 0x80
-    RESET_NODE = 0x81
-    RESET_COMMUNICATION = 0x82
 
 
 #: ``(old, new)`` state listener.
@@ -74,7 +53,7 @@ class NmtSlave:
         """INITIALISING -> boot-up message -> PRE-OPERATIONAL."""
         self._set_state(NmtState.INITIALISING)
         logger.info("Node %d: sending boot-up message", self.node_id)
-        self._send(HEARTBEAT_BASE + self.node_id, b"\x00")
+        self._send(cob.heartbeat(self.node_id), bytes([NmtState.INITIALISING]))
         self._set_state(NmtState.PRE_OPERATIONAL)
 
     def halt(self) -> None:

@@ -19,6 +19,7 @@ from enum import Enum
 
 from sva.node.errors import AbortCode, NodeError, SdoAbort
 from sva.node.od import DeviceDictionary, Entry, Value
+from sva.profile.objects import ALL_INDICES
 
 logger = logging.getLogger(__name__)
 
@@ -64,7 +65,7 @@ class ObjectStore:
         self._batch_observers: list[Callable[[list[tuple[int, int, Value]], Origin], None]] = []
         #: Number of observers that raised (the write itself stood).
         self.observer_errors = 0
-        self.reload(range(0, 0x10000))
+        self.reload(ALL_INDICES)
 
     def add_batch_observer(
         self, observer: Callable[[list[tuple[int, int, Value]], Origin], None]

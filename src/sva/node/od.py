@@ -35,9 +35,6 @@ Value = int | float | str | bytes
 #: A numeric limit (LowLimit / HighLimit).
 Limit = int | float
 
-COMMUNICATION_RANGE = range(0x1000, 0x2000)
-APPLICATION_RANGE = range(0x2000, 0xA000)
-
 _SUB_SECTION = re.compile(r"^([0-9A-Fa-f]{4})[Ss]ub([0-9A-Fa-f]+)$")
 _TOP_SECTION = re.compile(r"^([0-9A-Fa-f]{4})$")
 

@@ -33,19 +33,15 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from sva.node.emcy import EmcyCode, ErrorRegister
 from sva.node.errors import AbortCode, SdoAbort
 from sva.node.objects import ObjectStore, Origin
 from sva.node.od import Entry, Value
+from sva.profile import EmcyCode, ErrorRegister
+from sva.profile.cob import CAN_ID_MASK, COB_ID_EXTENDED, COB_ID_INVALID, EXTENDED_ID_BITS
+from sva.profile.objects import PDO_COUNT, pdo_communication, pdo_mapping
 
 logger = logging.getLogger(__name__)
 
-RPDO_COMM_BASE = 0x1400
-RPDO_MAP_BASE = 0x1600
-TPDO_COMM_BASE = 0x1800
-TPDO_MAP_BASE = 0x1A00
-COB_ID_INVALID = 1 << 31
-COB_ID_EXTENDED = 1 << 29
 MAX_PDO_BITS = 64
 MAX_SYNC_TYPE = 240
 EVENT_TYPES = (254, 255)
@@ -110,6 +106,15 @@ class _Pdo:
         return self.valid and bool(self.mapped)
 
 
+def _pdos_in(store: ObjectStore, kind: str, count: int) -> list[_Pdo]:
+    """The ``kind`` ("tpdo"/"rpdo") PDOs 1..count whose communication object the EDS has."""
+    pdos = [
+        _Pdo(n, kind == "tpdo", pdo_communication(kind, n), pdo_mapping(kind, n))
+        for n in range(1, count + 1)
+    ]
+    return [pdo for pdo in pdos if store.dictionary.has_index(pdo.comm_index)]
+
+
 class PdoService:
     """The TPDOs and RPDOs of the device."""
 
@@ -122,7 +127,7 @@ class PdoService:
         clear_error: Callable[[int], object],
         subscribe: Subscribe,
         unsubscribe: Subscribe,
-        count: int = 4,
+        count: int = PDO_COUNT,
     ) -> None:
         self._batch_depth = 0
         self._store = store
@@ -132,16 +137,8 @@ class PdoService:
         self._subscribe = subscribe
         self._unsubscribe = unsubscribe
         self.operational = False
-        self.tpdos = [
-            _Pdo(n + 1, True, TPDO_COMM_BASE + n, TPDO_MAP_BASE + n)
-            for n in range(count)
-            if store.dictionary.has_index(TPDO_COMM_BASE + n)
-        ]
-        self.rpdos = [
-            _Pdo(n + 1, False, RPDO_COMM_BASE + n, RPDO_MAP_BASE + n)
-            for n in range(count)
-            if store.dictionary.has_index(RPDO_COMM_BASE + n)
-        ]
+        self.tpdos = _pdos_in(store, "tpdo", count)
+        self.rpdos = _pdos_in(store, "rpdo", count)
         self._by_index: dict[int, _Pdo] = {}
         for pdo in self.tpdos + self.rpdos:
             self._by_index[pdo.comm_index] = pdo
@@ -183,7 +180,7 @@ class PdoService:
     def _load(self, pdo: _Pdo) -> None:
         value = self._store.value
         cob = int(value(pdo.comm_index, 1))
-        pdo.cob_id = cob & 0x7FF
+        pdo.cob_id = cob & CAN_ID_MASK
         pdo.valid = not cob & COB_ID_INVALID
         pdo.tx_type = int(value(pdo.comm_index, 2))
         if pdo.is_tpdo:
@@ -234,13 +231,13 @@ class PdoService:
 
     def _check_comm(self, pdo: _Pdo, subindex: int, value: int, valid: bool) -> int | None:
         if subindex == 1:
-            if value & COB_ID_EXTENDED or value & 0x1FFFF800:
+            if value & COB_ID_EXTENDED or value & EXTENDED_ID_BITS:
                 return AbortCode.INVALID_VALUE
             new_valid = not value & COB_ID_INVALID
-            old_id = int(self._store.value(pdo.comm_index, 1)) & 0x7FF
-            if valid and new_valid and value & 0x7FF != old_id:
+            old_id = int(self._store.value(pdo.comm_index, 1)) & CAN_ID_MASK
+            if valid and new_valid and value & CAN_ID_MASK != old_id:
                 return AbortCode.INVALID_VALUE
-            if new_valid and is_restricted_can_id(value & 0x7FF):
+            if new_valid and is_restricted_can_id(value & CAN_ID_MASK):
                 return AbortCode.INVALID_VALUE
         elif subindex == 2:
             if not (value <= MAX_SYNC_TYPE or value in EVENT_TYPES):

@@ -29,11 +29,10 @@ from canopen.sdo.constants import (
 
 from sva.node.errors import AbortCode, SdoAbort
 from sva.node.objects import ObjectStore, Origin
+from sva.profile import cob
 
 logger = logging.getLogger(__name__)
 
-SDO_RX_BASE = 0x600
-SDO_TX_BASE = 0x580
 #: Largest object a segmented download may carry (the longest object here is a string).
 MAX_SEGMENTED_SIZE = 1024
 
@@ -138,7 +137,7 @@ class DeviceNode(LocalNode):
         self.store = store
         # LocalNode registers its NmtSlave, which starts its own heartbeat on 0x1017 writes.
         self._write_callbacks.clear()
-        self.server = DeviceSdoServer(SDO_RX_BASE + node_id, SDO_TX_BASE + node_id, self)
+        self.server = DeviceSdoServer(cob.sdo_rx(node_id), cob.sdo_tx(node_id), self)
         self.sdo = self.server
 
     def check_download_target(self, index: int, subindex: int) -> None:
@@ -175,8 +174,8 @@ class SdoService:
         self.node.associate_network(network)
         self._server = self.node.server
         self._is_served = is_served
-        self.rx_cobid = SDO_RX_BASE + node_id
-        self.tx_cobid = SDO_TX_BASE + node_id
+        self.rx_cobid = cob.sdo_rx(node_id)
+        self.tx_cobid = cob.sdo_tx(node_id)
         #: Requests dropped because the node was STOPPED.
         self.dropped = 0
 

@@ -24,16 +24,18 @@ from pathlib import Path
 
 from sva.node.errors import AbortCode, SdoAbort
 from sva.node.objects import ObjectStore
-from sva.node.od import APPLICATION_RANGE, COMMUNICATION_RANGE, Entry, Value
+from sva.node.od import Entry, Value
+from sva.profile import Cia301, Sva
+from sva.profile.enums import RESTORE_SIGNATURE, STORE_SIGNATURE
+from sva.profile.objects import APPLICATION_RANGE, COMMUNICATION_RANGE
 
 logger = logging.getLogger(__name__)
 
-STORE_INDEX = 0x1010
-RESTORE_INDEX = 0x1011
-SIGNATURE_SAVE = 0x65766173  # "save", little-endian ASCII
-SIGNATURE_LOAD = 0x64616F6C  # "load"
-#: Writable objects that are commands, not parameters.
-NOT_STORED = frozenset({0x1003, STORE_INDEX, RESTORE_INDEX, 0x2101})
+#: Writable objects that are commands, not parameters: clearing the error history, the
+#: store / restore commands themselves and the fault-injection record (0x2101, all subs).
+NOT_STORED = frozenset({
+    Cia301.ERROR_HISTORY, Cia301.STORE_PARAMETERS, Cia301.RESTORE_DEFAULTS, Sva.TEST_MODE.index
+})
 FILE_FORMAT = "sva-node-parameters"
 
 _GROUPS: dict[int, tuple[range, ...]] = {
@@ -57,9 +59,9 @@ class ParameterStorage:
         self._store = store
         self.path = Path(path) if path is not None else None
         self._saved: dict[Key, bytes] = self._read_file() if self.path is not None else {}
-        store.add_check((STORE_INDEX, RESTORE_INDEX), self._check)
-        store.set_action(STORE_INDEX, self._save)
-        store.set_action(RESTORE_INDEX, self._restore)
+        store.add_check((Cia301.STORE_PARAMETERS, Cia301.RESTORE_DEFAULTS), self._check)
+        store.set_action(Cia301.STORE_PARAMETERS, self._save)
+        store.set_action(Cia301.RESTORE_DEFAULTS, self._restore)
 
     @property
     def saved(self) -> Mapping[Key, bytes]:
@@ -69,7 +71,9 @@ class ParameterStorage:
     def _check(self, entry: Entry, value: Value) -> int | None:
         if entry.subindex not in _GROUPS:
             return AbortCode.NO_SUBINDEX
-        expected = SIGNATURE_SAVE if entry.index == STORE_INDEX else SIGNATURE_LOAD
+        expected = (
+            STORE_SIGNATURE if entry.index == Cia301.STORE_PARAMETERS else RESTORE_SIGNATURE
+        )
         if value != expected:
             return AbortCode.DATA_NOT_STORED
         return None

@@ -10,12 +10,9 @@ import logging
 from collections.abc import Callable
 
 from sva.node.errors import AbortCode
+from sva.profile import cob
 
 logger = logging.getLogger(__name__)
-
-SYNC_INDEX = 0x1005
-GENERATE_BIT = 1 << 30
-EXTENDED_BIT = 1 << 29
 
 #: Called for each SYNC: ``(counter or None, now)``.
 SyncHandler = Callable[["int | None", float], None]
@@ -23,7 +20,7 @@ SyncHandler = Callable[["int | None", float], None]
 
 def check_cob_id(value: int) -> int | None:
     """Validate a write of 0x1005."""
-    if value & (GENERATE_BIT | EXTENDED_BIT) or value & 0x1FFFF800:
+    if value & (cob.COB_ID_SYNC_GENERATE | cob.COB_ID_EXTENDED) or value & cob.EXTENDED_ID_BITS:
         return AbortCode.INVALID_VALUE
     return None
 
@@ -32,13 +29,13 @@ class SyncConsumer:
     def __init__(self, on_sync: SyncHandler, clock: Callable[[], float]) -> None:
         self._on_sync = on_sync
         self._clock = clock
-        self.cob_id = 0x80
+        self.cob_id = cob.SYNC
         #: SYNC frames with a DLC other than 0 or 1.
         self.bad_length = 0
         self.received = 0
 
     def configure(self, value: int) -> None:
-        self.cob_id = value & 0x7FF
+        self.cob_id = value & cob.CAN_ID_MASK
 
     def on_message(self, can_id: int, data: bytes, timestamp: float) -> None:
         if len(data) > 1:

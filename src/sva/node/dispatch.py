@@ -1,0 +1,92 @@
+"""Frame dispatcher: routes received frames by COB-ID to the services' handlers.
+
+It is the device's only :class:`can.Listener`. Every handler runs guarded, with the device
+lock held: an exception is logged and counted (:attr:`FrameDispatcher.handler_errors`) and
+the next handler (and the next frame) is served anyway, because one bad frame or one faulty
+service must not silence the node.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+
+import can
+
+logger = logging.getLogger(__name__)
+
+#: ``(can_id, data, timestamp)``.
+Handler = Callable[[int, bytes, float], None]
+#: After a receive error on a running device: a dead bus raises at once, so do not spin.
+BUS_ERROR_BACKOFF = 0.01
+
+
+class FrameDispatcher(can.Listener):
+    """Routes received frames by COB-ID to guarded handlers.
+
+    :param lock: the device lock, held while handlers run.
+    :param is_running: whether frames are to be served (False: they are dropped uncounted).
+    """
+
+    def __init__(self, lock: threading.RLock, is_running: Callable[[], bool]) -> None:
+        self._lock = lock
+        self._is_running = is_running
+        # Replaced as a whole on every change, so that the Notifier thread reads a consistent
+        # table without taking the subscription lock.
+        self._handlers: dict[int, tuple[Handler, ...]] = {}
+        self._subscriptions = threading.Lock()
+        self.frames_received = 0
+        #: Error, remote, extended-ID and CAN FD frames (no CANopen service uses them here).
+        self.frames_ignored = 0
+        self.handler_errors = 0
+        self.bus_errors = 0
+
+    def subscribe(self, can_id: int, handler: Handler) -> None:
+        with self._subscriptions:
+            current = self._handlers.get(can_id, ())
+            if handler not in current:
+                self._handlers = {**self._handlers, can_id: (*current, handler)}
+
+    def unsubscribe(self, can_id: int, handler: Handler) -> None:
+        with self._subscriptions:
+            current = tuple(h for h in self._handlers.get(can_id, ()) if h != handler)
+            handlers = dict(self._handlers)
+            if current:
+                handlers[can_id] = current
+            else:
+                handlers.pop(can_id, None)
+            self._handlers = handlers
+
+    def clear(self) -> None:
+        with self._subscriptions:
+            self._handlers = {}
+
+    def on_message_received(self, msg: can.Message) -> None:
+        handlers = self._handlers.get(msg.arbitration_id, ())
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+            with self._lock:
+                self.frames_ignored += 1
+            return
+        with self._lock:
+            if not self._is_running():
+                return
+            self.frames_received += 1
+            data = bytes(msg.data)
+            for handler in handlers:
+                try:
+                    handler(msg.arbitration_id, data, msg.timestamp)
+                except Exception:
+                    self.handler_errors += 1
+                    logger.exception(
+                        "Handler failed for frame 0x%03X %s", msg.arbitration_id, data.hex()
+                    )
+
+    def on_error(self, exc: Exception) -> None:
+        with self._lock:
+            self.bus_errors += 1
+            running = self._is_running()
+        logger.error("Bus receive error: %s", exc)
+        if running:
+            time.sleep(BUS_ERROR_BACKOFF)  # throttling the Notifier thread, not synchronising
