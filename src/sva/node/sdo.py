@@ -6,6 +6,14 @@ limits, protocol checks, application veto) and is stored only when all of them p
 The server is also hardened against frames a master would never send (wrong DLC, a segment
 without an initiate, a client abort with no transfer open) and is not served in STOPPED:
 CiA 301 allows only NMT (and heartbeat) there, so requests are dropped without an answer.
+
+This is the only module of the project that relies on canopen internals (canopen 2.4):
+SdoServer's private transfer state (``_node``, ``_buffer``, ``_toggle``, ``_index``,
+``_subindex``), the handlers :meth:`SdoServer.on_request` dispatches to by command specifier,
+the write callback LocalNode registers for its own NMT slave (``_write_callbacks``), and
+that a :class:`canopen.Network` built on a bus does not receive until it is connected.
+``tests/node/test_canopen_contract.py`` checks each of these against the installed canopen,
+so that an upgrade that breaks one fails there, by name.
 """
 
 from __future__ import annotations
