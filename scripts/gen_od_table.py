@@ -9,7 +9,9 @@ It also refreshes the application-object summary in README.md, between the marke
 ``<!-- od-table:start -->`` and ``<!-- od-table:end -->``.
 
 The EDS (eds/sva.eds) is the single source of truth; it is read with canopen.import_od
-(through sva.node.od, which also recovers the REAL32 limits canopen drops).
+(through sva.node.od, which also recovers the REAL32 limits canopen drops). The "Profile"
+column gives the name code uses for each entry in sva.profile (tests/profile checks that
+the profile and the EDS agree).
 """
 
 from __future__ import annotations
@@ -24,6 +26,15 @@ sys.path.insert(0, str(ROOT / "src"))
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable, datatypes  # noqa: E402
 
 from sva.node.od import Entry, load_object_dictionary  # noqa: E402
+from sva.profile import CHANNELS, Channel, Cia301, Obj, Sva  # noqa: E402
+from sva.profile.objects import (  # noqa: E402
+    APPLICATION_RANGE,
+    CHANNEL_FIELDS,
+    COMMUNICATION_RANGE,
+    PDO_COUNT,
+    pdo_communication,
+    pdo_mapping,
+)
 
 DEFAULT_EDS = ROOT / "eds" / "sva.eds"
 DEFAULT_DOC = ROOT / "docs" / "object-dictionary.md"
@@ -46,10 +57,44 @@ TYPE_NAMES = {
 }
 
 SECTIONS = [
-    ("Communication profile (CiA 301)", range(0x1000, 0x2000)),
-    ("Manufacturer-specific objects", range(0x2000, 0x6000)),
-    ("Device profile (CiA 443, SIIS Level 2)", range(0x6000, 0xA000)),
+    ("Communication profile (CiA 301)", COMMUNICATION_RANGE),
+    ("Manufacturer-specific objects", range(APPLICATION_RANGE.start, 0x6000)),
+    ("Device profile (CiA 443, SIIS Level 2)", range(0x6000, APPLICATION_RANGE.stop)),
 ]
+
+
+def _profile_names() -> tuple[dict[tuple[int, int], str], dict[int, str]]:
+    """The sva.profile name of each entry, by (index, sub-index), and of each object that
+    the profile names as a whole (arrays, records, PDO parameters), by index."""
+    entries: dict[tuple[int, int], str] = {}
+    objects: dict[int, str] = {}
+    for cls in (Cia301, Sva):
+        for attr, value in vars(cls).items():
+            if attr.startswith("_"):
+                continue
+            name = f"{cls.__name__}.{attr}"
+            if isinstance(value, Obj):
+                entries[value.key] = name
+            elif isinstance(value, Channel):
+                for field in CHANNEL_FIELDS:
+                    entries[value.field(field).key] = f"{name}.{field}"
+            elif isinstance(value, int):
+                objects[value] = name
+    for kind in ("rpdo", "tpdo"):  # more precise than the base index alone
+        for n in range(1, PDO_COUNT + 1):
+            objects[pdo_communication(kind, n)] = f'pdo_communication("{kind}", {n})'
+            objects[pdo_mapping(kind, n)] = f'pdo_mapping("{kind}", {n})'
+    return entries, objects
+
+
+PROFILE_ENTRIES, PROFILE_OBJECTS = _profile_names()
+CHANNEL_INDICES = frozenset(ch.index for ch in CHANNELS)
+
+
+def _profile(index: int, sub: int | None = None) -> str:
+    """The profile name of an entry (``sub`` given) or of a whole object, as code."""
+    name = PROFILE_OBJECTS.get(index) if sub is None else PROFILE_ENTRIES.get((index, sub))
+    return f"`{name}`" if name else ""
 
 
 def _number(value: float, entry: Entry) -> str:
@@ -100,7 +145,8 @@ def render(eds_path: Path) -> str:
         "edit the EDS and run the script (`--check` tells whether this file is stale).",
         "",
         "`$NODEID` is the node-ID of the device. Access: ro read-only, rw read/write,",
-        "const constant. PDO: y = may be mapped into a PDO.",
+        "const constant. PDO: y = may be mapped into a PDO. Profile: the entry's name in",
+        "`sva.profile` (code uses the name, never the index).",
         "",
     ]
     for title, indices in SECTIONS:
@@ -110,9 +156,9 @@ def render(eds_path: Path) -> str:
         lines += [
             f"## {title}",
             "",
-            "| Index | Sub | Name | Type | Access | PDO | Default | Limits |",
+            "| Index | Sub | Name | Profile | Type | Access | PDO | Default | Limits |",
         ]
-        lines += ["|---|---|---|---|---|---|---|---|"]
+        lines += ["|---|---|---|---|---|---|---|---|---|"]
         for index in objects:
             obj = od.indices[index]
             if isinstance(obj, ODVariable):
@@ -120,7 +166,8 @@ def render(eds_path: Path) -> str:
                 continue
             kind = "RECORD" if isinstance(obj, ODRecord) else "ARRAY"
             assert isinstance(obj, (ODRecord, ODArray))
-            lines.append(f"| 0x{index:04X} | | **{_cell(obj.name)}** | {kind} | | | | |")
+            lines.append(f"| 0x{index:04X} | | **{_cell(obj.name)}** | {_profile(index)} "
+                         f"| {kind} | | | | |")
             for sub in sorted(obj.subindices):
                 lines.append(_row(dictionary.entry(index, sub), name=obj[sub].name, sub=str(sub)))
         lines.append("")
@@ -136,17 +183,17 @@ def render_summary(eds: Path) -> str:
     status sub-indices only (the limits and SI units are in docs/object-dictionary.md)."""
     dictionary = load_object_dictionary(eds, node_id=1)
     od = dictionary.od
-    lines = ["| Index | Sub | Name | Type | Access | PDO | Limits |",
-             "|---|---|---|---|---|---|---|"]
-    for index in sorted(i for i in od.indices if 0x2000 <= i < 0x7000):
+    lines = ["| Index | Sub | Name | Profile | Type | Access | PDO | Limits |",
+             "|---|---|---|---|---|---|---|---|"]
+    for index in sorted(i for i in od.indices if APPLICATION_RANGE.start <= i < 0x7000):
         obj = od.indices[index]
         if isinstance(obj, ODVariable):
             e = dictionary.entry(index, 0)
             lines.append(_summary_row(e, f"0x{index:04X}", "", obj.name))
             continue
         assert isinstance(obj, (ODRecord, ODArray))
-        lines.append(f"| 0x{index:04X} | | **{_cell(obj.name)}** | | | | |")
-        channels = index in (0x6100, 0x6101, 0x6102, 0x6103, 0x6105)
+        lines.append(f"| 0x{index:04X} | | **{_cell(obj.name)}** | {_profile(index)} | | | | |")
+        channels = index in CHANNEL_INDICES
         for sub in sorted(obj.subindices):
             if sub == 0 or (channels and (sub - 1) % 8 not in (0, 2)):
                 continue
@@ -155,7 +202,8 @@ def render_summary(eds: Path) -> str:
 
 
 def _summary_row(entry: Entry, index: str, sub: str, name: str) -> str:
-    cells = [index, sub, _cell(name), TYPE_NAMES.get(entry.data_type, "?"),
+    cells = [index, sub, _cell(name), _profile(entry.index, entry.subindex),
+             TYPE_NAMES.get(entry.data_type, "?"),
              entry.var.access_type, "y" if entry.mappable else "", _limits(entry)]
     return "| " + " | ".join(cells) + " |"
 
@@ -174,6 +222,7 @@ def _row(entry: Entry, *, name: str, sub: str) -> str:
         index,
         sub,
         _cell(name),
+        _profile(entry.index, entry.subindex),
         TYPE_NAMES.get(entry.data_type, f"0x{entry.data_type:04X}"),
         entry.var.access_type,
         "y" if entry.mappable else "",

@@ -190,5 +190,7 @@ def test_generated_table_is_up_to_date() -> None:
     spec.loader.exec_module(module)
     assert module.main(["--check"]) == 0
     text = module.render(EDS)
-    assert "| 0x6103 | | **Rotational positions** | RECORD |" in text
-    assert "| 1 | Reported position value | REAL32 | ro | y | 0 |  |" in text
+    assert "| 0x6103 | | **Rotational positions** |  | RECORD |" in text
+    assert "| 1 | Reported position value | `Sva.POSITION.value` | REAL32 | ro | y | 0 |  |" in text
+    assert "| Producer heartbeat time | `Cia301.HEARTBEAT_PRODUCER` | UNSIGNED16 |" in text
+    assert '| **TPDO 2 mapping parameter** | `pdo_mapping("tpdo", 2)` | RECORD |' in text
