@@ -2,8 +2,9 @@
 
 Threading: frames are handled on the python-can Notifier thread, the application calls
 :meth:`CanopenDevice.process`, :meth:`~CanopenDevice.set_value` and friends from its own
-thread; one re-entrant lock serialises both. Every frame handler runs guarded: an exception
-is logged and counted (:attr:`DeviceStats.handler_errors`) and the node goes on.
+thread; one re-entrant lock serialises both. Every frame handler runs guarded
+(:mod:`sva.node.dispatch`): an exception is logged and counted
+(:attr:`DeviceStats.handler_errors`) and the node goes on.
 Callbacks given by the application (veto, write listeners, reset hooks, state listeners)
 run with the lock held, on whichever thread caused them: they must be quick and not block.
 """
@@ -134,7 +135,7 @@ class CanopenDevice:
             subscribe=self._dispatcher.subscribe,
             unsubscribe=self._dispatcher.unsubscribe,
         )
-        self._consumer = self._supervision.consumer
+        self._consumer = self._supervision.consumer  # the remote states, for diagnostics
         self._sync = SyncConsumer(self._on_sync, clock)
         self._pdo = PdoService(
             self._store,
@@ -143,8 +144,8 @@ class CanopenDevice:
                 code, reg, data, now=self._clock()
             ),
             clear_error=lambda code: self._emcy.clear_error(code, now=self._clock()),
-            subscribe=lambda cob: self._dispatcher.subscribe(cob, self._pdo.on_rpdo),
-            unsubscribe=lambda cob: self._dispatcher.unsubscribe(cob, self._pdo.on_rpdo),
+            subscribe=lambda can_id: self._dispatcher.subscribe(can_id, self._pdo.on_rpdo),
+            unsubscribe=lambda can_id: self._dispatcher.unsubscribe(can_id, self._pdo.on_rpdo),
         )
         self._store.add_check(
             (Cia301.SYNC_COB_ID.index,), lambda entry, value: check_cob_id(int(value))
