@@ -21,8 +21,7 @@ COB_ID_SYNC_GENERATE = 1 << 30
 #: The 11-bit CAN-ID in a COB-ID, and the bits 11-28 a 29-bit CAN-ID would use.
 CAN_ID_MASK = 0x7FF
 EXTENDED_ID_BITS = 0x1FFFF800
-#: CAN-IDs CiA 301 reserves for its services: a PDO (or any configurable COB-ID) may not use
-#: them (NMT and the SYNC/EMCY low range, TIME..EMCY 127, SDO, the LSS/SDO gap, heartbeat/LSS).
+#: CAN-IDs CiA 301 restricts (its table "restricted CAN-IDs"): a valid PDO may not use them.
 RESTRICTED_CAN_IDS: tuple[range, ...] = (
     range(0x000, 0x080),
     range(0x101, 0x181),
