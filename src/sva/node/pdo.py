@@ -37,7 +37,13 @@ from sva.node.errors import AbortCode, SdoAbort
 from sva.node.objects import ObjectStore, Origin
 from sva.node.od import Entry, Value
 from sva.profile import EmcyCode, ErrorRegister
-from sva.profile.cob import CAN_ID_MASK, COB_ID_EXTENDED, COB_ID_INVALID, EXTENDED_ID_BITS
+from sva.profile.cob import (
+    CAN_ID_MASK,
+    COB_ID_EXTENDED,
+    COB_ID_INVALID,
+    EXTENDED_ID_BITS,
+    RESTRICTED_CAN_IDS,
+)
 from sva.profile.objects import PDO_COUNT, pdo_communication, pdo_mapping
 
 logger = logging.getLogger(__name__)
@@ -54,14 +60,7 @@ Subscribe = Callable[[int], None]
 
 def is_restricted_can_id(can_id: int) -> bool:
     """CiA 301 restricted CAN-IDs (NMT, SYNC/EMCY range, TIME, SDO, heartbeat, LSS...)."""
-    return (
-        can_id <= 0x07F
-        or 0x101 <= can_id <= 0x180
-        or 0x581 <= can_id <= 0x5FF
-        or 0x601 <= can_id <= 0x67F
-        or 0x6E0 <= can_id <= 0x6FF
-        or can_id >= 0x701
-    )
+    return can_id > CAN_ID_MASK or any(can_id in ids for ids in RESTRICTED_CAN_IDS)
 
 
 def decode_mapping(value: int) -> tuple[int, int, int]:
