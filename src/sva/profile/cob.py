@@ -16,6 +16,20 @@ LSS_MASTER = 0x7E5  # master -> slave
 COB_ID_INVALID = 1 << 31
 COB_ID_NO_RTR = 1 << 30
 COB_ID_EXTENDED = 1 << 29
+#: In the SYNC COB-ID (0x1005) bit 30 means "this device generates SYNC" instead.
+COB_ID_SYNC_GENERATE = 1 << 30
+#: The 11-bit CAN-ID in a COB-ID, and the bits 11-28 a 29-bit CAN-ID would use.
+CAN_ID_MASK = 0x7FF
+EXTENDED_ID_BITS = 0x1FFFF800
+#: CAN-IDs CiA 301 restricts (its table "restricted CAN-IDs"): a valid PDO may not use them.
+RESTRICTED_CAN_IDS: tuple[range, ...] = (
+    range(0x000, 0x080),
+    range(0x101, 0x181),
+    range(0x581, 0x600),
+    range(0x601, 0x680),
+    range(0x6E0, 0x700),
+    range(0x701, 0x800),
+)
 
 
 def emcy(node_id: int) -> int:
