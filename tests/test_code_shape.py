@@ -21,15 +21,13 @@ MAX_CLASS_LINES = 400
 
 #: Files over the limits that are being split in the architecture issue.
 PENDING = frozenset({
-    "src/sva/node/app.py",
-    "src/sva/sim/actuator.py",
     "src/sva/master/client.py",
 })
 #: Over the limits when this check was written and not (yet) part of the architecture issue's
 #: split: reported to their owners. Strict: the test fails as soon as the file is fixed, so
 #: that it leaves this list.
 REPORTED = frozenset({
-    "src/sva/plant/model.py",  # PlantModel.step
+
 })
 
 

@@ -55,6 +55,26 @@ class StrokeStart(NamedTuple):
 StrokeListener = Callable[[StrokeStart | StrokeSummary], None]
 
 
+_LIVE_CONTROLLER = frozenset({"max_speed_rpm", "eos_tolerance_deg", "stroke_timeout"})
+_LIVE_DETECTOR = frozenset({"stuck_window", "recovery_time", "range_debounce"})
+
+
+def with_settings(config: ActuatorConfig, changes: dict[str, float], creep_design: float
+                  ) -> ActuatorConfig:
+    """``config`` with live settings changed (validated by the dataclasses: ValueError)."""
+    unknown = set(changes) - _LIVE_CONTROLLER - _LIVE_DETECTOR
+    if unknown:
+        raise KeyError(f"unknown settings: {', '.join(sorted(unknown))}")
+    ctl_changes: dict[str, Any] = {k: v for k, v in changes.items() if k in _LIVE_CONTROLLER}
+    if "max_speed_rpm" in ctl_changes:  # the creep speed can't exceed the maximum
+        ctl_changes["creep_speed_rpm"] = min(creep_design, float(ctl_changes["max_speed_rpm"]))
+    det_changes: dict[str, Any] = {k: (int(v) if k == "range_debounce" else v)
+                                   for k, v in changes.items() if k in _LIVE_DETECTOR}
+    ctl = dataclasses.replace(config.controller, **ctl_changes)
+    det = dataclasses.replace(config.detector, **det_changes)
+    return dataclasses.replace(config, controller=ctl, detector=det)
+
+
 class Firmware:
     """The controller: redundancy channels, twin, estimators, state machine, position control."""
 
@@ -203,20 +223,8 @@ class Firmware:
         Keys: max_speed_rpm, eos_tolerance_deg, stroke_timeout (controller); stuck_window,
         recovery_time, range_debounce (detector). Values are validated by the dataclasses.
         """
-        ctl_keys = {"max_speed_rpm", "eos_tolerance_deg", "stroke_timeout"}
-        det_keys = {"stuck_window", "recovery_time", "range_debounce"}
-        unknown = set(changes) - ctl_keys - det_keys
-        if unknown:
-            raise KeyError(f"unknown settings: {', '.join(sorted(unknown))}")
-        ctl_changes: dict[str, Any] = {k: v for k, v in changes.items() if k in ctl_keys}
-        if "max_speed_rpm" in ctl_changes:  # the creep speed can't exceed the maximum
-            ctl_changes["creep_speed_rpm"] = min(self._creep_design,
-                                                 float(ctl_changes["max_speed_rpm"]))
-        det_changes: dict[str, Any] = {k: (int(v) if k == "range_debounce" else v)
-                                       for k, v in changes.items() if k in det_keys}
-        ctl = dataclasses.replace(self.config.controller, **ctl_changes)
-        det = dataclasses.replace(self.config.detector, **det_changes)
-        self.config = dataclasses.replace(self.config, controller=ctl, detector=det)
+        self.config = with_settings(self.config, changes, self._creep_design)
+        ctl, det = self.config.controller, self.config.detector
         self.supervisor.config = self.config
         self.controller.params = ctl
         self.controller.set_max_speed(ctl.max_speed_rpm)

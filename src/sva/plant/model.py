@@ -225,22 +225,8 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
     pb = p_comp + m.beta * (s.m_b / vb - 1.0)
     ps = m.spring_pressure(s.m_s)
 
-    # Hydraulic topology set by the valve block.
     feeds_cylinder = u.blocking_open and not u.preload
-    released = not u.solenoid_energised or not u.powered
-    q_a = q_b = q_s = 0.0
-    g_ab = g_bs = ge_a = ge_s = 0.0
-    if feeds_cylinder:
-        q_a = m.disp * omega
-        q_b = -q_a
-        g_ab = m.g_leak
-    elif u.preload and not released:
-        q_s = m.disp * omega  # from the compensator into the spring cylinder
-        ge_s = m.g_leak  # pump leakage back to the compensator
-    if released:
-        dps = ps - pb
-        g_bs = m.orifice_k / math.sqrt(abs(dps) + m.orifice_dp_tr)
-        ge_a = m.g_vent
+    (q_a, q_b, q_s), (g_ab, g_bs, ge_a, ge_s) = _topology(m, u, omega, pb, ps)
 
     arm = m.kin.arm(x)
     area = m.area
@@ -257,6 +243,82 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
                               _current(m, omega, alpha, 0.0), s.rest + dt, s.m_comp,
                               s.displaced, s.leaked)
 
+    p0a, p1a, p0b, p1b, p0s, p1s = _pressure_chain(
+        m, s, dt, va, vb, (pa, pb, ps), (q_a, q_b, q_s), (g_ab, g_bs, ge_a, ge_s))
+
+    # Momentum with set-valued Coulomb friction (exact implicit solution).
+    m_eq = m.equivalent_mass(arm)
+    c_v = m.seal_viscous + m.load_viscous / (arm * arm)
+    m_eff = m_eq + dt * (c_v - area * (p1a - p1b))
+    drive = m_eq * v + dt * (area * (p0a - p0b) + f_proc)
+    f_run = running_friction(theta, m.load) / arm
+    f_lim = breakaway_friction(theta, s.rest, m.load) / arm if v == 0.0 else f_run
+    v_new = 0.0 if abs(drive) <= dt * f_lim else (drive - math.copysign(dt * f_run, drive)) / m_eff
+    x_new = x + dt * v_new
+    if x_new <= 0.0:  # inelastic end stops
+        x_new, v_new = 0.0, 0.0
+    elif x_new >= m.stroke:
+        x_new, v_new = m.stroke, 0.0
+
+    pa_n = p0a + p1a * v_new
+    pb_n = p0b + p1b * v_new
+    ps_n = p0s + p1s * v_new
+    q_ab = g_ab * (pa_n - pb_n)
+    q_bs = g_bs * (pb_n - ps_n)
+    from_comp_a = ge_a * (p_comp - pa_n)
+    from_comp_s = q_s + ge_s * (p_comp - ps_n)
+    rest = s.rest + dt if v_new == 0.0 else 0.0
+    m_a = s.m_a + dt * (q_a + from_comp_a - q_ab)
+    m_b = s.m_b + dt * (q_b + q_ab - q_bs)
+    m_s = s.m_s + dt * (q_bs + from_comp_s)
+    m_comp = s.m_comp + dt * (from_comp_a + from_comp_s)
+
+    m_a, m_b, m_s, m_comp = _relieve(m, x_new, m_a, m_b, m_s, m_comp)
+
+    dp_pump = (pa_n - pb_n) if feeds_cylinder else (ps_n - p_comp) if u.preload else 0.0
+    displaced = s.displaced + (dt * m.disp * omega if feeds_cylinder else 0.0)
+    leaked = s.leaked + dt * abs(q_ab)
+    return PlantState(t=s.t + dt, x=x_new, v=v_new, m_a=m_a, m_b=m_b, m_s=m_s, omega=omega,
+                      current=_current(m, omega, alpha, dp_pump), rest=rest, m_comp=m_comp,
+                      displaced=displaced, leaked=leaked)
+
+
+def _topology(m: PlantModel, u: PlantInput, omega: float, pb: float, ps: float
+              ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """The hydraulic topology the valve block sets: pump flows into (A, B, S) and the
+    conductances (A-B pump leakage, B-S damping orifice, A vent, S pump leakage)."""
+    feeds_cylinder = u.blocking_open and not u.preload
+    released = not u.solenoid_energised or not u.powered
+    q_a = q_b = q_s = 0.0
+    g_ab = g_bs = ge_a = ge_s = 0.0
+    if feeds_cylinder:
+        q_a = m.disp * omega
+        q_b = -q_a
+        g_ab = m.g_leak
+    elif u.preload and not released:
+        q_s = m.disp * omega  # from the compensator into the spring cylinder
+        ge_s = m.g_leak  # pump leakage back to the compensator
+    if released:
+        dps = ps - pb
+        g_bs = m.orifice_k / math.sqrt(abs(dps) + m.orifice_dp_tr)
+        ge_a = m.g_vent
+    return (q_a, q_b, q_s), (g_ab, g_bs, ge_a, ge_s)
+
+
+def _pressure_chain(m: PlantModel, s: PlantState, dt: float, va: float, vb: float,
+                    p: tuple[float, float, float], q: tuple[float, float, float],
+                    g: tuple[float, float, float, float]
+                    ) -> tuple[float, float, float, float, float, float]:
+    """Solve the implicit A-B-S pressure chain for p' = P0 + P1 * v' (each chamber).
+
+    ``p`` = (p_a, p_b, p_s) now, ``q`` = pump flows into A, B, S, ``g`` = conductances
+    (A-B leakage, B-S orifice, A-vent, S-compensator). Returns (P0a, P1a, P0b, P1b, P0s, P1s).
+    """
+    pa, pb, ps = p
+    q_a, q_b, q_s = q
+    g_ab, g_bs, ge_a, ge_s = g
+    p_comp = m.p_comp
+    area = m.area
     # Linearised implicit pressure equations: row i is
     #   d_i p_i' + off-diagonals = p_i + a_i (q_i + ge_i pe_i) + w_i v'
     a_a = dt * m.beta / va
@@ -289,50 +351,20 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
     p1b = w2 - c2 * p1s
     p0a = r1 - c1 * p0b
     p1a = w1 - c1 * p1b
+    return p0a, p1a, p0b, p1b, p0s, p1s
 
-    # Momentum with set-valued Coulomb friction (exact implicit solution).
-    m_eq = m.equivalent_mass(arm)
-    c_v = m.seal_viscous + m.load_viscous / (arm * arm)
-    m_eff = m_eq + dt * (c_v - area * (p1a - p1b))
-    drive = m_eq * v + dt * (area * (p0a - p0b) + f_proc)
-    f_run = running_friction(theta, m.load) / arm
-    f_lim = breakaway_friction(theta, s.rest, m.load) / arm if v == 0.0 else f_run
-    v_new = 0.0 if abs(drive) <= dt * f_lim else (drive - math.copysign(dt * f_run, drive)) / m_eff
-    x_new = x + dt * v_new
-    if x_new <= 0.0:  # inelastic end stops
-        x_new, v_new = 0.0, 0.0
-    elif x_new >= m.stroke:
-        x_new, v_new = m.stroke, 0.0
 
-    pa_n = p0a + p1a * v_new
-    pb_n = p0b + p1b * v_new
-    ps_n = p0s + p1s * v_new
-    q_ab = g_ab * (pa_n - pb_n)
-    q_bs = g_bs * (pb_n - ps_n)
-    from_comp_a = ge_a * (p_comp - pa_n)
-    from_comp_s = q_s + ge_s * (p_comp - ps_n)
-    rest = s.rest + dt if v_new == 0.0 else 0.0
-    m_a = s.m_a + dt * (q_a + from_comp_a - q_ab)
-    m_b = s.m_b + dt * (q_b + q_ab - q_bs)
-    m_s = s.m_s + dt * (q_bs + from_comp_s)
-    m_comp = s.m_comp + dt * (from_comp_a + from_comp_s)
-
-    # Anti-cavitation check valves and the relief valve exchange oil with the compensator.
-    va_n, vb_n = m.volume_a(x_new), m.volume_b(x_new)
-    m_a, m_comp = _limit(m, m_a, va_n, m_comp)
-    m_b, m_comp = _limit(m, m_b, vb_n, m_comp)
+def _relieve(m: PlantModel, x: float, m_a: float, m_b: float, m_s: float, m_comp: float
+             ) -> tuple[float, float, float, float]:
+    """Anti-cavitation check valves and the relief valve exchange oil with the compensator."""
+    m_a, m_comp = _limit(m, m_a, m.volume_a(x), m_comp)
+    m_b, m_comp = _limit(m, m_b, m.volume_b(x), m_comp)
     ps_chk = m.spring_pressure(m_s)
     if ps_chk < m.p_cav or ps_chk > m.p_relief:
         add = m.spring_oil(m.p_cav if ps_chk < m.p_cav else m.p_relief) - m_s
         m_s += add
         m_comp += add
-
-    dp_pump = (pa_n - pb_n) if feeds_cylinder else (ps_n - p_comp) if u.preload else 0.0
-    displaced = s.displaced + (dt * m.disp * omega if feeds_cylinder else 0.0)
-    leaked = s.leaked + dt * abs(q_ab)
-    return PlantState(t=s.t + dt, x=x_new, v=v_new, m_a=m_a, m_b=m_b, m_s=m_s, omega=omega,
-                      current=_current(m, omega, alpha, dp_pump), rest=rest, m_comp=m_comp,
-                      displaced=displaced, leaked=leaked)
+    return m_a, m_b, m_s, m_comp
 
 
 def _limit(m: PlantModel, oil: float, vol: float, m_comp: float) -> tuple[float, float]:

@@ -1,4 +1,4 @@
-"""The node's CiA 301 services and the bus helpers name OD indices through sva.profile.
+"""Code names OD indices and EMCY codes through sva.profile, everywhere in src/ but the profile.
 
 An object index written as a number in code (``0x1017``, ``0x1800 + n``) is a second copy of
 the device interface, free to drift from the profile and the EDS; docstrings and comments may
@@ -20,14 +20,15 @@ from sva.profile.enums import RESTORE_SIGNATURE, STORE_SIGNATURE
 
 ROOT = Path(__file__).resolve().parents[2]
 EDS = ROOT / "eds" / "sva.eds"
-#: Owned elsewhere and being rewritten in the architecture issue.
-NOT_CHECKED = frozenset({"src/sva/node/app.py"})
+#: Being rewritten in the architecture issue (the master split).
+NOT_CHECKED = frozenset({"src/sva/master/client.py", "src/sva/master/records.py"})
 _INDEX_LITERAL = re.compile(r"0[xX][1-9][0-9A-Fa-f]{3}")
 
 
 def _checked_files() -> list[Path]:
-    files = sorted((ROOT / "src" / "sva" / "node").glob("*.py"))
-    files += sorted((ROOT / "src" / "sva" / "bus").glob("*.py"))
+    profile = ROOT / "src" / "sva" / "profile"
+    files = [p for p in sorted((ROOT / "src" / "sva").rglob("*.py"))
+             if profile not in p.parents]
     return [p for p in files if p.relative_to(ROOT).as_posix() not in NOT_CHECKED]
 
 
@@ -38,7 +39,8 @@ def index_literals(source: str) -> list[tuple[int, str]]:
             if tok.type == tokenize.NUMBER and _INDEX_LITERAL.fullmatch(tok.string)]
 
 
-@pytest.mark.parametrize("path", _checked_files(), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", _checked_files(),
+                         ids=lambda p: p.relative_to(ROOT / "src").as_posix())
 def test_no_od_index_literal_in_code(path: Path) -> None:
     found = index_literals(path.read_text(encoding="utf-8"))
     assert found == [], f"{path.relative_to(ROOT)}: use sva.profile names for {found}"
