@@ -222,6 +222,35 @@ def test_hold_in_mid_stroke_keeps_position(hil: Hil) -> None:
     assert abs(_settled_position(hil) - OPEN_DEG) < 1.0
 
 
+def test_reset_node_mid_stroke_leaves_the_valve_where_it_is(hil: Hil) -> None:
+    """NMT reset node restarts the controller, not the valve: after the boot-up the reported
+    position continues from where it was (it used to jump to 0 deg with the state CLOSED)."""
+    hil.start_operational()
+    mark = hil.tpdo.mark()
+    assert hil.command(Command.OPEN) is None
+    hil.wait_position(lambda v: v > 40.0, STROKE, since=mark, what="> 40")
+    boot = hil.log.mark()
+    hil.nmt(0x81)
+    hil.log.wait_data(COB_HEARTBEAT, lambda d: d == bytes([HB_BOOTUP]), hil.timeout(), boot)
+    # The node sends no TPDO between the reset and the NMT start below: the last one before
+    # is where the valve was when the controller rebooted.
+    before = float(hil.tpdo.values(POSITION, mark)[-1])
+    assert before > 40.0
+    assert hil.read(0x2002) == State.S6_HOLDING
+    hil.start_operational()
+    after = hil.tpdo.mark()
+    hil.wait_sim_time(1.0)  # the motor has stopped: the valve holds where it is
+    positions = [float(v) for v in hil.tpdo.values(POSITION, after)]
+    assert positions, "no TPDO1 after the restart"
+    # The valve coasts for a period or two after the drive stops (at most ~1 deg at 9 deg/s).
+    assert min(positions) > before - 0.5 and max(positions) < before + 2.0, (before, positions)
+    assert max(positions) - min(positions) < 1.0, positions
+    assert set(hil.tpdo.values(STATE, after)) <= {State.S6_HOLDING}
+    # ... and it goes on from there.
+    _stroke(hil, Command.OPEN, State.S10_OPENING, State.S5_OPEN, State.S6_HOLDING)
+    assert abs(_settled_position(hil) - OPEN_DEG) < 1.0
+
+
 def test_esd_closes_by_spring_then_preload(hil: Hil) -> None:
     hil.start_operational()
     _stroke(hil, Command.OPEN, State.S10_OPENING, State.S5_OPEN, State.S4_CLOSED)
