@@ -14,14 +14,18 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /app
 
-# Only what the package needs (pyproject names README.md as its readme).
+# Only what the package needs (pyproject names README.md as its readme). The EDS is package
+# data (src/sva/profile/data/sva.eds, installed with the package); eds/sva.eds is a relative
+# symlink to it, which COPY keeps as a symlink: it resolves because src/ is copied too.
 COPY pyproject.toml README.md ./
 COPY src ./src
 COPY eds ./eds
 RUN pip install . \
     && useradd --system --no-create-home --uid 10001 sva
 
-# The object dictionary of every tool in the image (sva.node.od.default_eds_path).
+# The object dictionary of every tool in the image (sva.node.od.default_eds_path). The
+# installed package finds its own copy without it; SVA_EDS keeps /app/eds/sva.eds the one
+# file to replace (e.g. a bind mount) for a site-specific EDS.
 ENV SVA_EDS=/app/eds/sva.eds
 
 USER sva

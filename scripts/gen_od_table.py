@@ -90,7 +90,9 @@ def render(eds_path: Path) -> str:
     dictionary = load_object_dictionary(eds_path)
     od = dictionary.od
     try:
-        shown = eds_path.resolve().relative_to(ROOT)
+        # absolute(), not resolve(): eds/sva.eds is a symlink to the package's copy, and the
+        # docs name the path people look for.
+        shown = eds_path.absolute().relative_to(ROOT)
     except ValueError:
         shown = eds_path
     lines = [

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import re
 from pathlib import Path
 from typing import Any
@@ -83,6 +84,19 @@ def test_dockerfile_base_eds_and_entrypoint() -> None:
     for copy in copies:
         for src in copy[:-1]:
             assert (ROOT / src).exists(), src
+
+
+def test_dockerfile_copies_the_targets_of_its_symlinks() -> None:
+    # eds/sva.eds is a relative symlink into src/ (the package data): COPY keeps it a
+    # symlink, so its target must be inside something the image copies too.
+    sources = [ROOT / src for copy in _instructions("COPY") for src in copy.split()[:-1]]
+    links = [p for src in sources for p in [src, *src.rglob("*")] if p.is_symlink()]
+    assert ROOT / "eds" / "sva.eds" in links
+    for link in links:
+        target = link.resolve()
+        assert target.is_file(), link
+        assert any(target.is_relative_to(src.resolve()) for src in sources), (link, target)
+        assert not Path(os.readlink(link)).is_absolute(), link  # /app is not the checkout
 
 
 def test_dockerignore_keeps_what_the_build_copies() -> None:

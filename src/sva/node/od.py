@@ -255,13 +255,10 @@ def load_object_dictionary(
 
 
 def default_eds_path() -> Path:
-    """The project's EDS: ``$SVA_EDS`` if set, else ``eds/sva.eds`` of the source tree."""
+    """The project's EDS: ``$SVA_EDS`` if set, else the one shipped in :mod:`sva.profile`."""
     env = os.environ.get("SVA_EDS")
     if env:
         return Path(env)
-    here = Path(__file__).resolve()
-    for parent in here.parents:
-        candidate = parent / "eds" / "sva.eds"
-        if candidate.is_file():
-            return candidate
-    raise FileNotFoundError("eds/sva.eds not found: pass --eds FILE or set SVA_EDS")
+    from sva.profile import eds_path  # the package data, wherever the package is installed
+
+    return eds_path()

@@ -14,6 +14,7 @@ world and the docs all build on it.
 
 from __future__ import annotations
 
+from sva.profile.eds import eds_path
 from sva.profile.enums import (
     EMCY_OF_SENSOR,
     REFUSAL_TEXT,
@@ -73,5 +74,6 @@ __all__ = [
     "Source",
     "State",
     "Sva",
+    "eds_path",
     "emcy_description",
 ]
