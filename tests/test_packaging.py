@@ -10,6 +10,7 @@ import shutil
 import subprocess
 import sys
 import zipfile
+from email.parser import Parser
 from pathlib import Path
 
 import pytest
@@ -103,3 +104,9 @@ def test_wheel_built_from_the_tree_carries_the_eds_and_scenarios(tmp_path: Path)
         names = set(zf.namelist())
         assert names >= WHEEL_DATA, WHEEL_DATA - names
         assert zf.read("sva/profile/data/sva.eds") == PACKAGED_EDS.read_bytes()
+        (metadata,) = [n for n in names if n.endswith(".dist-info/METADATA")]
+        requires = Parser().parsestr(zf.read(metadata).decode()).get_all("Requires-Dist") or []
+    # The device does not need matplotlib: only the "plot" extra (and "dev") pulls it in.
+    plain = [r for r in requires if "extra ==" not in r]
+    assert plain and not [r for r in plain if r.startswith("matplotlib")], plain
+    assert any(r.startswith("matplotlib") and 'extra == "plot"' in r for r in requires), requires

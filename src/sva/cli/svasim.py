@@ -59,6 +59,14 @@ def _summary(report: dict[str, Any]) -> str:
 def _cmd_run(args: argparse.Namespace) -> int:
     from sva.sim.runner import run_scenario
 
+    if args.plot:  # matplotlib is an optional extra: say so before the run, not after it
+        from sva.sim.plot import PlotUnavailable, require_matplotlib
+
+        try:
+            require_matplotlib()
+        except PlotUnavailable as exc:
+            print(f"svasim: error: --plot: {exc}", file=sys.stderr)
+            return 1
     base = load_config(args.config) if args.config else None
     scenario = load_scenario(args.scenario, base)
     if args.seed is not None:

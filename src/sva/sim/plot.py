@@ -1,4 +1,8 @@
-"""The figures of the paper (Figures 5-8) from a run's trace."""
+"""The figures of the paper (Figures 5-8) from a run's trace.
+
+matplotlib is the optional extra ``plot`` (the device does not need it): it is imported only
+when a figure is drawn, and :func:`require_matplotlib` says how to get it.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,26 @@ from pathlib import Path
 from typing import Any
 
 from sva.sim.runner import Trace
+
+#: How to get what :func:`plot_run` needs.
+INSTALL_HINT = "pip install 'sva-twin[plot]'"
+
+
+class PlotUnavailable(RuntimeError):
+    """matplotlib cannot be imported."""
+
+
+def require_matplotlib() -> None:
+    """Raise :class:`PlotUnavailable` (with :data:`INSTALL_HINT`) unless matplotlib imports.
+
+    Meant to be called before a run whose result is to be plotted, so that a missing extra
+    is reported at once and not after minutes of simulation.
+    """
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError as exc:
+        raise PlotUnavailable(
+            f"plotting needs matplotlib, which is not installed: {INSTALL_HINT}") from exc
 
 
 def plot_run(trace: Trace, report: dict[str, Any], path: str | Path) -> Path:
