@@ -110,3 +110,6 @@ def test_wheel_built_from_the_tree_carries_the_eds_and_scenarios(tmp_path: Path)
     plain = [r for r in requires if "extra ==" not in r]
     assert plain and not [r for r in plain if r.startswith("matplotlib")], plain
     assert any(r.startswith("matplotlib") and 'extra == "plot"' in r for r in requires), requires
+    # The hub builds on python-can-remote internals: it must stay bounded (see pyproject.toml).
+    (remote,) = [r for r in plain if r.startswith("python-can-remote")]
+    assert "<" in remote, remote
