@@ -42,6 +42,7 @@ from sva.profile.objects import (
     Cia301,
     DataType,
     Obj,
+    PdoParameter,
     Setting,
     Sva,
 )
@@ -66,6 +67,7 @@ __all__ = [
     "NmtCommand",
     "NmtState",
     "Obj",
+    "PdoParameter",
     "Refusal",
     "SensorFlags",
     "SensorId",

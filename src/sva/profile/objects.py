@@ -26,9 +26,11 @@ __all__ = [
     "Cia301",
     "DataType",
     "Obj",
+    "PdoParameter",
     "Setting",
     "Sva",
     "channel_of",
+    "mapping_entry",
     "pdo_communication",
     "pdo_mapping",
 ]
@@ -231,6 +233,24 @@ class Cia301:
     TPDO_MAPPING = 0x1A00
     PROGRAM_IDENTIFICATION = 0x1F56  # ARRAY (CiA 302-3)
     FLASH_STATUS = 0x1F57
+
+
+class PdoParameter(IntEnum):
+    """Sub-indices of a PDO communication parameter record (0x1400+n / 0x1800+n, CiA 301).
+
+    The mapping record (0x1600+n / 0x1A00+n) has the number of entries at sub 0 and entry k
+    at sub k, each ``index << 16 | subindex << 8 | bit length`` (:func:`mapping_entry`).
+    """
+
+    COB_ID = 1
+    TRANSMISSION_TYPE = 2
+    INHIBIT_TIME = 3  # 100 us units
+    EVENT_TIMER = 5  # ms
+
+
+def mapping_entry(index: int, subindex: int, bits: int) -> int:
+    """A PDO mapping entry (UNSIGNED32) for ``bits`` of object ``index:subindex``."""
+    return index << 16 | subindex << 8 | bits
 
 
 #: Number of RPDOs and TPDOs the device has.
