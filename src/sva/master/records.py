@@ -10,10 +10,21 @@ from __future__ import annotations
 import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from enum import IntFlag
 from typing import Any, NamedTuple
 
-from sva.profile import Refusal, Source, State
+from sva.profile import (
+    EMCY_OF_SENSOR,
+    ChannelStatus,
+    EmcyCode,
+    ErrorRegister,
+    Refusal,
+    SensorFlags,
+    Source,
+    State,
+    Sva,
+    emcy_description,
+)
+from sva.profile.emcy import EmcyDetail
 
 __all__ = [
     "EMCY_ACTUATOR_FAULT",
@@ -22,6 +33,7 @@ __all__ = [
     "ChannelStatus",
     "EmcyRecord",
     "Estimate",
+    "ObjectKey",
     "ProcessData",
     "Sample",
     "SensorFlags",
@@ -30,95 +42,43 @@ __all__ = [
     "TwinEstimates",
 ]
 
+#: An object as ``(index, subindex)``, e.g. ``Sva.POSITION.value.key``.
 ObjectKey = tuple[int, int]
 
-# Manufacturer objects.
-OD_COMMAND = 0x2000
-OD_TARGET = 0x2001
-OD_STATE = 0x2002
-OD_REFUSAL = 0x2003
-OD_SENSOR_STATUS = 0x2100
-OD_FAULT_INJECTION = 0x2101
-OD_TWIN_PARAMETERS = 0x2200
-OD_DETECTOR = 0x2301
-# CiA 443 channels: channel n at sub-indices 8(n-1)+1 (value) and 8(n-1)+3 (status).
-OD_ROTATIONAL = 0x6103
-OD_ANALOGUE = 0x6105
-# CiA 301.
-OD_ERROR_REGISTER = 0x1001
-OD_ERROR_HISTORY = 0x1003
+# The process objects the master's records know by name (all in ``sva.profile``).
+KEY_STATE: ObjectKey = Sva.STATE.key
+KEY_REFUSAL: ObjectKey = Sva.REFUSAL.key
+KEY_POSITION: ObjectKey = Sva.POSITION.value.key
+KEY_POSITION_STATUS: ObjectKey = Sva.POSITION.status.key
+KEY_TWIN_POSITION: ObjectKey = Sva.POSITION_TWIN.value.key
+KEY_TORQUE: ObjectKey = Sva.TORQUE.value.key
+KEY_TORQUE_STATUS: ObjectKey = Sva.TORQUE.status.key
+KEY_TWIN_TORQUE: ObjectKey = Sva.TORQUE_TWIN.value.key
+KEY_POSITION_FLAGS: ObjectKey = Sva.POSITION_FLAGS.key
+KEY_TORQUE_FLAGS: ObjectKey = Sva.TORQUE_FLAGS.key
 
-KEY_STATE: ObjectKey = (OD_STATE, 0)
-KEY_REFUSAL: ObjectKey = (OD_REFUSAL, 0)
-KEY_POSITION: ObjectKey = (OD_ROTATIONAL, 1)
-KEY_POSITION_STATUS: ObjectKey = (OD_ROTATIONAL, 3)
-KEY_TWIN_POSITION: ObjectKey = (OD_ROTATIONAL, 17)
-KEY_TORQUE: ObjectKey = (OD_ANALOGUE, 1)
-KEY_TORQUE_STATUS: ObjectKey = (OD_ANALOGUE, 3)
-KEY_TWIN_TORQUE: ObjectKey = (OD_ANALOGUE, 17)
-KEY_POSITION_FLAGS: ObjectKey = (OD_SENSOR_STATUS, 1)
-KEY_TORQUE_FLAGS: ObjectKey = (OD_SENSOR_STATUS, 2)
+# Kept for the callers of the first master API; the codes are ``sva.profile.EmcyCode``.
+EMCY_POSITION_SENSOR = EmcyCode.POSITION_SENSOR
+EMCY_TORQUE_SENSOR = EmcyCode.TORQUE_SENSOR
+EMCY_ACTUATOR_FAULT = EmcyCode.DEVICE_SPECIFIC
 
-EMCY_RESET = 0x0000
-EMCY_POSITION_SENSOR = 0x5001
-EMCY_TORQUE_SENSOR = 0x5002
-EMCY_ACTUATOR_FAULT = 0xFF00
-
-_EMCY_SENSOR = {EMCY_POSITION_SENSOR: "position", EMCY_TORQUE_SENSOR: "torque"}
-_EMCY_TEXT = {
-    EMCY_RESET: "error reset / no error",
-    EMCY_POSITION_SENSOR: "position sensor faulty (substituted by the twin)",
-    EMCY_TORQUE_SENSOR: "torque sensor faulty (substituted by the twin)",
-    EMCY_ACTUATOR_FAULT: "actuator fault (S11)",
-    0x8110: "CAN overrun",
-    0x8120: "CAN error passive",
-    0x8130: "life guard / heartbeat error",
-    0x8140: "recovered from bus-off",
-    0x8210: "PDO not processed: length error",
-    0x8220: "PDO length exceeded",
-    0x8250: "RPDO timeout",
-}
-# CiA 301 error code classes: (value, mask, text), the first match wins.
-_EMCY_CLASSES = (
-    (0x1000, 0xFF00, "generic error"),
-    (0x2000, 0xF000, "current"),
-    (0x3000, 0xF000, "voltage"),
-    (0x4000, 0xF000, "temperature"),
-    (0x5000, 0xFF00, "device hardware"),
-    (0x6000, 0xF000, "device software"),
-    (0x7000, 0xFF00, "additional modules"),
-    (0x8000, 0xF000, "monitoring"),
-    (0x9000, 0xFF00, "external error"),
-    (0xF000, 0xFF00, "additional functions"),
-    (0xFF00, 0xFF00, "device specific"),
-)
-_ERROR_REGISTER_BITS = ("generic", "current", "voltage", "temperature", "communication",
-                        "device profile", "reserved", "manufacturer")
+#: Sensor name (``SensorId.key``) of each sensor EMCY code.
+_EMCY_SENSOR = {int(code): sensor.key for sensor, code in EMCY_OF_SENSOR.items()}
+#: Every defined bit of a flag byte (undefined bits a device might set are masked off).
+_SENSOR_FLAGS_ALL = SensorFlags(sum(SensorFlags))
+_CHANNEL_STATUS_ALL = ChannelStatus(sum(ChannelStatus))
 
 
-class SensorFlags(IntFlag):
-    """0x2100 sub 1 (position) / sub 2 (torque) sensor flags."""
-
-    FAULTY = 0x01  # declared faulty
-    STUCK = 0x02  # stuck-at detected
-    OUT_OF_RANGE = 0x04  # out-of-range detected
-    SUBSTITUTED = 0x08  # substituted by the twin
-    INJECTED = 0x10  # fault injected (test mode)
-
-    def names(self) -> list[str]:
-        return [f.name or "" for f in SensorFlags if f in self]
-
-
-class ChannelStatus(IntFlag):
-    """Status byte of a CiA 443 process channel (sub-index 8(n-1)+3)."""
-
-    INVALID = 0x01
-    SUBSTITUTED = 0x02  # substituted by the twin
-    ABOVE_UPPER = 0x04
-    BELOW_LOWER = 0x08
-
-    def names(self) -> list[str]:
-        return [f.name or "" for f in ChannelStatus if f in self]
+def _register_bit_names(register: int) -> list[str]:
+    """Names of the set bits of the error register 0x1001 (bit 6 is reserved in CiA 301)."""
+    names = []
+    for bit in range(8):
+        if register >> bit & 1:
+            try:
+                names.append((ErrorRegister(1 << bit).name or "").lower().replace("_", " "))
+            except ValueError:
+                names.append("reserved")
+    return names
 
 
 @dataclass(frozen=True)
@@ -204,12 +164,12 @@ class ProcessData:
     @property
     def position_status(self) -> ChannelStatus | None:
         v = self._int(KEY_POSITION_STATUS)
-        return None if v is None else ChannelStatus(v & 0xFF)
+        return None if v is None else ChannelStatus(v) & _CHANNEL_STATUS_ALL
 
     @property
     def position_flags(self) -> SensorFlags | None:
         v = self._int(KEY_POSITION_FLAGS)
-        return None if v is None else SensorFlags(v & 0x1F)
+        return None if v is None else SensorFlags(v) & _SENSOR_FLAGS_ALL
 
     @property
     def position_source(self) -> Source | None:
@@ -223,12 +183,12 @@ class ProcessData:
     @property
     def torque_status(self) -> ChannelStatus | None:
         v = self._int(KEY_TORQUE_STATUS)
-        return None if v is None else ChannelStatus(v & 0xFF)
+        return None if v is None else ChannelStatus(v) & _CHANNEL_STATUS_ALL
 
     @property
     def torque_flags(self) -> SensorFlags | None:
         v = self._int(KEY_TORQUE_FLAGS)
-        return None if v is None else SensorFlags(v & 0x1F)
+        return None if v is None else SensorFlags(v) & _SENSOR_FLAGS_ALL
 
     @property
     def torque_source(self) -> Source | None:
@@ -264,7 +224,7 @@ class EmcyRecord:
     @property
     def is_reset(self) -> bool:
         """Error reset / no error (code 0x0000)."""
-        return self.code == EMCY_RESET
+        return self.code == EmcyCode.ERROR_RESET
 
     @property
     def sensor(self) -> str | None:
@@ -273,24 +233,18 @@ class EmcyRecord:
 
     @property
     def sensor_flags(self) -> SensorFlags | None:
-        """The sensor's 0x2100 flags when the EMCY was raised (manufacturer byte 1)."""
+        """The sensor's 0x2100 flags when the EMCY was raised (:class:`EmcyDetail`)."""
         if self.sensor is None:
             return None
-        return SensorFlags(self.manufacturer[1] & 0x1F)
+        return SensorFlags(EmcyDetail.unpack(self.manufacturer).flags) & _SENSOR_FLAGS_ALL
 
     @property
     def register_bits(self) -> list[str]:
-        return [name for bit, name in enumerate(_ERROR_REGISTER_BITS) if self.register >> bit & 1]
+        return _register_bit_names(self.register)
 
     @property
     def description(self) -> str:
-        text = _EMCY_TEXT.get(self.code)
-        if text is not None:
-            return text
-        for value, mask, name in _EMCY_CLASSES:
-            if self.code & mask == value:
-                return name
-        return "unknown"
+        return emcy_description(self.code)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {

@@ -1,0 +1,264 @@
+"""TPDO reception: canopen's PDO maps decode, the master keeps a thread-safe process image.
+
+The mapping is never assumed. :meth:`TpdoReceiver.read_configuration` has canopen read it
+from the device (``node.tpdo.read()``, by SDO), which also subscribes each enabled
+:class:`canopen.pdo.PdoMap` to its COB-ID; the receiver adds one callback to every map.
+canopen's ``PdoMap.on_message`` stores the frame and calls it on the notifier thread, and
+the callback reads the mapped :class:`canopen.pdo.PdoVariable` values (canopen's own bit
+unpacking) into the :class:`ProcessImage`: value, frame time stamp, receive time and the
+master's frame number per object.
+
+What canopen 2.4 leaves to us, and the callback adds:
+
+* a length check: ``PdoMap.on_message`` stores any frame, and decoding a short one raises
+  ``struct.error``. A frame shorter than its mapping is counted (``bad_frames``) and
+  dropped; the callback never raises, so canopen's ``Network.notify`` goes on to the other
+  subscribers of the COB-ID and the notifier thread is never stopped by one bad frame;
+* the frame numbers, and one consistent update of all objects of a frame (the callback
+  runs under the map's ``receive_condition``, while ``map.data`` is that frame);
+* a frozen layout per map: ``PdoMap.read()`` rebuilds ``map.map`` in place, so the
+  receiver takes a tuple of the variables after each read and ignores frames while a read
+  is under way (their mapping is unknown).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Collection, Mapping
+from dataclasses import dataclass
+
+import canopen
+from canopen.objectdictionary import ODVariable
+from canopen.pdo.base import PdoMap, PdoVariable
+
+from sva.master.connection import Connection
+from sva.master.errors import MasterError
+from sva.master.records import ObjectKey, ProcessData, Sample, TpdoConfig
+from sva.master.sdo import SdoAccess, key_text
+from sva.profile import PdoParameter
+from sva.profile.cob import COB_ID_INVALID
+from sva.profile.objects import mapping_entry, pdo_communication, pdo_mapping
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["ProcessImage", "TpdoLayout", "TpdoReceiver"]
+
+_CAN_ID_MASK = 0x7FF  # 11-bit identifiers only
+
+
+class ProcessImage:
+    """Latest values of the TPDO-mapped objects; written on the notifier thread, read by
+    any thread. ``cond`` is notified after every decoded frame."""
+
+    def __init__(self) -> None:
+        self.cond = threading.Condition()
+        self._samples: dict[ObjectKey, Sample] = {}
+        self._frames: dict[int, int] = {}
+        self.seq = 0
+        self.received: float | None = None
+        self.bad_frames = 0
+
+    def update(self, cob_id: int, values: list[tuple[ObjectKey, int | float]],
+               timestamp: float) -> None:
+        now = time.monotonic()
+        with self.cond:
+            self.seq += 1
+            for key, value in values:
+                self._samples[key] = Sample(value, timestamp, now, self.seq, cob_id)
+            self._frames[cob_id] = self._frames.get(cob_id, 0) + 1
+            self.received = now
+            self.cond.notify_all()
+
+    def bad_frame(self) -> None:
+        with self.cond:
+            self.bad_frames += 1
+
+    def snapshot(self) -> ProcessData:
+        with self.cond:
+            return ProcessData(dict(self._samples), self.seq, self.received)
+
+    def frames(self, cob_id: int) -> int:
+        """Frames decoded from ``cob_id`` since the mapping was last installed."""
+        with self.cond:
+            return self._frames.get(cob_id, 0)
+
+    def keep_only(self, keys: Collection[ObjectKey]) -> None:
+        """Forget the objects that are no longer mapped (their values would go stale)."""
+        with self.cond:
+            for key in [k for k in self._samples if k not in keys]:
+                del self._samples[key]
+            self._frames.clear()
+
+
+@dataclass(frozen=True)
+class TpdoLayout:
+    """An enabled TPDO as read from the device: canopen's map and its variables then."""
+
+    number: int
+    cob_id: int
+    pdo_map: PdoMap
+    fields: tuple[tuple[ObjectKey, PdoVariable], ...]
+    trans_type: int | None
+    event_timer: int | None
+
+    @property
+    def keys(self) -> tuple[ObjectKey, ...]:
+        return tuple(key for key, _ in self.fields)
+
+    @property
+    def length(self) -> int:
+        """Bits the mapping needs."""
+        return sum(var.length for _, var in self.fields)
+
+
+def _value(key: ObjectKey, var: PdoVariable) -> int | float:
+    value = var.raw
+    if not isinstance(value, int | float):
+        raise TypeError(f"{key_text(key)} is not numeric")
+    return value
+
+
+def _tpdo_maps(node: canopen.RemoteNode) -> Mapping[int, PdoMap]:
+    maps = node.tpdo.map
+    if maps is None:
+        raise MasterError("the EDS defines no TPDO")
+    return maps
+
+
+class TpdoReceiver:
+    """The TPDO side of the master: configuration (read and write by SDO) and decoding."""
+
+    def __init__(self, connection: Connection, sdo: SdoAccess, image: ProcessImage) -> None:
+        self._connection = connection
+        self._sdo = sdo
+        self._image = image
+        self._layouts: dict[int, TpdoLayout] = {}  # by id(map); replaced, never mutated
+        self._stale = True
+
+    # -- configuration state ---------------------------------------------------------------
+    @property
+    def stale(self) -> bool:
+        """The mapping must be read (again) before the next use."""
+        return self._stale
+
+    def mark_stale(self) -> None:
+        """The device may have changed its PDO configuration (boot-up, reset, remapping)."""
+        self._stale = True
+
+    def refresh(self) -> None:
+        if self._stale:
+            self.read_configuration()
+
+    def layouts(self) -> list[TpdoLayout]:
+        return sorted(self._layouts.values(), key=lambda lay: lay.number)
+
+    @property
+    def mapping(self) -> dict[int, tuple[ObjectKey, ...]]:
+        """Mapping of the enabled TPDOs as last read from the device, by TPDO number."""
+        return {lay.number: lay.keys for lay in self.layouts()}
+
+    def mapped_objects(self) -> set[ObjectKey]:
+        return {key for lay in self._layouts.values() for key in lay.keys}
+
+    # -- reading the configuration ---------------------------------------------------------
+    def read_configuration(self) -> dict[int, tuple[ObjectKey, ...]]:
+        """Read the TPDO configuration by SDO and decode the enabled TPDOs with it."""
+        node = self._connection.node
+        self._layouts = {}  # frames during the read have an unknown mapping: ignored
+        with self._sdo.mapped_errors("upload of the TPDO configuration",
+                                     pdo_communication("tpdo", 1)):
+            node.tpdo.read()
+        layouts: dict[int, TpdoLayout] = {}
+        for number, pdo_map in _tpdo_maps(node).items():
+            if self._on_map not in pdo_map.callbacks:
+                pdo_map.add_callback(self._on_map)
+            if not pdo_map.enabled or not pdo_map.map or pdo_map.cob_id is None:
+                continue
+            fields = tuple(((var.index, var.subindex), var) for var in pdo_map.map
+                           if var.length)
+            layouts[id(pdo_map)] = TpdoLayout(number, pdo_map.cob_id, pdo_map, fields,
+                                              pdo_map.trans_type, pdo_map.event_timer)
+            logger.info("TPDO%d 0x%03X: %s", number, pdo_map.cob_id,
+                        ", ".join(key_text(key) for key, _ in fields))
+        self._image.keep_only({key for lay in layouts.values() for key in lay.keys})
+        self._layouts = layouts
+        self._stale = False
+        return self.mapping
+
+    def detach(self, network: canopen.Network, node: canopen.RemoteNode) -> None:
+        """Remove the callbacks and the maps' subscriptions (the master closes)."""
+        self._layouts = {}
+        self._stale = True
+        maps: Mapping[int, PdoMap] = node.tpdo.map or {}
+        for pdo_map in maps.values():
+            if self._on_map in pdo_map.callbacks:
+                pdo_map.callbacks.remove(self._on_map)
+            subscribers = network.subscribers.get(pdo_map.cob_id or 0, [])
+            if pdo_map.on_message in subscribers:
+                network.unsubscribe(pdo_map.cob_id, pdo_map.on_message)
+
+    # -- reception (notifier thread) -------------------------------------------------------
+    def _on_map(self, pdo_map: PdoMap) -> None:
+        """canopen's callback for a received TPDO: ``pdo_map.data`` is the frame."""
+        try:
+            layout = self._layouts.get(id(pdo_map))
+            if layout is None or layout.cob_id != pdo_map.cob_id:
+                return
+            if len(pdo_map.data) * 8 < layout.length:
+                self._image.bad_frame()
+                logger.warning("TPDO%d 0x%03X: %d bytes, the mapping needs %d: ignored",
+                               layout.number, layout.cob_id, len(pdo_map.data),
+                               (layout.length + 7) // 8)
+                return
+            values = [(key, _value(key, var)) for key, var in layout.fields]
+            self._image.update(layout.cob_id, values, pdo_map.timestamp or 0.0)
+        except Exception:  # never let one frame stop canopen's other subscribers
+            logger.exception("cannot decode TPDO 0x%03X %s", pdo_map.cob_id or 0,
+                             bytes(pdo_map.data).hex())
+
+    # -- writing the configuration ---------------------------------------------------------
+    def configure_tpdo(self, number: int, config: TpdoConfig) -> None:
+        """Reconfigure one TPDO by SDO as CiA 301 asks: disable it (COB-ID bit 31), set the
+        communication parameters, clear the mapping (sub 0 = 0), write the entries, set the
+        number of entries, enable it (if ``config.enabled`` and something is mapped)."""
+        node = self._connection.node
+        if number not in _tpdo_maps(node):
+            raise ValueError(f"the EDS has no TPDO{number}")
+        comm, mapping = pdo_communication("tpdo", number), pdo_mapping("tpdo", number)
+        sdo = self._sdo
+        self._stale = True
+        cob = int(sdo.read(comm, PdoParameter.COB_ID))
+        present = cob & _CAN_ID_MASK
+        can_id = present if config.cob_id is None else config.cob_id & _CAN_ID_MASK
+        sdo.write(comm, PdoParameter.COB_ID, present | COB_ID_INVALID)
+        if can_id != present:
+            sdo.write(comm, PdoParameter.COB_ID, can_id | COB_ID_INVALID)
+        for param, value in ((PdoParameter.TRANSMISSION_TYPE, config.trans_type),
+                             (PdoParameter.INHIBIT_TIME, config.inhibit_time),
+                             (PdoParameter.EVENT_TIMER, config.event_timer)):
+            if value is not None:
+                sdo.write(comm, param, value)
+        sdo.write(mapping, 0, 0)
+        for entry, (index, subindex) in enumerate(config.mapping, start=1):
+            obj = node.object_dictionary[index]
+            var = obj if isinstance(obj, ODVariable) else obj[subindex]
+            sdo.write(mapping, entry, mapping_entry(index, subindex, len(var)))
+        sdo.write(mapping, 0, len(config.mapping))
+        enable = config.enabled and bool(config.mapping)
+        if enable:
+            sdo.write(comm, PdoParameter.COB_ID, can_id)
+        logger.info("TPDO%d configured: 0x%03X %s %s", number, can_id,
+                    "enabled" if enable else "disabled",
+                    ", ".join(key_text(k) for k in config.mapping))
+
+    def configure(self, tpdos: Mapping[int, TpdoConfig]) -> dict[int, tuple[ObjectKey, ...]]:
+        """Reconfigure TPDOs (by number), then re-read the configuration from the device."""
+        try:
+            for number, config in sorted(tpdos.items()):
+                self.configure_tpdo(number, config)
+        finally:
+            result = self.read_configuration()
+        return result
+

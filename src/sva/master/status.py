@@ -1,0 +1,126 @@
+"""The status snapshot: process values from the TPDOs, parameters by SDO.
+
+Every process value comes from the newest TPDO sample. Objects that no enabled TPDO carries
+(e.g. the twin values when TPDO3 is disabled) are read by SDO for that call; the master does
+not change the device's PDO configuration on its own. Reported position and torque are the
+exception: they stay ``None`` when unmapped (they are never polled). The twin parameter
+estimates, the error register and the device's error history are parameters and always
+read by SDO.
+"""
+
+from __future__ import annotations
+
+import time
+
+from sva.master.pdo import ProcessImage, TpdoReceiver
+from sva.master.records import (
+    KEY_POSITION,
+    KEY_POSITION_FLAGS,
+    KEY_POSITION_STATUS,
+    KEY_REFUSAL,
+    KEY_STATE,
+    KEY_TORQUE,
+    KEY_TORQUE_FLAGS,
+    KEY_TORQUE_STATUS,
+    KEY_TWIN_POSITION,
+    KEY_TWIN_TORQUE,
+    EmcyRecord,
+    Estimate,
+    ObjectKey,
+    ProcessData,
+    Sample,
+    Status,
+    TwinEstimates,
+)
+from sva.master.sdo import SdoAccess
+from sva.profile import Cia301, Sva
+
+__all__ = ["StatusReader"]
+
+#: What the status shows, and whether it may be read by SDO when unmapped.
+_STATUS_KEYS: tuple[tuple[ObjectKey, bool], ...] = (
+    (KEY_STATE, True),
+    (KEY_REFUSAL, True),
+    (KEY_POSITION, False),
+    (KEY_POSITION_STATUS, True),
+    (KEY_POSITION_FLAGS, True),
+    (KEY_TORQUE, False),
+    (KEY_TORQUE_STATUS, True),
+    (KEY_TORQUE_FLAGS, True),
+    (KEY_TWIN_POSITION, True),
+    (KEY_TWIN_TORQUE, True),
+)
+_ESTIMATES = ((Sva.ETA_OPEN, Sva.ETA_OPEN_VAR), (Sva.ETA_CLOSE, Sva.ETA_CLOSE_VAR),
+              (Sva.COULOMB, Sva.COULOMB_VAR), (Sva.PROCESS_TORQUE, Sva.PROCESS_TORQUE_VAR))
+
+
+class StatusReader:
+    """Builds :class:`~sva.master.records.Status` snapshots."""
+
+    def __init__(self, sdo: SdoAccess, receiver: TpdoReceiver, image: ProcessImage) -> None:
+        self._sdo = sdo
+        self._receiver = receiver
+        self._image = image
+
+    def estimates(self) -> TwinEstimates:
+        """The twin's parameter estimates (``Sva.ETA_OPEN`` ... ``Sva.ESTIMATOR_FLAGS``)."""
+        eta_open, eta_close, coulomb, process = (
+            Estimate(float(self._sdo.get(value)), float(self._sdo.get(variance)))
+            for value, variance in _ESTIMATES)
+        return TwinEstimates(eta_open, eta_close, coulomb, process,
+                             int(self._sdo.get(Sva.ESTIMATOR_FLAGS)))
+
+    def error_history(self) -> tuple[int, ...]:
+        """The device's pre-defined error field (newest first; code in bits 0-15)."""
+        index = Cia301.ERROR_HISTORY
+        count = int(self._sdo.read(index, 0))
+        return tuple(int(self._sdo.read(index, sub)) for sub in range(1, count + 1))
+
+    def _merged(self) -> tuple[ProcessData, list[ObjectKey]]:
+        """The process image plus the unmapped status objects, read by SDO now."""
+        data = self._image.snapshot()
+        mapped = self._receiver.mapped_objects()
+        samples = dict(data.samples)
+        by_sdo: list[ObjectKey] = []
+        for key, may_read in _STATUS_KEYS:
+            if key in mapped or not may_read:
+                continue
+            samples[key] = Sample(self._sdo.read(*key), time.time(), time.monotonic(), 0, 0)
+            by_sdo.append(key)
+        return ProcessData(samples, data.seq, data.received), by_sdo
+
+    def status(self, node_id: int, nmt_state: str, emcy: tuple[EmcyRecord, ...], *,
+               parameters: bool = True) -> Status:
+        """A status snapshot; with ``parameters=False`` nothing is read by SDO except
+        unmapped status objects."""
+        self._receiver.refresh()
+        merged, by_sdo = self._merged()
+        twin_via: str | None = None
+        if KEY_TWIN_POSITION in by_sdo or KEY_TWIN_TORQUE in by_sdo:
+            twin_via = "sdo"
+        elif merged.twin_position is not None:
+            twin_via = "tpdo"
+        received = merged.received
+        return Status(
+            node_id=node_id,
+            nmt_state=nmt_state,
+            state=merged.state,
+            last_refusal=merged.last_refusal,
+            position=merged.position,
+            position_source=merged.position_source,
+            position_status=merged.position_status,
+            position_flags=merged.position_flags,
+            torque=merged.torque,
+            torque_source=merged.torque_source,
+            torque_status=merged.torque_status,
+            torque_flags=merged.torque_flags,
+            twin_position=merged.twin_position,
+            twin_torque=merged.twin_torque,
+            twin_via=twin_via,
+            estimates=self.estimates() if parameters else None,
+            error_register=int(self._sdo.get(Cia301.ERROR_REGISTER)) if parameters else None,
+            error_history=self.error_history() if parameters else (),
+            emcy=emcy,
+            pdo_age=None if received is None else time.monotonic() - received,
+            read_by_sdo=tuple(by_sdo),
+        )
