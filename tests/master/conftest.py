@@ -1,12 +1,21 @@
-"""Fixtures: an in-process actuator node and an SvaMaster, each on its own python-can
-``virtual`` bus on a channel unique to the test; every bus is shut down and every notifier
-stopped at the end (a leak fails the test)."""
+"""Fixtures: an in-process actuator node driven on a fake clock, and an SvaMaster, each on
+its own python-can ``virtual`` bus on a channel unique to the test; every bus is shut down
+and every notifier stopped at the end (a leak fails the test).
+
+The node does not run in real time: a :class:`NodeDriver` thread calls ``node.step(now)``
+with a :class:`FakeClock` moved by one control period per step, as fast as it can. The
+simulation's own timing (strokes, timeouts, TPDO event timers, heartbeats) is therefore the
+same on any machine; where a test must act at a given point of the simulation (an ESD
+mid-stroke), it asks the driver to stand still there (:meth:`NodeDriver.hold_at`) until the
+test has done so (:meth:`Hold.release`), instead of hoping the wall clock lands it there.
+"""
 
 from __future__ import annotations
 
 import itertools
 import threading
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import can
 import pytest
@@ -15,14 +24,15 @@ from can.interfaces import virtual
 from sva.master import SvaMaster
 from sva.node.app import ActuatorNode
 from sva.node.od import default_eds_path
+from sva.profile import State, Sva
 
 NODE_ID = 0x20
-#: Simulated seconds per wall-clock second: a ~10 s stroke takes ~0.5 s.
-SPEED = 20.0
+#: Generous bound of every wait in the tests (wall clock; no test asserts durations).
 TIMEOUT = 10.0
 _numbers = itertools.count()
 
 BusFactory = Callable[[], can.BusABC]
+NodePredicate = Callable[[ActuatorNode], bool]
 
 
 def wait_until(condition: Callable[[], bool], timeout: float = TIMEOUT) -> None:
@@ -34,6 +44,125 @@ def wait_until(condition: Callable[[], bool], timeout: float = TIMEOUT) -> None:
             raise AssertionError(f"condition not met within {timeout} s")
         event.wait(0.005)
         waited += 0.005
+
+
+class FakeClock:
+    """A monotonic clock that only the driver moves (the node's and its device's clock)."""
+
+    def __init__(self, start: float = 1000.0) -> None:
+        self.now = start
+        self._lock = threading.Lock()
+
+    def __call__(self) -> float:
+        with self._lock:
+            return self.now
+
+    def advance(self, seconds: float) -> float:
+        with self._lock:
+            self.now += seconds
+            return self.now
+
+
+def make_node(buses: BusFactory, clock: FakeClock, *, test_mode: bool = True
+              ) -> ActuatorNode:
+    """The one place tests/master construct a node (its own bus, the fake clock)."""
+    return ActuatorNode(buses(), NODE_ID, default_eds_path(), test_mode=test_mode,
+                        clock=clock)
+
+
+def node_position(node: ActuatorNode) -> float:
+    """The reported position the node publishes (what its next TPDO1 carries)."""
+    return float(node.device.get_value(*Sva.POSITION.value.key))
+
+
+def node_state(node: ActuatorNode) -> State:
+    return State(int(node.device.get_value(*Sva.STATE.key)))
+
+
+class Hold:
+    """A point where the driver stands still (see :meth:`NodeDriver.hold_at`)."""
+
+    def __init__(self, driver: NodeDriver, predicate: NodePredicate) -> None:
+        self._driver = driver
+        self.predicate = predicate
+        self.reached = False
+        self.released = False
+
+    def wait_reached(self, timeout: float = TIMEOUT) -> None:
+        """Return once the driver stands at this point."""
+        with self._driver.cond:
+            ok = self._driver.cond.wait_for(lambda: self.reached, timeout)
+        assert ok, "the node never reached the hold point"
+
+    def release(self) -> None:
+        """Let the driver go on (also before the point is reached: then it does not stop)."""
+        with self._driver.cond:
+            self.released = True
+            self._driver.cond.notify_all()
+
+
+class NodeDriver:
+    """Steps a started node on its fake clock from a thread of its own, as fast as it can.
+
+    After every step the pending holds are checked; at the first one whose predicate holds
+    the thread waits (no step, no device timer: the node is frozen in simulated time, its
+    SDO server still answers) until the test releases it. A hold never released ends after
+    ``TIMEOUT`` and is reported at :meth:`close` (the test fails rather than hangs).
+    """
+
+    def __init__(self, node: ActuatorNode, clock: FakeClock) -> None:
+        self.node = node
+        self.clock = clock
+        self.period = node.actuator.dt
+        self.cond = threading.Condition()
+        self.steps = 0
+        self.errors: list[str] = []
+        self._holds: list[Hold] = []
+        self._stop = False
+        self._thread = threading.Thread(target=self._run, name="sva-node-driver", daemon=True)
+
+    def start(self) -> NodeDriver:
+        self._thread.start()
+        return self
+
+    def hold_at(self, predicate: NodePredicate) -> Hold:
+        """Stop at the first step after which ``predicate(node)`` holds, until released."""
+        hold = Hold(self, predicate)
+        with self.cond:
+            self._holds.append(hold)
+        return hold
+
+    def _run(self) -> None:
+        while True:
+            with self.cond:
+                if self._stop:
+                    return
+            if not self.node.step(self.clock.advance(self.period)):
+                self.errors.append(f"the node's application failed: {self.node.error!r}")
+                return
+            with self.cond:
+                self.steps += 1
+                holds = [h for h in self._holds if not h.released]
+            for hold in holds:  # outside the lock: a predicate reads the node's dictionary
+                if hold.predicate(self.node):
+                    self._stand(hold)
+                    break
+
+    def _stand(self, hold: Hold) -> None:
+        with self.cond:
+            self._holds.remove(hold)
+            hold.reached = True
+            self.cond.notify_all()
+            if not self.cond.wait_for(lambda: hold.released or self._stop, TIMEOUT):
+                self.errors.append("a hold point was never released")
+
+    def close(self) -> None:
+        with self.cond:
+            self._stop = True
+            self.cond.notify_all()
+        self._thread.join(TIMEOUT)
+        assert not self._thread.is_alive(), "the node driver did not stop"
+        assert not self.errors, self.errors
 
 
 @pytest.fixture
@@ -64,20 +193,36 @@ def buses(channel: str) -> Iterator[BusFactory]:
     assert not leaked_threads, f"notifier threads still running: {leaked_threads}"
 
 
-def make_node(buses: BusFactory, *, test_mode: bool = True, speed: float = SPEED
-              ) -> ActuatorNode:
-    return ActuatorNode(buses(), NODE_ID, default_eds_path(), speed=speed, test_mode=test_mode)
+@pytest.fixture
+def clock() -> FakeClock:
+    return FakeClock()
+
+
+@contextmanager
+def driven(node: ActuatorNode, clock: FakeClock) -> Iterator[NodeDriver]:
+    """Start ``node`` (PRE-OPERATIONAL) with a driver; stop both at the end."""
+    node.start(thread=False)
+    driver = NodeDriver(node, clock).start()
+    try:
+        yield driver
+    finally:
+        try:
+            driver.close()
+        finally:
+            node.stop()
 
 
 @pytest.fixture
-def node(buses: BusFactory) -> Iterator[ActuatorNode]:
-    """A started node (PRE-OPERATIONAL, actuator in S4), in test mode."""
-    n = make_node(buses)
-    n.start()
-    try:
-        yield n
-    finally:
-        n.stop()
+def driver(buses: BusFactory, clock: FakeClock) -> Iterator[NodeDriver]:
+    """A node in test mode, started (PRE-OPERATIONAL, actuator in S4) and driven."""
+    with driven(make_node(buses, clock), clock) as d:
+        yield d
+
+
+@pytest.fixture
+def node(driver: NodeDriver) -> ActuatorNode:
+    """The driven node of ``driver``."""
+    return driver.node
 
 
 @pytest.fixture

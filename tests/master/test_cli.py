@@ -17,9 +17,19 @@ from sva.cli.svamaster import (
 )
 from sva.master import SvaMaster
 from sva.node.app import ActuatorNode
-from sva.profile import REFUSAL_TEXT, Refusal, State
+from sva.profile import REFUSAL_TEXT, NmtState, Refusal, SensorFlags, State, Sva
 
-from .conftest import TIMEOUT, BusFactory, make_node, wait_until
+from .conftest import (
+    TIMEOUT,
+    BusFactory,
+    FakeClock,
+    NodeDriver,
+    driven,
+    make_node,
+    node_position,
+    node_state,
+    wait_until,
+)
 
 Capture = pytest.CaptureFixture[str]
 
@@ -28,28 +38,24 @@ def run(channel: str, *argv: str) -> int:
     return main(["--bus", f"virtual:{channel}", "--timeout", str(TIMEOUT), *argv])
 
 
-def actuator_state(node: ActuatorNode) -> State:
-    return State(int(node.device.get_value(0x2002)))
-
-
 def test_open_waits_for_s5_with_progress(node: ActuatorNode, channel: str,
                                          capsys: Capture) -> None:
     assert run(channel, "open") == EXIT_OK
     out, err = capsys.readouterr()
     assert "open: S5_OPEN after" in out
     assert "S10_OPENING" in err and "position" in err  # the progress display
-    assert actuator_state(node) == State.S5_OPEN
-    assert node.device.nmt_state == 0x05  # put OPERATIONAL first
-    assert float(node.device.get_value(0x6103, 1)) > 89.0
+    assert node_state(node) == State.S5_OPEN
+    assert node.device.nmt_state == NmtState.OPERATIONAL  # put OPERATIONAL first
+    assert node_position(node) > 89.0
 
 
 def test_close_hold_and_goto(node: ActuatorNode, channel: str, capsys: Capture) -> None:
     assert run(channel, "goto", "45") == EXIT_OK
     assert "goto: S6_HOLDING" in capsys.readouterr().out
-    assert abs(float(node.device.get_value(0x6103, 1)) - 45.0) < 1.5
+    assert abs(node_position(node) - 45.0) < 1.5
     assert run(channel, "close") == EXIT_OK
     assert "close: S4_CLOSED" in capsys.readouterr().out
-    assert actuator_state(node) == State.S4_CLOSED
+    assert node_state(node) == State.S4_CLOSED
 
 
 def test_status_json(node: ActuatorNode, channel: str, capsys: Capture) -> None:
@@ -75,43 +81,53 @@ def test_status_text(node: ActuatorNode, channel: str, capsys: Capture) -> None:
 def test_refusal_exits_3_with_the_reason(node: ActuatorNode, channel: str,
                                         capsys: Capture) -> None:
     assert run(channel, "esd") == EXIT_OK
-    assert actuator_state(node) == State.S8_SAFE
+    assert node_state(node) == State.S8_SAFE
     capsys.readouterr()
     assert run(channel, "open") == EXIT_REFUSED
     err = capsys.readouterr().err
     assert REFUSAL_TEXT[Refusal.ESD_LATCHED] in err and "ESD_LATCHED" in err
-    assert actuator_state(node) == State.S8_SAFE
+    assert node_state(node) == State.S8_SAFE
     assert run(channel, "preload") == EXIT_OK
-    assert actuator_state(node) == State.S4_CLOSED
+    assert node_state(node) == State.S4_CLOSED
 
 
-def test_timeout_exits_4(node: ActuatorNode, channel: str, capsys: Capture) -> None:
-    assert main(["--bus", f"virtual:{channel}", "--timeout", "0.1", "open"]) == EXIT_TIMEOUT
+def test_timeout_exits_4(driver: NodeDriver, channel: str, capsys: Capture) -> None:
+    opening = driver.hold_at(lambda n: node_state(n) == State.S10_OPENING)  # never arrives
+    try:
+        assert main(["--bus", f"virtual:{channel}", "--timeout", "0.1", "open"]) \
+            == EXIT_TIMEOUT
+    finally:
+        opening.release()
     assert "timed out" in capsys.readouterr().err
-    assert actuator_state(node) in (State.S10_OPENING, State.S5_OPEN)  # it was sent
+    assert opening.reached  # the command was sent
 
 
-def test_no_wait_returns_at_once(node: ActuatorNode, channel: str, capsys: Capture) -> None:
-    assert run(channel, "open", "--no-wait") == EXIT_OK
-    assert "open: accepted" in capsys.readouterr().out
-    assert actuator_state(node) == State.S10_OPENING
+def test_no_wait_returns_at_once(driver: NodeDriver, channel: str, capsys: Capture) -> None:
+    opening = driver.hold_at(lambda n: node_state(n) == State.S10_OPENING)
+    try:
+        assert run(channel, "open", "--no-wait") == EXIT_OK
+        assert "open: accepted" in capsys.readouterr().out
+        assert node_state(driver.node) == State.S10_OPENING
+    finally:
+        opening.release()
 
 
-def test_esd_while_opening_fails_the_open_wait(buses: BusFactory, channel: str,
+def test_esd_while_opening_fails_the_open_wait(driver: NodeDriver, channel: str,
                                                capsys: Capture) -> None:
-    # A slow node (a ~10 s stroke takes ~5 s) so that the ESD surely lands mid-stroke, even
-    # on a loaded machine where the second CLI run needs a second to connect.
-    node = make_node(buses, speed=2.0)
-    node.start()
+    # The node stands at 5 deg until the ESD is in, so that it lands mid-stroke however
+    # long the second CLI run takes to connect.
+    mid = driver.hold_at(lambda n: node_position(n) > 5.0)
     codes: list[int] = []
     opener = threading.Thread(target=lambda: codes.append(run(channel, "open")))
     opener.start()
     try:
-        wait_until(lambda: float(node.device.get_value(0x6103, 1)) > 5.0)
-        assert run(channel, "esd", "--no-wait") == EXIT_OK
+        mid.wait_reached()
+        # --no-start: the frozen node sends no TPDO that the start could wait for (and it
+        # is OPERATIONAL already)
+        assert run(channel, "esd", "--no-start", "--no-wait") == EXIT_OK
     finally:
+        mid.release()
         opener.join(TIMEOUT * 3)
-        node.stop()
     assert codes == [EXIT_UNEXPECTED]
     assert "went to S7_ESD" in capsys.readouterr().err
 
@@ -120,39 +136,40 @@ def test_fault_inject_and_clear(node: ActuatorNode, channel: str, capsys: Captur
     assert run(channel, "fault", "inject", "--sensor", "position", "--kind", "zero_volt") \
         == EXIT_OK
     assert "ZERO_VOLT" in capsys.readouterr().out
-    wait_until(lambda: int(node.device.get_value(0x2100, 1)) & 0x09 == 0x09)  # substituted
+    substituted = SensorFlags.FAULTY | SensorFlags.SUBSTITUTED
+    wait_until(lambda: substituted in SensorFlags(int(node.device.get_value(
+        *Sva.POSITION_FLAGS.key))))
     assert run(channel, "status", "--json") == EXIT_OK
     status = json.loads(capsys.readouterr().out)
     assert status["position"]["source"] == "twin"
     assert "FAULTY" in status["position"]["flags"]["names"]
     assert run(channel, "fault", "clear", "--sensor", "position") == EXIT_OK
     assert "cleared" in capsys.readouterr().out
-    wait_until(lambda: int(node.device.get_value(0x2100, 1)) & 0x10 == 0)  # not injected
+    wait_until(lambda: SensorFlags.INJECTED not in SensorFlags(int(node.device.get_value(
+        *Sva.POSITION_FLAGS.key))))
 
 
-def test_fault_inject_without_test_mode_is_refused(buses: BusFactory, channel: str,
-                                                  capsys: Capture) -> None:
-    node = make_node(buses, test_mode=False)
-    node.start()
-    try:
+def test_fault_inject_without_test_mode_is_refused(buses: BusFactory, clock: FakeClock,
+                                                  channel: str, capsys: Capture) -> None:
+    node = make_node(buses, clock, test_mode=False)
+    with driven(node, clock):
         assert run(channel, "fault", "inject", "--sensor", "torque", "--kind", "STUCK",
                    "--value", "100") == EXIT_REFUSED
         assert "--test-mode" in capsys.readouterr().err
-        assert int(node.device.get_value(0x2100, 2)) == 0
-    finally:
-        node.stop()
+        assert int(node.device.get_value(*Sva.TORQUE_FLAGS.key)) == 0
 
 
 def test_nmt_commands(node: ActuatorNode, channel: str, capsys: Capture) -> None:
     assert run(channel, "nmt", "start") == EXIT_OK
-    assert node.device.nmt_state == 0x05
+    assert node.device.nmt_state == NmtState.OPERATIONAL
     assert "OPERATIONAL" in capsys.readouterr().out
     assert run(channel, "nmt", "stop") == EXIT_OK
-    assert node.device.nmt_state == 0x04
+    assert node.device.nmt_state == NmtState.STOPPED
     assert run(channel, "nmt", "preop", "--no-wait") == EXIT_OK
-    wait_until(lambda: node.device.nmt_state == 0x7F)
+    wait_until(lambda: node.device.nmt_state == NmtState.PRE_OPERATIONAL)
     assert run(channel, "nmt", "reset") == EXIT_OK
-    assert node.device.nmt_state == 0x7F  # boot-up received: PRE-OPERATIONAL again
+    # boot-up received: PRE-OPERATIONAL again
+    assert node.device.nmt_state == NmtState.PRE_OPERATIONAL
 
 
 def test_monitor_prints_live_lines(node: ActuatorNode, channel: str, capsys: Capture) -> None:
@@ -182,11 +199,12 @@ def test_bad_usage(capsys: Capture) -> None:
 def test_reset_after_a_fault(node: ActuatorNode, channel: str, buses: BusFactory,
                              capsys: Capture) -> None:
     with SvaMaster(buses(), node.node_id) as master:
-        master.sdo_write(0x2300, 3, 5)  # stroke timeout 5 s (simulated): a stroke takes ~10
+        # stroke timeout 5 s (simulated): a stroke takes ~10
+        master.sdo_write(*Sva.STROKE_TIMEOUT_S.key, 5)
     assert run(channel, "open") == EXIT_UNEXPECTED
     assert "went to S11_FAULT" in capsys.readouterr().err
     assert run(channel, "open") == EXIT_REFUSED
     assert REFUSAL_TEXT[Refusal.FAULT_ACTIVE] in capsys.readouterr().err
     assert run(channel, "reset") == EXIT_OK
     assert "reset: S8_SAFE" in capsys.readouterr().out
-    assert actuator_state(node) == State.S8_SAFE
+    assert node_state(node) == State.S8_SAFE
