@@ -173,7 +173,8 @@ def test_nmt_commands(node: ActuatorNode, channel: str, capsys: Capture) -> None
 
 
 def test_monitor_prints_live_lines(node: ActuatorNode, channel: str, capsys: Capture) -> None:
-    assert run(channel, "monitor", "--duration", "0.5", "--interval", "0.1") == EXIT_OK
+    # the node runs free: frames come all the time, one line per 0.1 s of wall clock
+    assert run(channel, "monitor", "--duration", "1.0", "--interval", "0.1") == EXIT_OK
     lines = capsys.readouterr().out.splitlines()
     data = [line for line in lines[1:] if "S4_CLOSED" in line]
     assert len(data) >= 3, lines

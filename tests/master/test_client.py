@@ -381,6 +381,13 @@ def test_nmt_commands_with_heartbeat_confirmation(master: SvaMaster,
 
 # -- robustness ----------------------------------------------------------------------------
 def test_short_frames_are_ignored(operational: SvaMaster, buses: BusFactory) -> None:
+    later: list[bytes] = []  # a subscriber after the master's on the same COB-ID
+
+    def after_the_master(can_id: int, data: bytearray, timestamp: float) -> None:
+        if len(data) < 8:
+            later.append(bytes(data))
+
+    operational.network.subscribe(TPDO1, after_the_master)
     other = buses()
     other.send(can_message(TPDO1, b"\x01\x02"))
     other.send(can_message(cob.emcy(NODE_ID), b"\x01\x50\x81"))  # a 3-byte EMCY
@@ -388,6 +395,7 @@ def test_short_frames_are_ignored(operational: SvaMaster, buses: BusFactory) -> 
     rec = operational.emcy_history[0]
     assert (rec.code, rec.register, rec.length) == (EmcyCode.POSITION_SENSOR, 0x81, 3)
     assert operational.node.emcy.log == []  # not forwarded: canopen's consumer needs 8 bytes
+    assert later == [b"\x01\x02"]  # the bad frame did not stop canopen's dispatch
     data = operational.wait_until(lambda d: d.position is not None, TIMEOUT)
     assert data.position is not None and abs(data.position) < 1.0
 

@@ -166,6 +166,7 @@ class TpdoReceiver:
     def read_configuration(self) -> dict[int, tuple[ObjectKey, ...]]:
         """Read the TPDO configuration by SDO and decode the enabled TPDOs with it."""
         node = self._connection.node
+        self._stale = True  # until the read is through (it may fail half-way)
         self._layouts = {}  # frames during the read have an unknown mapping: ignored
         with self._sdo.mapped_errors("upload of the TPDO configuration",
                                      pdo_communication("tpdo", 1)):
