@@ -54,7 +54,7 @@ from sva.master import (
     Timeout,
     UnexpectedState,
 )
-from sva.profile import Command, FaultKind, State
+from sva.profile import Command, FaultKind, SensorId, State
 
 logger = logging.getLogger("sva.svamaster")
 
@@ -80,6 +80,7 @@ ACTUATOR_COMMANDS: dict[str, tuple[Command, frozenset[State], frozenset[State]]]
              _MOVING_FAILURES),
 }
 FAULT_KINDS = [k.name for k in FaultKind if k != FaultKind.NONE]
+SENSOR_NAMES = tuple(sensor.key for sensor in SensorId)
 
 
 def _add_flow_options(parser: argparse.ArgumentParser, *, top: bool) -> None:
@@ -147,13 +148,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="inject or clear a sensor fault (node in --test-mode)")
     fault = p.add_subparsers(dest="fault_action", metavar="ACTION", required=True)
     inject = fault.add_parser("inject", help="inject a sensor fault")
-    inject.add_argument("--sensor", choices=("position", "torque"), required=True)
+    inject.add_argument("--sensor", choices=SENSOR_NAMES, required=True)
     inject.add_argument("--kind", type=_fault_kind, required=True,
                         help=f"fault kind: {', '.join(FAULT_KINDS)}")
     inject.add_argument("--value", type=float, default=0.0,
                         help="fault value: stuck value, bias, amplitude... (default 0)")
     clear = fault.add_parser("clear", help="clear an injected sensor fault")
-    clear.add_argument("--sensor", choices=("position", "torque"), required=True)
+    clear.add_argument("--sensor", choices=SENSOR_NAMES, required=True)
     p = sub.add_parser("nmt", parents=[flow], help="send an NMT command")
     p.add_argument("nmt_command", choices=list(NMT_COMMANDS), metavar="NMT",
                    help=" | ".join(NMT_COMMANDS))

@@ -1,8 +1,9 @@
 """Values the SVA master hands out: process data, EMCY records, the status snapshot.
 
-Object numbers are the device's (``docs/object-dictionary.md``, generated from
-``eds/sva.eds``); the TPDO mapping is never assumed: the master reads it from the device and
-decodes whatever objects it carries (:class:`ProcessData` looks them up by index/sub-index).
+Objects, codes and flags are the device profile's (:mod:`sva.profile`; ``SensorFlags`` and
+``ChannelStatus`` are re-exported from there). The TPDO mapping is never assumed: the master
+reads it from the device and decodes whatever objects it carries (:class:`ProcessData`
+looks them up by index/sub-index).
 """
 
 from __future__ import annotations
