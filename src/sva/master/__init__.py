@@ -1,7 +1,10 @@
 """CANopen master for the SVA actuator node: commands, waits driven by TPDOs, status, EMCY.
 
 :class:`SvaMaster` (in :mod:`sva.master.client`) wraps a :class:`canopen.RemoteNode` built
-from the device's EDS; ``svamaster`` (:mod:`sva.cli.svamaster`) is its command line.
+from the device's EDS; it composes the parts in :mod:`~sva.master.connection`,
+:mod:`~sva.master.sdo`, :mod:`~sva.master.pdo`, :mod:`~sva.master.commands`,
+:mod:`~sva.master.watch` and :mod:`~sva.master.status`. ``svamaster``
+(:mod:`sva.cli.svamaster`) is its command line.
 """
 
 from sva.master.client import EMCY_HISTORY, NMT_COMMANDS, SENSORS, SvaMaster
