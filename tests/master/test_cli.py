@@ -117,6 +117,8 @@ def test_esd_while_opening_fails_the_open_wait(driver: NodeDriver, channel: str,
     # The node stands at 5 deg until the ESD is in, so that it lands mid-stroke however
     # long the second CLI run takes to connect.
     mid = driver.hold_at(lambda n: node_position(n) > 5.0)
+    # and then in S7 until the open has ended: its wait cannot skip S7 for S8
+    esd = driver.hold_at(lambda n: node_state(n) == State.S7_ESD)
     codes: list[int] = []
     opener = threading.Thread(target=lambda: codes.append(run(channel, "open")))
     opener.start()
@@ -128,6 +130,7 @@ def test_esd_while_opening_fails_the_open_wait(driver: NodeDriver, channel: str,
     finally:
         mid.release()
         opener.join(TIMEOUT * 3)
+        esd.release()
     assert codes == [EXIT_UNEXPECTED]
     assert "went to S7_ESD" in capsys.readouterr().err
 
