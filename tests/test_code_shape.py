@@ -20,15 +20,11 @@ MAX_FUNCTION_LINES = 80
 MAX_CLASS_LINES = 400
 
 #: Files over the limits that are being split in the architecture issue.
-PENDING = frozenset({
-    "src/sva/master/client.py",
-})
+PENDING: frozenset[str] = frozenset()
 #: Over the limits when this check was written and not (yet) part of the architecture issue's
 #: split: reported to their owners. Strict: the test fails as soon as the file is fixed, so
 #: that it leaves this list.
-REPORTED = frozenset({
-
-})
+REPORTED: frozenset[str] = frozenset()
 
 
 def offenders(path: Path) -> list[str]:

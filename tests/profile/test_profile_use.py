@@ -20,8 +20,8 @@ from sva.profile.enums import RESTORE_SIGNATURE, STORE_SIGNATURE
 
 ROOT = Path(__file__).resolve().parents[2]
 EDS = ROOT / "eds" / "sva.eds"
-#: Being rewritten in the architecture issue (the master split).
-NOT_CHECKED = frozenset({"src/sva/master/client.py", "src/sva/master/records.py"})
+#: Files allowed to hold index literals (none).
+NOT_CHECKED: frozenset[str] = frozenset()
 _INDEX_LITERAL = re.compile(r"0[xX][1-9][0-9A-Fa-f]{3}")
 
 

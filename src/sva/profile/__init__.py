@@ -44,6 +44,7 @@ from sva.profile.objects import (
     Cia301,
     DataType,
     Obj,
+    PdoParameter,
     Setting,
     Sva,
 )
@@ -69,6 +70,7 @@ __all__ = [
     "NmtCommand",
     "NmtState",
     "Obj",
+    "PdoParameter",
     "Refusal",
     "SensorFlags",
     "SensorId",
