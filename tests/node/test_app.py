@@ -91,7 +91,7 @@ def test_publishes_snapshot_and_raises_emcy_on_substitution(bus: can.BusABC) -> 
         assert value(node, Sva.POSITION_SENSOR.value) == pytest.approx(-30.0)
         assert value(node, Sva.POSITION_FLAGS) & 0x10  # INJECTED, from the world in test mode
         world.clear_fault("position")
-        steps(node, clock, 80)
+        steps(node, clock, 150)  # 0.5 s of evidence once the detectors vouch again
         assert EmcyCode.POSITION_SENSOR not in node.device.active_errors
         assert not value(node, Sva.POSITION.status) & STATUS_SUBSTITUTED
         assert not value(node, Sva.POSITION_FLAGS) & 0x10

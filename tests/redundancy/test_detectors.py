@@ -7,7 +7,7 @@ import pytest
 
 from sva.config.schema import SensorParams
 from sva.profile import FaultKind, Source
-from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector, Verdict
+from sva.redundancy.detectors import Observation, OutOfRangeDetector, StuckAtDetector, Verdict
 from sva.redundancy.manager import FLAG_FAULTY, FLAG_SUBSTITUTED, SensorChannel
 from sva.world.sensors import AnalogueSensor, Fault, NoiseSource
 
@@ -30,14 +30,14 @@ def latency(det, sensor: AnalogueSensor, fault: Fault, moving: bool) -> float | 
         t += DT
         angle += 9.5 * DT if moving else 0.0
         path += 9.5 * DT if moving else 0.0
-        assert det.update(t, sensor.read(angle, t), path) != Verdict.FAULT
+        assert det.update(Observation(t, sensor.read(angle, t), path)) != Verdict.FAULT
     sensor.inject(Fault(fault.kind, fault.value, t))
     t0 = t
     for _ in range(500):
         t += DT
         angle += 9.5 * DT if moving else 0.0
         path += 9.5 * DT if moving else 0.0
-        if det.update(t, sensor.read(angle, t), path) == Verdict.FAULT:
+        if det.update(Observation(t, sensor.read(angle, t), path)) == Verdict.FAULT:
             return t - t0
     return None
 
@@ -78,8 +78,8 @@ def test_no_false_alarm_in_a_healthy_noisy_hour(moving: bool) -> None:
             if angle > 89.0 or angle < 1.0:
                 direction = -direction
         r = rng_sensor.read(angle, t)
-        faults += det_s.update(t, r, path) == Verdict.FAULT
-        faults += det_r.update(t, r) == Verdict.FAULT
+        faults += det_s.update(Observation(t, r, path)) == Verdict.FAULT
+        faults += det_r.update(Observation(t, r)) == Verdict.FAULT
     assert faults == 0
 
 
@@ -94,12 +94,12 @@ def test_manager_substitutes_the_twin_and_recovers_only_on_evidence() -> None:
     t = 0.0
     for _ in range(100):
         t += DT
-        assert ch.update(t, DT, sensor.read(45.0, t), 44.0, 0.0) != 44.0
+        assert ch.update(Observation(t, sensor.read(45.0, t), 0.0, 44.0), DT) != 44.0
     assert ch.source == Source.SENSOR
     sensor.inject(Fault(FaultKind.ZERO_VOLT, 0.0, t))
     for _ in range(3):
         t += DT
-        value = ch.update(t, DT, sensor.read(45.0, t), 44.0, 0.0)
+        value = ch.update(Observation(t, sensor.read(45.0, t), 0.0, 44.0), DT)
     assert ch.faulty and ch.source == Source.TWIN and value == 44.0
     assert ch.flags() & (FLAG_FAULTY | FLAG_SUBSTITUTED) == FLAG_FAULTY | FLAG_SUBSTITUTED
     sensor.clear()
@@ -107,7 +107,7 @@ def test_manager_substitutes_the_twin_and_recovers_only_on_evidence() -> None:
     while ch.faulty:
         t += DT
         n += 1
-        ch.update(t, DT, sensor.read(45.0, t), 44.0, 0.0)
+        ch.update(Observation(t, sensor.read(45.0, t), 0.0, 44.0), DT)
         assert n < 1000
     assert n * DT == pytest.approx(5.0, abs=0.05)
     assert [e.kind for e in ch.events] == ["fault", "recovered"]
@@ -120,8 +120,8 @@ def test_manager_does_not_trust_a_sensor_on_silence() -> None:
     # motion again, the manager keeps the twin indefinitely
     for _ in range(100):
         t += DT
-        ch.update(t, DT, 45.0 + 0.05 * np.sin(t * 50), 45.0, 0.0)
+        ch.update(Observation(t, 45.0 + 0.05 * np.sin(t * 50), 0.0, 45.0), DT)
     for _ in range(2000):
         t += DT
-        ch.update(t, DT, 45.0, 45.0, 0.0)
+        ch.update(Observation(t, 45.0, 0.0, 45.0), DT)
     assert ch.faulty and ch.events[-1].kind == "fault"

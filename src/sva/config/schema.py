@@ -327,20 +327,14 @@ class TwinParams:
     coulomb_init: float = 100.0  # Nm
     process_torque_init: float = 0.0  # Nm
     speed_ref_rpm: float = 3000.0  # the efficiencies are referred to this speed
-    anchor_time_constant: float = 2.0  # s, averaging of the sensor while at rest
     max_open_loop_strokes: int = 20  # strokes on the twin alone before it is no longer trusted
-    # At rest, a reading further than this from the running anchor average is a jump (a fault
-    # being debounced), not the valve: anchor_gate_deg + anchor_gate_sigmas * noise + 2 ADC steps.
-    anchor_gate_deg: float = 0.5
-    anchor_gate_sigmas: float = 6.0
 
     def __post_init__(self) -> None:
         if self.max_open_loop_strokes < 1:
             raise ValueError("max_open_loop_strokes must be >= 1")
         _fraction(self, "eta_open_init", "eta_close_init")
         _non_negative(self, "coulomb_init")
-        _positive(self, "speed_ref_rpm", "anchor_time_constant")
-        _non_negative(self, "anchor_gate_deg", "anchor_gate_sigmas")
+        _positive(self, "speed_ref_rpm")
 
 
 @dataclass(frozen=True, slots=True)
@@ -389,13 +383,35 @@ class DetectorParams:
     # While the twin moves, a sensor must follow at least this fraction of the twin's motion
     # over the stuck window, or it is stuck (a frozen or stuck-at transmitter).
     stuck_follow_ratio: float = 0.2
+    # Residual detection (sva.redundancy.residual): the false-alarm design, per detector and
+    # sensor, from which every threshold follows with the sensors' configured noise.
+    false_alarms_per_hour: float = 1.0e-4
+    cusum_k: float = 1.0  # CUSUM slack, in sigma (best against shifts of about 2 sigma)
+    rest_settle_time: float = 0.5  # s after entering a rest state before the valve is still
+    rest_reference_time: float = 1.0  # s of readings that make the rest reference
+    agreement_window: float = 0.1  # s, mean residual against the twin
+    agreement_sigmas: float = 5.0  # P(|N(0,1)| > 5) = 5.7e-7 per stroke
+    roughness_block: float = 0.2  # s, blocks of the second-difference variance test
+    # The twin's model error beyond what its estimate variances say, as a fraction of the
+    # travel since it was anchored (leakage that varies with pressure, compression), and of
+    # the stem torque it derives from the measured pressures (seal friction, inertia).
+    twin_model_error: float = 0.005
+    twin_start_error_deg: float = 0.05  # at each start of motion (compression, breakaway)
+    twin_torque_error_nm: float = 5.0
+    # A sensor is vouched for (and may re-anchor the twin) after this long with every
+    # detector OK.
+    trust_window: float = 1.0
 
     def __post_init__(self) -> None:
         _positive(self, "stuck_window", "stuck_min_motion_deg", "stuck_threshold_deg",
                   "stuck_torque_threshold", "torque_valid_abs",
                   "recovery_time")
-        _non_negative(self, "range_margin_deg")
+        _non_negative(self, "range_margin_deg", "twin_model_error", "twin_torque_error_nm",
+                      "twin_start_error_deg")
         _fraction(self, "stuck_follow_ratio")
+        _positive(self, "false_alarms_per_hour", "cusum_k", "rest_settle_time",
+                  "rest_reference_time", "agreement_window", "agreement_sigmas",
+                  "roughness_block", "trust_window")
         if self.range_debounce < 1:
             raise ValueError("range_debounce must be >= 1")
 

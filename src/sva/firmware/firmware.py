@@ -31,6 +31,7 @@ from sva.firmware.io import DriveCommand, Readings
 from sva.firmware.parts import build_channels, build_estimators, position_band
 from sva.firmware.status import Status, StrokeSummary
 from sva.firmware.supervision import REST_STATES, STROKE_STATES, Stall, Supervisor
+from sva.firmware.trust import Trust
 from sva.profile import Command, EstimatorFlags, Refusal, State
 from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector
 from sva.redundancy.manager import RedundancyEvent
@@ -98,24 +99,14 @@ class Firmware:
         self.transition_listeners: list[TransitionListener] = []
         self.stroke_listeners: list[StrokeListener] = []
         self._t = 0.0
-        self._anchor_avg: float | None = None
         self._motion_start = 0.0
         self._n_updates = 0
-        self._open_loop_strokes = 0  # strokes since the twin was last anchored to the sensor
         self._creep_design = cfg.controller.creep_speed_rpm
-        self._stuck_ref = 0.0
-        self._last_path = 0.0
         self._stroke: StrokeStart | None = None
-        pos = cfg.sensors.position
-        tw = cfg.twin
-        self._anchor_gate = tw.anchor_gate_deg + tw.anchor_gate_sigmas * pos.noise_std \
-            + 2.0 * pos.quantum  # deg
-        self._anchor_delay = self._compute_anchor_delay()
-
-    def _compute_anchor_delay(self) -> float:
-        # Anchor only once the detectors' windows no longer hold samples from the stroke.
-        d, c = self.config.detector, self.config.controller
-        return max(d.stuck_window, d.range_debounce * c.period)
+        self.trust = Trust(cfg, self.twin, self.channels,
+                           (self.est_open, self.est_close, self.est_friction),
+                           self._push_parameters)
+        self.uncertainty = self.trust.uncertainty
 
     # ---- boot and step -------------------------------------------------------------------------
     def boot(self, readings: Readings) -> Status:
@@ -170,7 +161,7 @@ class Firmware:
     @property
     def open_loop_strokes(self) -> int:
         """Strokes since the twin was last anchored to a vouched sensor."""
-        return self._open_loop_strokes
+        return self.trust.open_loop_strokes
 
     def feedback(self) -> float:
         """The controller's position feedback (deg)."""
@@ -228,7 +219,6 @@ class Firmware:
         self.supervisor.config = self.config
         self.controller.params = ctl
         self.controller.set_max_speed(ctl.max_speed_rpm)
-        self._anchor_delay = self._compute_anchor_delay()
         for ch in self.channels.values():
             ch.recovery_time = det.recovery_time
             for _, _, d in ch.detectors:
@@ -251,20 +241,16 @@ class Firmware:
         twin_out = twin.outputs()
         if anchor:
             twin.anchor(r.position)
-            self._anchor_avg = r.position
+            self.uncertainty.anchor(self.trust.sigma_position)
         twin_deg = math.degrees(twin_out.angle)
-        pos_ch, tq_ch = self.channels["position"], self.channels["torque"]
-        # The stuck detector compares the sensor's motion with the twin's modelled motion, but
-        # not while the pressures say the valve is stalled: a jammed valve is not a sensor fault.
-        path = twin.path_deg
-        if abs(r.p_a - r.p_b) < self.config.controller.stall_dp_bar:
-            self._stuck_ref += path - self._last_path
-        self._last_path = path
-        feedback = pos_ch.update(t, dt, r.position, twin_deg, self._stuck_ref)
-        torque = tq_ch.update(t, dt, r.torque, twin_out.torque)
+        self.trust.track()
         state = self.fsm.state
-        self._estimate(state, r, twin_deg)
-        self._anchor_at_rest(state, r, dt)
+        at_rest = state in REST_STATES and \
+            t - self.fsm.since >= self.config.detector.rest_settle_time
+        steady = self._steady(state, r, twin_deg)
+        feedback, torque = self.trust.update(r, dt, twin_deg, twin_out.torque, at_rest)
+        self._estimate(state, r, steady)
+        self.trust.anchor_at_rest(r, at_rest)
         if control:
             ctl = self.controller.update(state, self.target, feedback)
             self._events(r, feedback, ctl.reached)
@@ -275,7 +261,14 @@ class Firmware:
         self.status = self._status(r, feedback, torque, twin_out.torque)
         return self.status
 
-    def _estimate(self, state: State, r: Readings, twin_deg: float) -> None:
+    def _steady(self, state: State, r: Readings, twin_deg: float) -> bool:
+        """Steady motion: the load's torque is what the twin's load module describes."""
+        e = self.config.estimator
+        return (state in STROKE_STATES and r.t - self._motion_start >= e.settle_time
+                and abs(r.motor_speed) >= e.min_speed_rpm * RPM
+                and e.steady_min_deg <= twin_deg <= e.steady_max_deg)
+
+    def _estimate(self, state: State, r: Readings, steady: bool) -> None:
         """Estimation, only in the causal states, only from samples every detector vouches for:
         a fault still being debounced (UNKNOWN) must not reach a Kalman filter."""
         t, dt = r.t, self.dt
@@ -289,39 +282,20 @@ class Firmware:
             self.est_close.sample(t, self._piston(r.position), r.motor_speed, dt, pos_ok,
                                   twin.absorbed)
         # Frozen = estimation suspended because its sensor is not healthy (0x2200 sub 9).
-        self.est_open.filter.frozen = self.est_close.filter.frozen = not pos_ok
+        # (at rest: frozen while a detector objects, not while the rest reference is built)
+        pos_usable = pos_ok if state in STROKE_STATES else self.channels["position"].ok_now
+        self.est_open.filter.frozen = self.est_close.filter.frozen = not pos_usable
         if state in STROKE_STATES:
-            e = self.config.estimator
-            steady = (t - self._motion_start >= e.settle_time
-                      and abs(r.motor_speed) >= e.min_speed_rpm * RPM
-                      and e.steady_min_deg <= twin_deg <= e.steady_max_deg)
             direction = 1.0 if twin.speed > 0.0 else -1.0 if twin.speed < 0.0 else 0.0
             self.est_friction.sample(t, r.torque, direction, twin.viscous * twin.speed, tq_ok,
                                      steady)
         else:
-            self.est_friction.filter.frozen = not tq_ok
+            self.est_friction.filter.frozen = not self.channels["torque"].ok_now
         n_updates = (len(self.est_open.filter.history) + len(self.est_close.filter.history)
                      + len(self.est_friction.filter.history))
         if n_updates != self._n_updates:
             self._n_updates = n_updates
             self._push_parameters()
-
-    def _anchor_at_rest(self, state: State, r: Readings, dt: float) -> None:
-        """Digital shadow: a healthy sensor re-anchors the twin while the valve is at rest.
-        Only samples every detector vouches for, and plausible for a valve at rest (a jump is
-        a fault still being debounced, not motion)."""
-        if state in REST_STATES and self.channels["position"].sample_ok:
-            avg = self._anchor_avg
-            if avg is None:
-                self._anchor_avg = r.position
-            elif abs(r.position - avg) <= self._anchor_gate:
-                self._anchor_avg = avg + dt / self.config.twin.anchor_time_constant * (
-                    r.position - avg)
-            if self._anchor_avg is not None and r.t - self.fsm.since >= self._anchor_delay:
-                self.twin.anchor(self._anchor_avg)
-                self._open_loop_strokes = 0
-        elif state not in REST_STATES:
-            self._anchor_avg = None
 
     def _status(self, r: Readings, feedback: float, torque: float, twin_torque: float
                 ) -> Status:
@@ -361,7 +335,7 @@ class Firmware:
             close_target=c.close_target_deg,
             position_source_ok=not self.channels["position"].faulty or (
                 self.twin.anchored
-                and self._open_loop_strokes < self.config.twin.max_open_loop_strokes),
+                and self.trust.open_loop_strokes < self.config.twin.max_open_loop_strokes),
             preloaded=r is not None and self._preloaded(r),
             eos_tolerance=c.eos_tolerance_deg)
 
@@ -411,6 +385,7 @@ class Firmware:
         log.warning("t=%.2f stall on the %s stop at feedback %.2f deg", t,
                     "open" if state == S.S10_OPENING else "closed", feedback)
         self.twin.anchor(stop)
+        self.uncertainty.anchor(self.config.sensors.position.quantum)  # the stop is known
         pos_ch.value = stop if pos_ch.faulty else feedback
         return self.supervisor.end_event(state, self.target)
 
@@ -430,6 +405,8 @@ class Firmware:
         log.debug("t=%.2f %s: %s -> %s", t, tr.name, before.name, tr.target.name)
         for listener in list(self.transition_listeners):
             listener(t, before, tr)
+        if tr.target in (S.S2_INITIALISING, S.S7_ESD):
+            self.uncertainty.lose()  # the spring closes the valve: no flow model to trust
         if before in STROKE_STATES:
             self._end_stroke(before, tr.target)
         if tr.target in STROKE_STATES:
@@ -439,8 +416,9 @@ class Firmware:
         self.controller.start_stroke(self.target, self.feedback())
         self._motion_start = self.t
         self.supervisor.start_stroke()
+        self.uncertainty.start_motion(self.config.detector.twin_start_error_deg)
         if self.channels["position"].faulty:
-            self._open_loop_strokes += 1
+            self.trust.open_loop_strokes += 1
         est = self.est_open if state == S.S10_OPENING else self.est_close
         est.abort()
         self._stroke = StrokeStart("open" if state == S.S10_OPENING else "close", self.t,

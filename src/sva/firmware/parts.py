@@ -2,9 +2,25 @@
 
 from __future__ import annotations
 
-from sva.config.schema import ActuatorConfig
+import math
+
+from sva.config.schema import BAR, ActuatorConfig, SensorParams
+from sva.plant.kinematics import Kinematics
 from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector
-from sva.redundancy.manager import FLAG_RANGE, FLAG_STUCK, SensorChannel
+from sva.redundancy.manager import (
+    FLAG_NOISY,
+    FLAG_RANGE,
+    FLAG_RESIDUAL,
+    FLAG_STUCK,
+    Detector,
+    SensorChannel,
+)
+from sva.redundancy.residual import (
+    RestCusum,
+    RoughnessDetector,
+    TwinAgreement,
+    samples_per_false_alarm,
+)
 from sva.twin.estimators import EfficiencyEstimator, FrictionEstimator, displacement_sigma
 from sva.twin.model import DigitalTwin
 
@@ -15,8 +31,47 @@ def position_band(cfg: ActuatorConfig) -> tuple[float, float]:
     return kin.angle_min_deg - d.range_margin_deg, kin.angle_max_deg + d.range_margin_deg
 
 
+def sensor_sigma(p: SensorParams) -> float:
+    """Std of a reading: white noise and the ADC's quantisation (q^2 / 12)."""
+    return math.sqrt(p.noise_std**2 + p.quantum**2 / 12.0)
+
+
+def residual_detectors(cfg: ActuatorConfig, p: SensorParams, *, reference_sigma: float = 0.0
+                       ) -> list[tuple[str, int, Detector]]:
+    """Rest stationarity, agreement with the twin and roughness, designed for the configured
+    false-alarm rate and the sensor's noise (see sva.redundancy.residual).
+
+    ``reference_sigma`` > 0: the roughness test runs on the residual against a reference
+    that follows every fast change of the true value (the torque from the measured
+    pressures), whose own noise it adds."""
+    d = cfg.detector
+    dt = cfg.controller.period
+    sigma = sensor_sigma(p)
+    rough_sigma = math.hypot(sigma, reference_sigma)
+    arl0 = samples_per_false_alarm(d.false_alarms_per_hour, dt)
+    block = max(3, round(d.roughness_block / dt))
+    return [
+        ("rest", FLAG_RESIDUAL, RestCusum(sigma, max(2, round(d.rest_reference_time / dt)),
+                                          d.cusum_k, arl0)),
+        ("twin", FLAG_RESIDUAL, TwinAgreement(sigma, max(1, round(d.agreement_window / dt)),
+                                              d.agreement_sigmas)),
+        ("noise", FLAG_NOISY, RoughnessDetector(
+            rough_sigma, block, d.false_alarms_per_hour * block * dt / 3600.0,
+            on_residual=reference_sigma > 0.0)),
+    ]
+
+
+def hydraulic_torque_sigma(cfg: ActuatorConfig) -> float:
+    """Std (N m) of the stem torque computed from two chamber pressure readings (the noise
+    part; the model part is ``detector.twin_torque_error_nm``)."""
+    cyl = cfg.plant.cylinder
+    kin = Kinematics.from_params(cfg.plant.kinematics, cyl)
+    arm = max(kin.arm(x) for x in (0.0, 0.5 * cyl.stroke, cyl.stroke))  # the largest arm
+    return cyl.area * arm * BAR * math.sqrt(2.0) * sensor_sigma(cfg.sensors.pressure)
+
+
 def build_channels(cfg: ActuatorConfig) -> dict[str, SensorChannel]:
-    """Stuck-at and out-of-range detection for the position and the torque sensor."""
+    """Stuck-at, out-of-range and residual detection for the position and the torque sensor."""
     d = cfg.detector
     pos_q = cfg.sensors.position.quantum
     tq_q = cfg.sensors.torque.quantum
@@ -27,6 +82,7 @@ def build_channels(cfg: ActuatorConfig) -> dict[str, SensorChannel]:
                 d.stuck_window, max(d.stuck_threshold_deg, 2.0 * pos_q),
                 min_motion=d.stuck_min_motion_deg, follow_ratio=d.stuck_follow_ratio)),
             ("range", FLAG_RANGE, OutOfRangeDetector(lo, hi, d.range_debounce)),
+            *residual_detectors(cfg, cfg.sensors.position),
         ], d.recovery_time),
         "torque": SensorChannel("torque", [
             ("stuck", FLAG_STUCK, StuckAtDetector(
@@ -34,6 +90,8 @@ def build_channels(cfg: ActuatorConfig) -> dict[str, SensorChannel]:
                 follow_ratio=d.stuck_follow_ratio)),
             ("range", FLAG_RANGE, OutOfRangeDetector(-d.torque_valid_abs, d.torque_valid_abs,
                                                      d.range_debounce)),
+            *residual_detectors(cfg, cfg.sensors.torque,
+                                reference_sigma=hydraulic_torque_sigma(cfg)),
         ], d.recovery_time),
     }
 

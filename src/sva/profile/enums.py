@@ -131,6 +131,8 @@ class SensorFlags(IntFlag):
     OUT_OF_RANGE = 0x04  # out-of-range detected
     SUBSTITUTED = 0x08  # substituted by the twin
     INJECTED = 0x10  # fault injected (test mode)
+    RESIDUAL = 0x20  # drifts at rest or disagrees with the twin beyond its variance
+    NOISY = 0x40  # noisier than the sensor's own noise
 
     def names(self) -> list[str]:
         return [f.name or "" for f in SensorFlags if f in self]

@@ -1,7 +1,11 @@
-"""Sensor fault detectors. Each returns a :class:`Verdict` per sample: FAULT, OK or UNKNOWN.
+"""Sensor fault detectors. Each returns a :class:`Verdict` per :class:`Observation`.
 
 OK is positive evidence that the sensor works (used to switch back from the twin); UNKNOWN means
-the detector cannot tell from this sample.
+the detector cannot tell from this sample yet (a sample is vouched for only when no detector is
+UNKNOWN); IDLE means the detector has no opinion in this situation (e.g. a test that applies
+only at rest, while the valve moves): it neither blocks a sample nor counts as evidence.
+When a detector returns FAULT, its :attr:`onset` is its estimate of when the fault began (what
+the firmware undoes estimation and anchoring back to).
 
 * :class:`StuckAtDetector` - the paper's detector (after Liu et al.): over a sliding window the
   signal is flat (its range is below a few ADC quanta: a live transmitter always shows its noise),
@@ -14,12 +18,26 @@ from __future__ import annotations
 
 from collections import deque
 from enum import IntEnum
+from typing import NamedTuple
 
 
 class Verdict(IntEnum):
     OK = 0
     UNKNOWN = 1
     FAULT = 2
+    IDLE = 3
+
+
+class Observation(NamedTuple):
+    """One sample of a redundant measurement with what the firmware knows around it."""
+
+    t: float
+    value: float  # the sensor's reading
+    reference: float = 0.0  # what the stuck-at motion check compares with (twin path)
+    twin: float = 0.0  # the twin's value of the same quantity
+    twin_sigma: float = float("inf")  # std of the twin's (systematic) error; inf: unknown
+    at_rest: bool = False  # the valve is at rest and settled: the true value is constant
+    steady: bool = True  # the true value changes smoothly now (no torque step at a start)
 
 
 class StuckAtDetector:
@@ -37,6 +55,7 @@ class StuckAtDetector:
         self.min_motion = min_motion
         self.follow_ratio = follow_ratio
         self._buf: deque[tuple[float, float, float]] = deque()
+        self.onset = 0.0
         self._max: deque[tuple[float, float]] = deque()
         self._min: deque[tuple[float, float]] = deque()
 
@@ -45,7 +64,8 @@ class StuckAtDetector:
         self._max.clear()
         self._min.clear()
 
-    def update(self, t: float, value: float, reference: float = 0.0) -> Verdict:
+    def update(self, obs: Observation) -> Verdict:
+        t, value, reference = obs.t, obs.value, obs.reference
         buf = self._buf
         buf.append((t, value, reference))
         # Monotonic deques give the window's max and min in O(1) amortised.
@@ -66,6 +86,7 @@ class StuckAtDetector:
         if t - buf[0][0] < self.window - 1e-9:
             return Verdict.UNKNOWN  # window not full yet
         spread = hi[0][1] - lo[0][1]
+        self.onset = buf[0][0]
         if spread <= self.flat_threshold:
             return Verdict.FAULT
         if self.min_motion > 0.0:
@@ -84,13 +105,20 @@ class OutOfRangeDetector:
         self.hi = hi
         self.debounce = debounce
         self._count = 0
+        self._first = 0.0
+        self.onset = 0.0
 
     def reset(self) -> None:
         self._count = 0
 
-    def update(self, t: float, value: float, reference: float = 0.0) -> Verdict:
-        if self.lo <= value <= self.hi:
+    def update(self, obs: Observation) -> Verdict:
+        if self.lo <= obs.value <= self.hi:
             self._count = 0
             return Verdict.OK
+        if self._count == 0:
+            self._first = obs.t
         self._count += 1
-        return Verdict.FAULT if self._count >= self.debounce else Verdict.UNKNOWN
+        if self._count >= self.debounce:
+            self.onset = self._first
+            return Verdict.FAULT
+        return Verdict.UNKNOWN

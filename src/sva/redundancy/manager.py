@@ -12,17 +12,21 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from sva.profile import SensorFlags, Source
-from sva.redundancy.detectors import Verdict
+from sva.redundancy.detectors import Observation, Verdict
 
 # The sensor flag bits of 0x2100 (the device profile's numbering).
 FLAG_FAULTY = int(SensorFlags.FAULTY)
 FLAG_STUCK = int(SensorFlags.STUCK)
 FLAG_RANGE = int(SensorFlags.OUT_OF_RANGE)
 FLAG_SUBSTITUTED = int(SensorFlags.SUBSTITUTED)
+FLAG_RESIDUAL = int(SensorFlags.RESIDUAL)
+FLAG_NOISY = int(SensorFlags.NOISY)
 
 
 class Detector(Protocol):
-    def update(self, t: float, value: float, reference: float = 0.0) -> Verdict: ...
+    onset: float
+
+    def update(self, obs: Observation) -> Verdict: ...
 
     def reset(self) -> None: ...
 
@@ -33,6 +37,7 @@ class RedundancyEvent:
     sensor: str
     kind: str  # "fault" or "recovered"
     detectors: tuple[str, ...]
+    onset: float | None = None  # faults: the earliest onset the tripped detectors estimate
 
 
 class SensorChannel:
@@ -52,40 +57,49 @@ class SensorChannel:
         self.value = 0.0
         self.source = Source.SENSOR
         self.events: list[RedundancyEvent] = []
+        #: The fault declared by the latest update (None if none was).
+        self.new_fault: RedundancyEvent | None = None
 
     @property
     def ok_now(self) -> bool:
         """No detector reports FAULT on the latest sample and the sensor is not declared faulty."""
-        return not self.faulty and not (self.active_flags & (FLAG_STUCK | FLAG_RANGE))
+        return not self.faulty and not self.active_flags
 
-    def update(self, t: float, dt: float, reading: float, twin: float,
-               reference: float | None = None) -> float:
-        """Run the detectors on ``reading``; returns the value to use (sensor or twin).
+    def update(self, obs: Observation, dt: float) -> float:
+        """Run the detectors on ``obs``; returns the value to use (sensor or twin).
 
-        ``twin`` substitutes the reading when the sensor is faulty; ``reference`` (default
-        ``twin``) is what the detectors compare the reading's motion with.
+        ``obs.twin`` substitutes the reading while the sensor is declared faulty.
         """
         flags = 0
         faults: list[str] = []
+        onsets: list[float] = []
         evidence = True
         all_ok = True
-        ref = twin if reference is None else reference
         for name, bit, det in self.detectors:
-            verdict = det.update(t, reading, ref)
-            if verdict != Verdict.OK:
-                all_ok = False
+            verdict = det.update(obs)
             if verdict == Verdict.FAULT:
                 flags |= bit
                 faults.append(name)
-            elif verdict == Verdict.UNKNOWN and name in self.tripped:
-                evidence = False
+                onsets.append(det.onset)
+                all_ok = False
+            elif verdict == Verdict.UNKNOWN:
+                all_ok = False
+                if name in self.tripped:
+                    evidence = False
+            elif verdict == Verdict.IDLE and name in self.tripped:
+                evidence = False  # no opinion is not evidence that the sensor works again
+        t = obs.t
         self.active_flags = flags
         self.sample_ok = all_ok and not self.faulty
+        self.new_fault = None
         if faults:
             self.healthy_for = 0.0
             if not self.faulty:
                 self.faulty = True
-                self.events.append(RedundancyEvent(t, self.name, "fault", tuple(faults)))
+                self.sample_ok = False
+                event = RedundancyEvent(t, self.name, "fault", tuple(faults), min(onsets))
+                self.events.append(event)
+                self.new_fault = event
             self.tripped.update(faults)
         elif self.faulty:
             self.healthy_for = self.healthy_for + dt if evidence else 0.0
@@ -96,7 +110,7 @@ class SensorChannel:
                 self.tripped.clear()
                 self.healthy_for = 0.0
         self.source = Source.TWIN if self.faulty else Source.SENSOR
-        self.value = twin if self.faulty else reading
+        self.value = obs.twin if self.faulty else obs.value
         return self.value
 
     def flags(self) -> int:

@@ -28,6 +28,7 @@ y and its variance S: what a fault detector or a master wants to see.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,6 +69,8 @@ class RandomWalkKF:
         self.frozen = False
         self.gate = gate
         self.rejected = 0
+        #: (t, x, P, len(history)) before each recent update, for :meth:`rollback`.
+        self._checkpoints: deque[tuple[float, np.ndarray, np.ndarray, int]] = deque(maxlen=64)
         self._cache()
 
     def _cache(self) -> None:
@@ -87,12 +90,29 @@ class RandomWalkKF:
         if y * y > self.gate * self.gate * s:
             self.rejected += 1
             return None
+        self._checkpoints.append((t, kf.x.copy(), kf.P.copy(), len(self.history)))
         kf.predict()
         kf.update(np.array([[z]]), R=np.array([[r]]), H=hm)
         self._cache()
         rec = EstimateRecord(t, z, float(kf.y[0, 0]), float(kf.S[0, 0]), self.x, self.variance)
         self.history.append(rec)
         return rec
+
+
+    def rollback(self, after: float) -> int:
+        """Undo every update made at a time later than ``after`` (its observation window held
+        samples a fault detected later has tainted); returns how many were undone. Updates
+        older than the kept checkpoints cannot be undone (64 windows back)."""
+        undone = 0
+        cps = self._checkpoints
+        while cps and cps[-1][0] > after:
+            _t, x, p, n = cps.pop()
+            self.kf.x, self.kf.P = x, p
+            del self.history[n:]
+            undone += 1
+        if undone:
+            self._cache()
+        return undone
 
 
 class EfficiencyEstimator:
@@ -157,6 +177,11 @@ class EfficiencyEstimator:
             self._close(t, x, absorbed)
             self.begin(t, x, absorbed)
 
+    def rollback(self, after: float) -> int:
+        """Undo the updates after ``after`` and drop the window being collected."""
+        self._active = False
+        return self.filter.rollback(after)
+
     def finish(self, t: float, x: float, healthy: bool, absorbed: float = 0.0) -> None:
         """The stroke ended at (t, x): use the tail window if long enough."""
         if self._active and healthy and t - self._t0 >= self.min_window:
@@ -196,6 +221,11 @@ class FrictionEstimator:
     def reset_window(self) -> None:
         self._n = 0
         self._sum = 0.0
+
+    def rollback(self, after: float) -> int:
+        """Undo the updates after ``after`` and drop the window being collected."""
+        self.reset_window()
+        return self.filter.rollback(after)
 
     def sample(self, t: float, torque: float, direction: float, viscous_torque: float,
                healthy: bool, valid: bool) -> None:

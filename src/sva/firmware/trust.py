@@ -1,0 +1,206 @@
+"""What the firmware knows about its own twin's accuracy, and what it can take back.
+
+:class:`TwinUncertainty` is the standard deviation of the twin's position error since the twin
+was last anchored to a vouched sensor (or to a mechanical stop). The error is systematic, one
+draw per stroke, growing with the path travelled: a volumetric-efficiency error of
+``sigma_eta / eta`` moves the twin that fraction of the path away from the valve, and the model
+has an error of its own (``twin_model_error``, a fraction of the path). The increments are
+added linearly (fully correlated: the conservative choice for one filter's error over a
+stroke).
+
+:class:`AnchorRecord` keeps the twin as it was before an anchoring, so that a fault detected
+after the fact can undo an anchoring made to the faulty sensor.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+from sva.config.schema import BAR, ActuatorConfig
+from sva.firmware.io import Readings
+from sva.firmware.parts import sensor_sigma
+from sva.redundancy.detectors import Observation
+from sva.redundancy.manager import RedundancyEvent, SensorChannel
+from sva.redundancy.residual import RestCusum
+from sva.twin.estimators import EfficiencyEstimator, FrictionEstimator
+from sva.twin.model import DigitalTwin
+
+log = logging.getLogger(__name__)
+
+
+class TwinUncertainty:
+    """Std (deg) of the twin's position error since its last anchoring."""
+
+    def __init__(self, model_error: float) -> None:
+        self.model_error = model_error
+        self.anchor_sigma = math.inf  # not anchored yet
+        self.error = 0.0  # deg, accumulated since the anchoring
+
+    @property
+    def sigma(self) -> float:
+        return math.hypot(self.anchor_sigma, self.error)
+
+    def anchor(self, sigma: float) -> None:
+        """Anchored to a position known with std ``sigma`` (deg)."""
+        self.anchor_sigma = sigma
+        self.error = 0.0
+
+    def lose(self) -> None:
+        """The twin's motion is not modelled well enough to be compared (spring closure)."""
+        self.anchor_sigma = math.inf
+
+    def advance(self, path_deg: float, relative_sigma: float) -> None:
+        """The twin moved ``path_deg`` with a flow model of relative std ``relative_sigma``."""
+        if path_deg:
+            self.error += abs(path_deg) * math.hypot(relative_sigma, self.model_error)
+
+    def start_motion(self, sigma: float) -> None:
+        """A start of motion: the twin's timing of compression and breakaway is off by about
+        ``sigma`` (deg) of travel, once per stroke."""
+        self.error += sigma
+
+    def state(self) -> tuple[float, float]:
+        return self.anchor_sigma, self.error
+
+    def restore(self, state: tuple[float, float]) -> None:
+        self.anchor_sigma, self.error = state
+
+
+class AnchorRecord(NamedTuple):
+    """The twin just before an anchoring."""
+
+    t: float
+    x: float  # m, the twin's piston position
+    uncertainty: tuple[float, float]
+    open_loop_strokes: int
+
+
+class Trust:
+    """The firmware's redundancy layer: both sensors' channels, what the twin's accuracy is,
+    when a sensor may re-anchor the twin, and what a late-found fault takes back.
+
+    Rules (issue: a sensor is vouched for only by positive evidence):
+    * a sample reaches an estimator only when no detector objects or is still unsure;
+    * the twin is anchored at rest, once per rest, to the sensor's settled level, and only
+      after every detector has vouched for the sensor for ``detector.trust_window``;
+    * when a fault is declared, everything its samples fed since its estimated onset is
+      undone: the estimators' updates (rolled back to their checkpoints) and an anchoring.
+    """
+
+    def __init__(self, cfg: ActuatorConfig, twin: DigitalTwin, channels: dict[str, SensorChannel],
+                 estimators: tuple[EfficiencyEstimator, EfficiencyEstimator, FrictionEstimator],
+                 push_parameters: Callable[[], None]) -> None:
+        self.config = cfg
+        self.twin = twin
+        self.channels = channels
+        self.est_open, self.est_close, self.est_friction = estimators
+        self._push = push_parameters
+        self.uncertainty = TwinUncertainty(cfg.detector.twin_model_error)
+        self.sigma_position = sensor_sigma(cfg.sensors.position)
+        self._sigma_p = sensor_sigma(cfg.sensors.pressure)
+        self.open_loop_strokes = 0  # strokes since the twin was last anchored to the sensor
+        self._unc_path = 0.0
+        self._stuck_ref = 0.0
+        self._last_path = 0.0
+        self._vouched_since: float | None = None
+        self._rest_anchored = False
+        self._last_anchor: AnchorRecord | None = None
+        #: Rollbacks made when a fault was found late: (t, sensor, estimator updates undone,
+        #: anchoring undone).
+        self.undone: list[tuple[float, str, int, bool]] = []
+
+    def track(self) -> None:
+        """The twin moved since the last period: its error grows with the path."""
+        path = self.twin.path_deg
+        moved, self._unc_path = path - self._unc_path, path
+        if moved:
+            est = self.est_open if moved > 0.0 else self.est_close
+            self.uncertainty.advance(moved, math.sqrt(max(est.variance, 0.0)) / est.eta)
+
+    def hydraulic_torque(self, r: Readings) -> tuple[float, float]:
+        """The stem torque the measured chamber pressures give through the twin's cylinder and
+        kinematics modules, and its std: what the torque sensor must agree with. It holds
+        everywhere, seats, stalls and jams included, because it measures the same physical
+        torque (the load model does not know a jam)."""
+        arm = self.twin.kin.arm(self.twin.x)
+        area = self.twin.area
+        torque = area * (r.p_a - r.p_b) * BAR * arm
+        sigma = math.hypot(area * arm * BAR * math.sqrt(2.0) * self._sigma_p,
+                           self.config.detector.twin_torque_error_nm)
+        return torque, sigma
+
+    def update(self, r: Readings, dt: float, twin_deg: float, twin_torque: float,
+               at_rest: bool) -> tuple[float, float]:
+        """Both channels' verdicts; returns the position feedback and the reported torque."""
+        pos_ch, tq_ch = self.channels["position"], self.channels["torque"]
+        # The stuck detector compares the sensor's motion with the twin's modelled motion, but
+        # not while the pressures say the valve is stalled: a jammed valve is not a sensor fault.
+        path = self.twin.path_deg
+        if abs(r.p_a - r.p_b) < self.config.controller.stall_dp_bar:
+            self._stuck_ref += path - self._last_path
+        self._last_path = path
+        t = r.t
+        feedback = pos_ch.update(Observation(
+            t, r.position, self._stuck_ref, twin_deg, self.uncertainty.sigma, at_rest), dt)
+        hydraulic, hydraulic_sigma = self.hydraulic_torque(r)
+        torque = tq_ch.update(Observation(
+            t, r.torque, twin_torque, hydraulic, hydraulic_sigma, at_rest), dt)
+        for ch in (pos_ch, tq_ch):
+            if ch.new_fault is not None:
+                self.undo_after(ch.name, ch.new_fault)
+        return feedback, torque
+
+    def undo_after(self, sensor: str, event: RedundancyEvent) -> None:
+        """The fault began at ``event.onset``: what its samples fed since is taken back."""
+        onset = event.t if event.onset is None else event.onset
+        reanchored = False
+        if sensor == "position":
+            undone = self.est_open.rollback(onset) + self.est_close.rollback(onset)
+            anchor = self._last_anchor
+            if anchor is not None and anchor.t > onset:
+                self.twin.x = anchor.x
+                self.uncertainty.restore(anchor.uncertainty)
+                self.open_loop_strokes = anchor.open_loop_strokes
+                self._last_anchor = None
+                reanchored = True
+        else:
+            undone = self.est_friction.rollback(onset)
+        if undone:
+            self._push()
+        self.undone.append((event.t, sensor, undone, reanchored))
+        log.warning("t=%.2f %s sensor faulty (%s, onset %.2f): %d estimator update(s)%s "
+                    "undone", event.t, sensor, ",".join(event.detectors), onset, undone,
+                    " and the twin's anchoring" if reanchored else "")
+
+    def anchor_at_rest(self, r: Readings, at_rest: bool) -> None:
+        """Digital shadow: at rest, once per rest, the twin is anchored to the sensor's settled
+        level after the sensor has been vouched for the trust window."""
+        pos_ch = self.channels["position"]
+        if not at_rest:
+            self._rest_anchored = False
+            self._vouched_since = None
+            return
+        if not pos_ch.sample_ok:
+            self._vouched_since = None
+            return
+        if self._vouched_since is None:
+            self._vouched_since = r.t
+        rest = self.rest_detector()
+        if self._rest_anchored or rest is None or rest.reference is None or \
+                r.t - self._vouched_since < self.config.detector.trust_window:
+            return
+        self._last_anchor = AnchorRecord(r.t, self.twin.x, self.uncertainty.state(),
+                                         self.open_loop_strokes)
+        self.twin.anchor(rest.reference)
+        self.uncertainty.anchor(self.sigma_position / math.sqrt(rest.n_ref))
+        self.open_loop_strokes = 0
+        self._rest_anchored = True
+
+    def rest_detector(self) -> RestCusum | None:
+        for _, _, det in self.channels["position"].detectors:
+            if isinstance(det, RestCusum):
+                return det
+        return None

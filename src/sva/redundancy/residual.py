@@ -1,0 +1,228 @@
+"""Residual-based detection: faults a stuck-at or range check cannot see (bias, drift, noise).
+
+Three tests, each with a false-alarm rate designed from the configuration (sensor noise, the
+twin's own variance, a stated false alarms per hour), not from hand-tuned thresholds:
+
+* :class:`RestCusum` - at rest the valve does not move (the drive is stopped, the cylinder
+  blocked), so the true value is constant: the reading must stay at its own level, measured
+  over the first ``n_ref`` samples of the rest. A two-sided CUSUM on
+  ``z = (x - reference) / sigma`` with slack ``k`` catches a bias step within a few samples and
+  a drift of 0.1 deg/s within about half a second. Its threshold ``h`` comes from Siegmund's
+  approximation of the in-control average run length (:func:`cusum_threshold`), with ``k``
+  reduced by the reference's own uncertainty (3 / sqrt(n_ref) sigma) so that an unlucky
+  reference cannot eat the margin.
+* :class:`TwinAgreement` - the reading against the twin: the mean residual over a short
+  window must lie within ``n_sigma`` standard deviations of the twin's (systematic) error plus
+  the noise of the mean. The twin's error is not white noise: it is one draw per stroke that
+  grows with the path travelled since the twin was anchored (see the firmware's
+  ``TwinUncertainty``). So the false-alarm design is per stroke: P(|N(0,1)| > n_sigma).
+* :class:`RoughnessDetector` - noise faults: the second difference of the reading
+  ``d = x_k - 2 x_{k-1} + x_{k-2}`` cancels a smooth motion and has variance ``6 sigma^2`` for
+  white noise. Over non-overlapping blocks of ``n`` samples, ``mean(d^2) / (6 sigma^2)`` is
+  about chi-square with ``nu = n / 1.944`` degrees of freedom divided by ``nu`` (the squares of
+  an MA(2) process are correlated: 1 + 2 (rho1^2 + rho2^2) = 1.944); the threshold is its
+  upper quantile at the block false-alarm probability.
+
+Each detector sets :attr:`onset` when it returns FAULT: its estimate of when the fault began
+(the CUSUM's change point; the last time the residual was under half the threshold; the
+block's start).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+from scipy.stats import chi2
+
+from sva.redundancy.detectors import Observation, Verdict
+
+#: Correction of Siegmund's approximation (Siegmund 1985, for normal observations).
+_SIEGMUND = 1.166
+#: Variance inflation of the squares of a second difference of white noise (lags 1, 2).
+_MA2_INFLATION = 1.0 + 2.0 * ((4.0 / 6.0) ** 2 + (1.0 / 6.0) ** 2)
+
+
+def cusum_arl0(k: float, h: float) -> float:
+    """In-control average run length (samples) of a one-sided CUSUM on N(0,1) samples."""
+    a = 2.0 * k * (h + _SIEGMUND)
+    return (math.exp(a) - a - 1.0) / (2.0 * k * k)
+
+
+def cusum_threshold(k: float, arl0: float) -> float:
+    """The threshold ``h`` of a one-sided CUSUM with slack ``k`` (in sigma) whose in-control
+    average run length is ``arl0`` samples (bisection on :func:`cusum_arl0`)."""
+    if not k > 0.0 or not arl0 > 1.0:
+        raise ValueError("k must be > 0 and arl0 > 1")
+    lo, hi = 0.0, 1.0
+    while cusum_arl0(k, hi) < arl0:
+        hi *= 2.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if cusum_arl0(k, mid) < arl0:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def samples_per_false_alarm(rate_per_hour: float, dt: float) -> float:
+    """Samples between false alarms for a rate (per hour) at a sample period ``dt``."""
+    return 3600.0 / (rate_per_hour * dt)
+
+
+class RestCusum:
+    """A reading at rest must stay at its own settled level (two-sided CUSUM)."""
+
+    def __init__(self, sigma: float, n_ref: int, k: float, arl0: float) -> None:
+        """``sigma``: the reading's noise std (noise and quantisation); ``n_ref``: samples that
+        make the reference; ``k``: slack in sigma; ``arl0``: in-control run length (samples)
+        of the two-sided test."""
+        if n_ref < 2:
+            raise ValueError("n_ref must be >= 2")
+        self.sigma = sigma
+        self.n_ref = n_ref
+        self.k = k
+        k_eff = k - 3.0 / math.sqrt(n_ref)
+        if not k_eff > 0.0:
+            raise ValueError("the reference is too short for this slack: raise n_ref or k")
+        self.h = cusum_threshold(k_eff, 2.0 * arl0)  # two sides share the budget
+        self.reference: float | None = None
+        self.onset = 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        self.reference = None
+        self._sum = 0.0
+        self._n = 0
+        self._hi = self._lo = 0.0
+        self._hi_zero = self._lo_zero = 0.0
+
+    @property
+    def ready(self) -> bool:
+        return self.reference is not None
+
+    def update(self, obs: Observation) -> Verdict:
+        if not obs.at_rest:
+            self.reset()
+            return Verdict.IDLE
+        if self.reference is None:
+            self._sum += obs.value
+            self._n += 1
+            if self._n >= self.n_ref:
+                self.reference = self._sum / self._n
+                self._hi_zero = self._lo_zero = obs.t
+            return Verdict.UNKNOWN
+        z = (obs.value - self.reference) / self.sigma
+        cap = 2.0 * self.h  # bounded memory: back to OK within 2h/k samples of a recovery
+        self._hi = min(cap, max(0.0, self._hi + z - self.k))
+        self._lo = min(cap, max(0.0, self._lo - z - self.k))
+        if self._hi == 0.0:
+            self._hi_zero = obs.t
+        if self._lo == 0.0:
+            self._lo_zero = obs.t
+        if self._hi > self.h or self._lo > self.h:
+            self.onset = self._hi_zero if self._hi > self.h else self._lo_zero
+            return Verdict.FAULT
+        return Verdict.OK
+
+
+class TwinAgreement:
+    """The mean residual (reading - twin) over a window, within n_sigma of what the twin's
+    error and the sensor's noise explain."""
+
+    def __init__(self, sigma: float, window: int, n_sigma: float) -> None:
+        self.sigma = sigma
+        self.window = window
+        self.n_sigma = n_sigma
+        self._r: deque[float] = deque(maxlen=window)
+        self._sum = 0.0
+        self._small_since = 0.0
+        self._last_sigma = math.inf
+        self.onset = 0.0
+        self.last_ratio = 0.0  # |mean residual| / its allowed std (for diagnostics)
+
+    def reset(self) -> None:
+        self._r.clear()
+        self._sum = 0.0
+
+    def update(self, obs: Observation) -> Verdict:
+        if not math.isfinite(obs.twin_sigma):
+            self.reset()
+            self._small_since = obs.t
+            return Verdict.IDLE
+        if obs.twin_sigma < self._last_sigma:
+            # The twin's error only grows between anchorings: a drop is a new anchoring, and
+            # residuals from before it belong to the old twin.
+            self.reset()
+        self._last_sigma = obs.twin_sigma
+        r = obs.value - obs.twin
+        if len(self._r) == self.window:
+            self._sum -= self._r[0]
+        self._r.append(r)
+        self._sum += r
+        if len(self._r) < self.window:
+            return Verdict.UNKNOWN
+        mean = self._sum / self.window
+        allowed = math.sqrt(obs.twin_sigma**2 + self.sigma**2 / self.window)
+        self.last_ratio = abs(mean) / allowed
+        if self.last_ratio <= 0.5 * self.n_sigma:
+            # Onset: the last time the residual was under half the threshold. A slow drift
+            # began about then (it had half its bias at detection); a jump began right after.
+            self._small_since = obs.t
+        if self.last_ratio > self.n_sigma:
+            self.onset = self._small_since
+            return Verdict.FAULT
+        return Verdict.OK
+
+
+class RoughnessDetector:
+    """More noise than the sensor's own: the variance of the second difference, per block."""
+
+    def __init__(self, sigma: float, block: int, false_alarm_prob: float, *,
+                 on_residual: bool = False) -> None:
+        """``block``: samples per block (>= 3); ``false_alarm_prob``: per block;
+        ``on_residual``: test ``value - twin`` (when the twin follows every fast change of the
+        true value, e.g. a torque from measured pressures) instead of the reading."""
+        if block < 3:
+            raise ValueError("block must be >= 3 samples")
+        self.on_residual = on_residual
+        self.sigma = sigma
+        self.block = block
+        nu = block / _MA2_INFLATION
+        self.threshold = float(chi2.isf(false_alarm_prob, nu)) / nu
+        self._x: deque[float] = deque(maxlen=3)
+        self._sum = 0.0
+        self._n = 0
+        self._start = 0.0
+        self._verdict = Verdict.UNKNOWN
+        self.onset = 0.0
+        self.last_ratio = 0.0
+
+    def reset(self) -> None:
+        self._x.clear()
+        self._sum = 0.0
+        self._n = 0
+        self._verdict = Verdict.UNKNOWN
+
+    def update(self, obs: Observation) -> Verdict:
+        if not obs.steady:
+            self.reset()
+            return Verdict.IDLE
+        x = self._x
+        x.append(obs.value - obs.twin if self.on_residual else obs.value)
+        if len(x) < 3:
+            return self._verdict
+        d = x[2] - 2.0 * x[1] + x[0]
+        if self._n == 0:
+            self._start = obs.t
+        self._sum += d * d
+        self._n += 1
+        if self._n >= self.block:
+            self.last_ratio = self._sum / self._n / (6.0 * self.sigma**2)
+            self._verdict = Verdict.FAULT if self.last_ratio > self.threshold else Verdict.OK
+            if self._verdict == Verdict.FAULT:
+                self.onset = self._start
+            self._sum = 0.0
+            self._n = 0
+        return self._verdict
