@@ -60,7 +60,10 @@ class PumpParams:
 
     Delivered flow ``Q = D*omega - G_leak*dp``: the volumetric efficiency falls with pressure and
     rises with speed.  ``G_leak`` is set so that the efficiency is ``eta_ref`` at ``dp_ref_bar`` and
-    ``speed_ref_rpm`` (the paper's 87.7 % at the scenario-1 opening load).
+    ``speed_ref_rpm`` (the paper's 87.7 % at the scenario-1 opening load).  ``eta_ref_close``, if
+    set, gives the pump turning in the closing direction its own leakage (a worn port plate
+    or a check valve leaking one way); unset, both directions share ``G_leak``.  ``coupled``
+    false is a broken shaft coupling: the motor turns, the pump does not.
     """
 
     displacement_cm3: float = 0.25  # cm^3/rev
@@ -68,10 +71,14 @@ class PumpParams:
     dp_ref_bar: float = 29.2
     speed_ref_rpm: float = 3000.0
     eta_hm: float = 0.9  # hydro-mechanical efficiency (motor torque only)
+    eta_ref_close: float | None = None  # None: the closing direction leaks as the opening one
+    coupled: bool = True  # false: broken motor-pump coupling (a fault; no flow)
 
     def __post_init__(self) -> None:
         _positive(self, "displacement_cm3", "dp_ref_bar", "speed_ref_rpm")
         _fraction(self, "eta_ref", "eta_hm")
+        if self.eta_ref_close is not None:
+            _fraction(self, "eta_ref_close")
 
     @property
     def displacement(self) -> float:
@@ -82,6 +89,14 @@ class PumpParams:
     def leak_conductance(self) -> float:
         """G_leak in m^3/(s Pa)."""
         return (1.0 - self.eta_ref) * self.displacement * self.speed_ref_rpm * RPM / (
+            self.dp_ref_bar * BAR)
+
+    @property
+    def leak_conductance_close(self) -> float:
+        """G_leak while the pump turns in the closing direction, m^3/(s Pa)."""
+        if self.eta_ref_close is None:
+            return self.leak_conductance
+        return (1.0 - self.eta_ref_close) * self.displacement * self.speed_ref_rpm * RPM / (
             self.dp_ref_bar * BAR)
 
 

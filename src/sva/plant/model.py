@@ -86,7 +86,10 @@ class PlantModel:
         self.piston_mass = p.cylinder.piston_mass
         self.seal_viscous = p.cylinder.viscous
         self.disp = p.pump.displacement
+        # What the pump delivers per radian of the motor: nothing through a broken coupling.
+        self.disp_pump = p.pump.displacement if p.pump.coupled else 0.0
         self.g_leak = p.pump.leak_conductance
+        self.g_leak_close = p.pump.leak_conductance_close
         self.eta_hm = p.pump.eta_hm
         self.tau = p.motor.time_constant
         self.omega_max = p.motor.max_speed_rpm * RPM
@@ -276,7 +279,7 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
     m_a, m_b, m_s, m_comp = _relieve(m, x_new, m_a, m_b, m_s, m_comp)
 
     dp_pump = (pa_n - pb_n) if feeds_cylinder else (ps_n - p_comp) if u.preload else 0.0
-    displaced = s.displaced + (dt * m.disp * omega if feeds_cylinder else 0.0)
+    displaced = s.displaced + (dt * m.disp_pump * omega if feeds_cylinder else 0.0)
     leaked = s.leaked + dt * abs(q_ab)
     return PlantState(t=s.t + dt, x=x_new, v=v_new, m_a=m_a, m_b=m_b, m_s=m_s, omega=omega,
                       current=_current(m, omega, alpha, dp_pump), rest=rest, m_comp=m_comp,
@@ -292,11 +295,12 @@ def _topology(m: PlantModel, u: PlantInput, omega: float, pb: float, ps: float
     q_a = q_b = q_s = 0.0
     g_ab = g_bs = ge_a = ge_s = 0.0
     if feeds_cylinder:
-        q_a = m.disp * omega
+        q_a = m.disp_pump * omega
         q_b = -q_a
-        g_ab = m.g_leak
+        # The leak path of the pump depends on the way it turns (closing: omega < 0).
+        g_ab = m.g_leak if omega >= 0.0 else m.g_leak_close
     elif u.preload and not released:
-        q_s = m.disp * omega  # from the compensator into the spring cylinder
+        q_s = m.disp_pump * omega  # from the compensator into the spring cylinder
         ge_s = m.g_leak  # pump leakage back to the compensator
     if released:
         dps = ps - pb
@@ -379,5 +383,7 @@ def _limit(m: PlantModel, oil: float, vol: float, m_comp: float) -> tuple[float,
 
 
 def _current(m: PlantModel, omega: float, alpha: float, dp_pump: float) -> float:
-    torque = m.j_motor * alpha + m.b_motor * omega + m.disp * dp_pump / m.eta_hm
+    # A broken coupling leaves the motor its own inertia and drag (the pump rotor's inertia is
+    # in j_motor too: a small error, kept so that the motor's speed loop does not change).
+    torque = m.j_motor * alpha + m.b_motor * omega + m.disp_pump * dp_pump / m.eta_hm
     return torque / m.kt

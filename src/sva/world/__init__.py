@@ -5,6 +5,6 @@ injected faults, and the ground truth only a simulation knows.
 firmware (NMT reset node restarts the controller, not the valve).
 """
 
-from sva.world.world import Truth, World
+from sva.world.world import MUTABLE_SECTIONS, SENSORS, Truth, World, sensor_key
 
-__all__ = ["Truth", "World"]
+__all__ = ["MUTABLE_SECTIONS", "SENSORS", "Truth", "World", "sensor_key"]

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sva.config.schema import SensorParams
+from sva.config.schema import RPM, SensorParams
 from sva.profile import FaultKind
 
 
@@ -48,16 +48,19 @@ class NoiseSource:
         return value
 
 
-class AnalogueSensor:
-    """One analogue sensor channel with its fault injection."""
+class FaultState:
+    """An injectable fault on one measurement channel (shared by every kind of channel).
 
-    def __init__(self, params: SensorParams, noise: NoiseSource) -> None:
-        self.params = params
-        self._noise = noise
-        self._span = params.range_hi - params.range_lo
-        self._levels = 2**params.adc_bits - 1
+    Applied to the transmitter output before any ADC. A fault that needs randomness (the
+    noise burst) draws from the channel's own noise source, and only while it is active,
+    so a run without faults draws exactly the same numbers as before faults existed.
+    """
+
+    __slots__ = ("_noise", "_spike_done", "fault")
+
+    def __init__(self, noise: NoiseSource) -> None:
         self.fault: Fault | None = None
-        self._last = params.range_lo
+        self._noise = noise
         self._spike_done = False
 
     def inject(self, fault: Fault) -> None:
@@ -67,29 +70,52 @@ class AnalogueSensor:
     def clear(self) -> None:
         self.fault = None
 
+    def apply(self, f: Fault, value: float, t: float, last: float) -> tuple[float, bool]:
+        """``value`` with fault ``f`` applied; the flag says "return ``last`` as it is"."""
+        kind = f.kind
+        if kind == FaultKind.STUCK:
+            return f.value, False
+        if kind == FaultKind.ZERO_VOLT:
+            return -math.inf, False  # the bottom of the range, whatever the channel's
+        if kind == FaultKind.BIAS:
+            return value + f.value, False
+        if kind == FaultKind.DRIFT:
+            return value + f.value * (t - f.start), False
+        if kind == FaultKind.NOISE_BURST:
+            return value + f.value * self._noise.normal(), False
+        if kind == FaultKind.SPIKE:
+            if not self._spike_done:
+                self._spike_done = True
+                return value + f.value, False
+            return value, False
+        if kind == FaultKind.FROZEN:
+            return last, True
+        return value, False
+
+
+class AnalogueSensor(FaultState):
+    """One analogue sensor channel with its fault injection."""
+
+    __slots__ = ("_last", "_levels", "_span", "params")
+
+    def __init__(self, params: SensorParams, noise: NoiseSource) -> None:
+        super().__init__(noise)
+        self.params = params
+        self._span = params.range_hi - params.range_lo
+        self._levels = 2**params.adc_bits - 1
+        self._last = params.range_lo
+
     def read(self, true_value: float, t: float) -> float:
         """Sample the sensor at time t for the physical value ``true_value``."""
         p = self.params
         value = true_value + p.noise_std * self._noise.normal()
         f = self.fault
         if f is not None:
-            kind = f.kind
-            if kind == FaultKind.STUCK:
-                value = f.value
-            elif kind == FaultKind.ZERO_VOLT:
+            value, hold = self.apply(f, value, t, self._last)
+            if hold:
+                return value
+            if value == -math.inf:  # 0 V: exactly the bottom of the range
                 value = p.range_lo
-            elif kind == FaultKind.BIAS:
-                value += f.value
-            elif kind == FaultKind.DRIFT:
-                value += f.value * (t - f.start)
-            elif kind == FaultKind.NOISE_BURST:
-                value += f.value * self._noise.normal()
-            elif kind == FaultKind.SPIKE:
-                if not self._spike_done:
-                    value += f.value
-                    self._spike_done = True
-            elif kind == FaultKind.FROZEN:
-                return self._last
         # 0-10 V transmitter into the ADC: clip to the rails, quantise.
         if not math.isfinite(value):  # a broken transmitter saturates; NaN reads bottom
             value = p.range_hi if value > 0.0 else p.range_lo
@@ -102,3 +128,31 @@ class AnalogueSensor:
     def voltage(self, reading: float) -> float:
         """The transmitter voltage corresponding to a reading (for diagnostics)."""
         return 10.0 * (reading - self.params.range_lo) / self._span
+
+
+class SpeedSensor(FaultState):
+    """The drive's motor speed measurement (a count over the period: digital, no ADC), rad/s.
+
+    Fault values are in rpm, the unit the drive reports; a ZERO_VOLT fault (encoder signal
+    lost) reads 0.
+    """
+
+    __slots__ = ("_last", "noise_std")
+
+    def __init__(self, noise_std: float, noise: NoiseSource) -> None:
+        super().__init__(noise)
+        self.noise_std = noise_std  # rad/s
+        self._last = 0.0
+
+    def read(self, true_value: float, t: float) -> float:
+        value = true_value + self.noise_std * self._noise.normal()
+        f = self.fault
+        if f is not None:
+            scaled = Fault(f.kind, f.value * RPM, f.start)
+            value, hold = self.apply(scaled, value, t, self._last)
+            if hold:
+                return value
+            if not math.isfinite(value):
+                value = 0.0
+        self._last = value
+        return value

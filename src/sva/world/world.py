@@ -8,19 +8,40 @@ current) is fixed: a seed gives the same run whatever reads the world.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from typing import NamedTuple
 
 import numpy as np
 
-from sva.config.schema import BAR, RPM, ActuatorConfig
+from sva.config.schema import BAR, RPM, ActuatorConfig, PlantParams
 from sva.firmware.io import DriveCommand, Readings
 from sva.plant.model import PlantInput, PlantModel, PlantOutputs, PlantState, step
 from sva.profile import FaultKind, SensorId
-from sva.world.sensors import AnalogueSensor, Fault, NoiseSource
+from sva.world.sensors import AnalogueSensor, Fault, FaultState, NoiseSource, SpeedSensor
 
 log = logging.getLogger(__name__)
+
+#: The parts of :class:`PlantParams` a running world may change (see :meth:`World.set_plant`).
+MUTABLE_SECTIONS = ("pump", "motor", "load")
+
+
+#: Every measurement the world produces that a fault can be injected on. The bus can select only
+#: the two redundant ones (:class:`sva.profile.SensorId`); a simulation reaches them all.
+SENSORS = ("position", "torque", "p_a", "p_b", "p_spring", "p_comp", "motor_speed")
+
+
+def sensor_key(sensor: SensorId | str) -> str:
+    """The world's name of a sensor: a :class:`SensorId`, its key, or one of :data:`SENSORS`."""
+    if isinstance(sensor, SensorId):
+        return sensor.key
+    if isinstance(sensor, str) and sensor.strip().lower() in SENSORS:
+        return sensor.strip().lower()
+    try:
+        return SensorId.parse(sensor).key
+    except ValueError:
+        raise ValueError(f"unknown sensor {sensor!r} (one of {', '.join(SENSORS)})") from None
 
 
 class Truth(NamedTuple):
@@ -49,6 +70,12 @@ class World:
             SensorId.TORQUE: AnalogueSensor(sc.torque, self._noise),
         }
         self.pressure_sensors = [AnalogueSensor(sc.pressure, self._noise) for _ in range(4)]
+        self.speed_sensor = SpeedSensor(sc.motor_speed_noise_rpm * RPM, self._noise)
+        ps = self.pressure_sensors
+        self.channels: dict[str, FaultState] = {
+            "position": self.sensors[SensorId.POSITION], "torque": self.sensors[SensorId.TORQUE],
+            "p_a": ps[0], "p_b": ps[1], "p_spring": ps[2], "p_comp": ps[3],
+            "motor_speed": self.speed_sensor}
         self.plant: PlantState = self.model.initial_state(0.0, preloaded=cfg.start_preloaded)
         self._outputs: PlantOutputs = self.model.outputs(self.plant)
 
@@ -71,9 +98,7 @@ class World:
             s = step(s, u, m, h)
             omega_sum += s.omega
         self.plant = s
-        noise_rpm = self.config.sensors.motor_speed_noise_rpm
-        omega_meas = omega_sum / self.n_sub + noise_rpm * RPM * self._noise.normal()
-        return self._sample(omega_meas)
+        return self._sample(self.speed_sensor.read(omega_sum / self.n_sub, s.t))
 
     def _sample(self, omega_meas: float) -> Readings:
         s = self.plant
@@ -92,6 +117,20 @@ class World:
             + self.config.sensors.motor_current_noise * self._noise.normal(),
             oil_temperature=self.config.plant.environment.oil_temperature)
 
+    # ---- the plant changing under the firmware (wear, leaks, a jam: simulation only) -------
+    def set_plant(self, params: PlantParams) -> None:
+        """Go on with the plant described by ``params``, from the state it is in now.
+
+        The state is physical (piston position and speed, oil volumes, motor speed), so it
+        keeps its meaning when the pump, the motor or the valve's load change. Parameters
+        that define what the state means (the cylinder's and the spring's geometry, the
+        compensator pressure) would make pressures jump: :data:`MUTABLE_SECTIONS` is what a
+        scenario may change.
+        """
+        self.model = PlantModel(params)
+        self.config = dataclasses.replace(self.config, plant=params)
+        self._outputs = self.model.outputs(self.plant)
+
     # ---- truth -----------------------------------------------------------------------------
     def truth(self) -> Truth:
         s, out = self.plant, self._outputs
@@ -101,16 +140,17 @@ class World:
     # ---- FaultInjector -------------------------------------------------------------------
     def inject_fault(self, sensor: SensorId | str, kind: FaultKind | int,
                      value: float = 0.0) -> None:
-        sid = SensorId.parse(sensor)
+        """Fault ``sensor`` (a :class:`SensorId` or any of :data:`SENSORS`; values in the
+        reading's unit: deg, N m, bar, rpm for the motor speed)."""
+        key = sensor_key(sensor)
         fault = Fault(FaultKind(kind), value, self.t)
-        self.sensors[sid].inject(fault)
-        log.info("t=%.2f fault injected on %s: %s %.3g", self.t, sid.key, fault.kind.name,
-                 value)
+        self.channels[key].inject(fault)
+        log.info("t=%.2f fault injected on %s: %s %.3g", self.t, key, fault.kind.name, value)
 
     def clear_fault(self, sensor: SensorId | str) -> None:
-        sid = SensorId.parse(sensor)
-        self.sensors[sid].clear()
-        log.info("t=%.2f fault cleared on %s", self.t, sid.key)
+        key = sensor_key(sensor)
+        self.channels[key].clear()
+        log.info("t=%.2f fault cleared on %s", self.t, key)
 
     def fault_injected(self, sensor: SensorId | str) -> bool:
-        return self.sensors[SensorId.parse(sensor)].fault is not None
+        return self.channels[sensor_key(sensor)].fault is not None
