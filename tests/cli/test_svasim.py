@@ -17,7 +17,7 @@ def test_run_writes_report_and_plot(tmp_path: Path, capsys: pytest.CaptureFixtur
     rep, png = tmp_path / "r.json", tmp_path / "p.png"
     assert main(["run", str(sc), "--report", str(rep), "--plot", str(png)]) == 0
     report = json.loads(rep.read_text())
-    assert report["scenario"] == "short" and report["report_version"] == 1
+    assert report["scenario"] == "short" and report["report_version"] == 2
     assert report["faults"][0]["latency_s"] <= 0.1
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     out = capsys.readouterr().out

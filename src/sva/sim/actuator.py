@@ -54,6 +54,8 @@ class StrokeRecord:
     eta_true_stroke: float = 0.0  # A*|dx| / (D*|integral omega|)
     eta_estimate: float = 0.0
     eta_variance: float = 0.0
+    coulomb_estimate: float = 0.0  # N m, the twin's estimate published at the stroke's end
+    coulomb_true: float = 0.0  # N m, the plant's running friction (mid-travel) at the end
     x0: float = 0.0
     disp0: float = 0.0
     leak0: float = 0.0
@@ -167,4 +169,7 @@ class Actuator:
             rec.eta_true_stroke = m.area * dx / displaced
         rec.eta_estimate = event.eta_estimate
         rec.eta_variance = event.eta_variance
+        # The last published estimate (one period old: friction is updated per window).
+        rec.coulomb_estimate = self.status.coulomb
+        rec.coulomb_true = m.params.load.coulomb
         self.strokes.append(rec)

@@ -1,19 +1,35 @@
-"""Run a scenario as fast as possible and build its report (documented in docs/report.md)."""
+"""Run a scenario as fast as possible and build its report (documented in docs/scenarios.md).
+
+One control period of a run: timed commands, the cycle driver, the timed events (sensor
+faults, plant changes and plant faults, at absolute times or relative to the cycle), the ramp
+updates, then :meth:`Actuator.step`. The report is built by :mod:`sva.sim.report`.
+"""
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from sva.config.loader import to_plain
-from sva.profile import Command, Source, State
-from sva.sim.actuator import Actuator, Sample, StrokeRecord
-from sva.sim.scenario import Scenario
+from sva.profile import Command, Refusal, State
+from sva.sim.actuator import Actuator, Sample
+from sva.sim.report import REPORT_VERSION, CycleStats, RunLog, accumulate, build_report
+from sva.sim.scenario import (
+    CycleSpec,
+    PlantChange,
+    PlantFault,
+    RelTime,
+    Scenario,
+    TimedFault,
+    Timing,
+    get_param,
+    set_param,
+)
 
 S = State
-REPORT_VERSION = 1
+__all__ = ["REPORT_VERSION", "RunResult", "Trace", "run_scenario"]
 
 
 @dataclass(slots=True)
@@ -33,6 +49,7 @@ class Trace:
     coulomb: list[float] = field(default_factory=list)
     state: list[int] = field(default_factory=list)
     position_source: list[int] = field(default_factory=list)
+    torque_source: list[int] = field(default_factory=list)
 
     def add(self, sample: Sample) -> None:
         s, truth = sample
@@ -49,19 +66,7 @@ class Trace:
         self.coulomb.append(s.coulomb)
         self.state.append(int(s.state))
         self.position_source.append(int(s.position_source))
-
-
-@dataclass(slots=True)
-class _CycleStats:
-    index: int
-    t_start: float
-    max_angle_diff: float = 0.0
-    t_max_angle_diff: float = 0.0
-    torque_n: int = 0
-    torque_plant_sum: float = 0.0
-    torque_twin_sum: float = 0.0
-    torque_absdiff_sum: float = 0.0
-    torque_absdiff_max: float = 0.0
+        self.torque_source.append(int(s.torque_source))
 
 
 @dataclass(slots=True)
@@ -71,48 +76,258 @@ class RunResult:
     actuator: Actuator
 
 
-class _CycleDriver:
-    """Issues OPEN / CLOSE with dwells, reacting to the actuator reaching its end positions."""
+class _Clock:
+    """When each phase of each cycle happened: resolves times relative to the cycle."""
 
-    def __init__(self, spec: Any) -> None:
+    def __init__(self) -> None:
+        self.times: dict[tuple[int, str], float] = {}
+
+    def mark(self, cycle: int, phase: str, t: float) -> None:
+        self.times.setdefault((cycle, phase), t)
+
+    def resolve(self, timing: Timing) -> float | None:
+        """The absolute time of ``timing``, or None while its phase has not happened yet."""
+        if isinstance(timing, RelTime):
+            t = self.times.get((timing.cycle, timing.phase))
+            return None if t is None else t + timing.offset
+        return timing
+
+
+class _CycleDriver:
+    """Issues OPEN / CLOSE with dwells, reacting to the actuator reaching its end positions;
+    marks each phase of each cycle on the clock."""
+
+    def __init__(self, spec: CycleSpec, clock: _Clock, mid_deg: float,
+                 refuse: Callable[[float, Command, Refusal], None]) -> None:
         self.spec = spec
         self.phase = "wait_open"
         self.next_t = spec.start
         self.done = 0
+        self.cycle = 0  # the cycle under way (1 = the first OPEN)
+        self.clock = clock
+        self.mid_deg = mid_deg
+        self._mid = False
+        self._refuse = refuse
+
+    def _command(self, a: Actuator, cmd: Command) -> None:
+        refusal = a.command(cmd)
+        if refusal:
+            self._refuse(a.t, cmd, Refusal(refusal))
 
     def poll(self, a: Actuator) -> None:
         spec = self.spec
         if spec.count and self.done >= spec.count and self.phase == "wait_open":
             return
-        st = a.state
-        if self.phase == "wait_open" and a.t >= self.next_t - 1e-9:
-            a.command(Command.OPEN)
-            self.phase = "opening"
-        elif self.phase == "opening" and st != S.S10_OPENING:
-            self.next_t = a.t + spec.open_dwell
-            self.phase = "wait_close"
-        elif self.phase == "wait_close" and a.t >= self.next_t - 1e-9:
-            a.command(Command.CLOSE)
-            self.phase = "closing"
-        elif self.phase == "closing" and st != S.S9_CLOSING:
-            self.next_t = a.t + spec.close_dwell
-            self.phase = "wait_open"
-            self.done += 1
+        st, now, mark = a.state, a.t, self.clock.mark
+        if self.phase == "wait_open" and now >= self.next_t - 1e-9:
+            self.cycle += 1
+            mark(self.cycle, "start-open", now)
+            self._command(a, Command.OPEN)
+            self.phase, self._mid = "opening", False
+        elif self.phase == "opening":
+            if st != S.S10_OPENING:
+                self.next_t = now + spec.open_dwell
+                self.phase = "wait_close"
+                mark(self.cycle, "end-open", now)
+                mark(self.cycle, "rest-open", now + 0.5 * spec.open_dwell)
+            elif not self._mid and a.truth.position >= self.mid_deg:
+                self._mid = True
+                mark(self.cycle, "mid-open", now)
+        elif self.phase == "wait_close" and now >= self.next_t - 1e-9:
+            mark(self.cycle, "start-close", now)
+            self._command(a, Command.CLOSE)
+            self.phase, self._mid = "closing", False
+        elif self.phase == "closing":
+            if st != S.S9_CLOSING:
+                self.next_t = now + spec.close_dwell
+                self.phase = "wait_open"
+                self.done += 1
+                mark(self.cycle, "end-close", now)
+                mark(self.cycle, "rest-close", now + 0.5 * spec.close_dwell)
+            elif not self._mid and a.truth.position <= self.mid_deg:
+                self._mid = True
+                mark(self.cycle, "mid-close", now)
+
+
+@dataclass(slots=True)
+class _Ramp:
+    param: str
+    v0: float
+    v1: float
+    t0: float
+    t1: float
+
+
+class _PlantSchedule:
+    """Plant parameters changing during the run: steps at once, ramps every ``period`` s.
+
+    Rebuilding the plant model costs ~15 us (a control period ~70 us), so ramps are updated
+    on a coarser grid than the control period; a ramp reaches its end value at the first
+    update at or after its end.
+    """
+
+    def __init__(self, a: Actuator, period: float) -> None:
+        self.a = a
+        self.period = period
+        self.active: list[_Ramp] = []
+        self.next_update = math.inf
+        self.changed: dict[str, Any] = {}  # param -> the value it has now
+
+    def get(self, param: str) -> Any:
+        return get_param(self.a.world.model.params, param)
+
+    def set(self, param: str, value: Any) -> None:
+        self.cancel(param)
+        self._apply({param: value})
+
+    def cancel(self, param: str) -> None:
+        self.active = [r for r in self.active if r.param != param]
+
+    def ramp(self, param: str, v0: float, v1: float, t0: float, t1: float) -> None:
+        if t1 <= t0:
+            self.set(param, v1)
+            return
+        self.set(param, v0)
+        self.active.append(_Ramp(param, v0, v1, t0, t1))
+        self.next_update = min(self.next_update, t0 + self.period)
+
+    def poll(self, now: float) -> None:
+        if now < self.next_update - 1e-9:
+            return
+        values = {}
+        for r in self.active:
+            frac = min(1.0, (now - r.t0) / (r.t1 - r.t0))
+            values[r.param] = r.v1 if frac >= 1.0 else r.v0 + (r.v1 - r.v0) * frac
+        self.active = [r for r in self.active if now < r.t1 - 1e-9]
+        self._apply(values)
+        self.next_update = now + self.period if self.active else math.inf
+
+    def _apply(self, values: dict[str, Any]) -> None:
+        params = self.a.world.model.params
+        for param, value in values.items():
+            params = set_param(params, param, value)
+        self.a.world.set_plant(params)
+        self.changed.update(values)
+
+
+class _Events:
+    """Everything a scenario makes happen at a time: pending until its time resolves."""
+
+    def __init__(self, a: Actuator, clock: _Clock, plant: _PlantSchedule, log: RunLog) -> None:
+        self.a, self.clock, self.plant, self.log = a, clock, plant, log
+        self.pending: list[tuple[Timing, Callable[[float], None]]] = []
+
+    def at(self, timing: Timing, fire: Callable[[float], None]) -> None:
+        self.pending.append((timing, fire))
+
+    def poll(self, now: float) -> None:
+        due = []
+        for item in self.pending:
+            t = self.clock.resolve(item[0])
+            if t is not None and now >= t - 1e-9:
+                due.append(item)
+        for item in due:
+            self.pending.remove(item)
+            item[1](now)
+
+    def _until(self, item: TimedFault | PlantFault, now: float,
+               clear: Callable[[float], None]) -> None:
+        if item.until is not None:
+            self.at(item.until, clear)
+        elif item.duration is not None:
+            self.at(now + item.duration, clear)
+        elif item.until_at is not None:
+            self.at(item.until_at, clear)
+
+    def sensor_fault(self, i: int, f: TimedFault) -> None:
+        rec = self.log.sensor_fault(i, f)
+
+        def clear(now: float) -> None:
+            self.a.clear_fault(f.sensor)
+            rec["t_cleared"] = now
+
+        def inject(now: float) -> None:
+            self.a.inject_fault(f.sensor, f.kind, f.value)
+            rec["t_injected"] = now
+            self._until(f, now, clear)
+            rec["until"] = _end_time(f, now)
+
+        self.at(f.start, inject)
+
+    def plant_change(self, i: int, c: PlantChange) -> None:
+        rec = self.log.plant_change(i, c)
+
+        def begin(now: float) -> None:
+            v0 = self.plant.get(c.param) if c.from_ is None or c.kind == "step" else c.from_
+            t1 = now + c.length(now)
+            self.plant.ramp(c.param, v0, c.to, now, t1)
+            rec.update({"t_start": now, "t_end": t1, "from": v0})
+
+        self.at(c.start, begin)
+
+    def plant_fault(self, i: int, f: PlantFault) -> None:
+        rec = self.log.plant_fault(i, f)
+        param = "load.coulomb" if f.kind == "JAM" else "pump.coupled"
+        before: list[Any] = []
+
+        def clear(now: float) -> None:
+            self.plant.set(param, before[0])
+            rec["t_cleared"] = now
+
+        def inject(now: float) -> None:
+            before.append(self.plant.get(param))
+            if f.kind == "JAM":
+                self.plant.ramp(param, before[0], f.value, now, now + f.ramp)
+            else:
+                self.plant.set(param, False)
+            rec["t_injected"] = now
+            self._until(f, now, clear)
+
+        self.at(f.start, inject)
+
+
+def _end_time(f: TimedFault, now: float) -> float | None:
+    """A fault's end as known at its injection (a relative end: not yet)."""
+    if f.until is not None:
+        return f.until
+    return now + f.duration if f.duration is not None else None
+
+
+def _setup(scenario: Scenario) -> tuple[Actuator, RunLog, _Events, _PlantSchedule,
+                                        _CycleDriver | None]:
+    a = Actuator(scenario.actuator)
+    log = RunLog(a)
+    clock = _Clock()
+    plant = _PlantSchedule(a, scenario.plant_update_period)
+    events = _Events(a, clock, plant, log)
+    # Absolute times in time order first (the order faults were applied in before relative
+    # times existed), then relative ones in file order.
+    def order(item: Any) -> tuple[int, float]:
+        t = item[1].start
+        return (1, 0.0) if isinstance(t, RelTime) else (0, t)
+
+    for i, f in sorted(enumerate(scenario.faults), key=order):
+        events.sensor_fault(i, f)
+    for i, c in enumerate(scenario.plant_changes):
+        events.plant_change(i, c)
+    for i, pf in enumerate(scenario.plant_faults):
+        events.plant_fault(i, pf)
+    cycle = None
+    if scenario.cycle is not None:
+        ctl = a.config.controller
+        cycle = _CycleDriver(scenario.cycle, clock,
+                             0.5 * (ctl.open_target_deg + ctl.close_target_deg), log.refused)
+    return a, log, events, plant, cycle
 
 
 def run_scenario(scenario: Scenario) -> RunResult:
     """Run ``scenario`` faster than real time; returns the report, the trace and the actuator."""
-    a = Actuator(scenario.actuator)
+    a, log, events, plant, cycle = _setup(scenario)
     trace = Trace()
     commands = sorted(scenario.commands, key=lambda c: c.t)
-    fault_on = sorted(scenario.faults, key=lambda f: f.t)
-    fault_off = sorted((f for f in scenario.faults if f.until is not None),
-                       key=lambda f: f.until or 0.0)
-    cycle = _CycleDriver(scenario.cycle) if scenario.cycle is not None else None
-    injected: list[dict[str, Any]] = []
-    cycles: list[_CycleStats] = []
-    cur: _CycleStats | None = None
-    ci = fi = fo = 0
+    cycles: list[CycleStats] = []
+    cur: CycleStats | None = None
+    ci = 0
     next_trace = 0.0
     steps = round(scenario.duration / a.dt)
     prev_state = a.state
@@ -121,152 +336,30 @@ def run_scenario(scenario: Scenario) -> RunResult:
         now = a.t
         while ci < len(commands) and commands[ci].t <= now + 1e-9:
             c = commands[ci]
-            a.command(c.command, c.target)
+            refusal = a.command(c.command, c.target)
+            if refusal:
+                log.refused(now, c.command, Refusal(refusal), "command")
             ci += 1
-        while fi < len(fault_on) and fault_on[fi].t <= now + 1e-9:
-            f = fault_on[fi]
-            a.inject_fault(f.sensor, f.kind, f.value)
-            injected.append({"sensor": f.sensor, "kind": f.kind.name, "value": f.value,
-                             "t_injected": now, "until": f.until})
-            fi += 1
-        while fo < len(fault_off) and (fault_off[fo].until or 0.0) <= now + 1e-9:
-            a.clear_fault(fault_off[fo].sensor)
-            fo += 1
         if cycle is not None:
             cycle.poll(a)
+        if events.pending:
+            events.poll(now)
+        plant.poll(now)
         sample = a.step()
         s = sample.status
+        log.watch(sample)
         # Cycles start with each opening stroke.
         if s.state == S.S10_OPENING and prev_state != S.S10_OPENING and \
                 prev_state != S.S9_CLOSING:
-            cur = _CycleStats(len(cycles) + 1, s.t)
+            cur = CycleStats(len(cycles) + 1, s.t)
             cycles.append(cur)
         prev_state = s.state
         if cur is not None:
-            _accumulate(cur, sample, a)
+            accumulate(cur, sample, a)
         if s.t >= next_trace - 1e-9:
             trace.add(sample)
             next_trace += scenario.trace_period
     wall = time.perf_counter() - wall0
-    report = _report(scenario, a, cycles, injected, wall, steps)
+    log.plant_changed = dict(plant.changed)
+    report = build_report(scenario, a, cycles, log, wall, steps)
     return RunResult(report, trace, a)
-
-
-#: The torque comparison (paper Fig. 8) takes steady motion only: a second after the start of
-#: the stroke, away from the seats.
-TORQUE_SETTLE_S = 1.0
-TORQUE_WINDOW_DEG = (6.0, 84.0)
-
-
-def _accumulate(c: _CycleStats, sample: Sample, a: Actuator) -> None:
-    s, truth = sample
-    diff = abs(truth.position - s.position_twin)
-    if diff > c.max_angle_diff:
-        c.max_angle_diff = diff
-        c.t_max_angle_diff = s.t
-    lo, hi = TORQUE_WINDOW_DEG
-    if s.state in (S.S9_CLOSING, S.S10_OPENING) and \
-            s.t - a.firmware.fsm.since >= TORQUE_SETTLE_S and lo <= truth.position <= hi:
-        d = abs(truth.torque - s.torque_twin)
-        c.torque_n += 1
-        c.torque_plant_sum += abs(truth.torque)
-        c.torque_twin_sum += abs(s.torque_twin)
-        c.torque_absdiff_sum += d
-        c.torque_absdiff_max = max(c.torque_absdiff_max, d)
-
-
-def _stroke_dict(r: StrokeRecord, travel: float) -> dict[str, Any]:
-    return {
-        "kind": r.kind, "t_start": r.t_start, "t_end": r.t_end, "target_deg": r.target,
-        "end_state": r.end_state, "plant_end_deg": r.plant_end, "twin_end_deg": r.twin_end,
-        "sensor_end_deg": r.sensor_end, "feedback_end_deg": r.feedback_end,
-        "feedback_source": r.feedback_source,
-        "plant_target_error_deg": r.plant_end - r.target,
-        "eos_diff_deg": r.twin_end - r.plant_end,
-        "eos_diff_pct_of_stroke": 100.0 * abs(r.twin_end - r.plant_end) / travel,
-        "eta_estimate": r.eta_estimate, "eta_variance": r.eta_variance,
-        "eta_true_rated": r.eta_true_rated, "eta_true_stroke": r.eta_true_stroke,
-        "eta_error_pct": 100.0 * (r.eta_estimate - r.eta_true_rated) / r.eta_true_rated
-        if r.eta_true_rated else None,
-    }
-
-
-def _report(sc: Scenario, a: Actuator, cycles: list[_CycleStats],
-            injected: list[dict[str, Any]], wall: float, steps: int) -> dict[str, Any]:
-    cfg = a.config.controller
-    travel = cfg.open_target_deg - cfg.close_target_deg
-    strokes = [_stroke_dict(r, travel) for r in a.strokes]
-    cyc_out = []
-    for i, c in enumerate(cycles):
-        t_end = cycles[i + 1].t_start if i + 1 < len(cycles) else a.t
-        # A stroke starts at its command, one period before the first S10 snapshot.
-        lo, hi = c.t_start - a.dt - 1e-9, t_end - a.dt - 1e-9
-        mine = [s for s in strokes if lo <= s["t_start"] < hi]
-        entry: dict[str, Any] = {
-            "index": c.index, "t_start": c.t_start, "t_end": t_end,
-            "max_angle_diff_deg": c.max_angle_diff, "t_max_angle_diff": c.t_max_angle_diff,
-        }
-        for kind in ("open", "close"):
-            ss = [s for s in mine if s["kind"] == kind]
-            entry[kind] = ss[-1] if ss else None
-        entry["torque"] = {
-            "samples": c.torque_n,
-            "plant_mean_abs_nm": c.torque_plant_sum / c.torque_n if c.torque_n else None,
-            "twin_mean_abs_nm": c.torque_twin_sum / c.torque_n if c.torque_n else None,
-            "mean_abs_diff_nm": c.torque_absdiff_sum / c.torque_n if c.torque_n else None,
-            "max_abs_diff_nm": c.torque_absdiff_max if c.torque_n else None,
-        }
-        cyc_out.append(entry)
-    events = a.redundancy_events()
-    faults_out = []
-    for f in injected:
-        det = next((e for e in events if e.sensor == f["sensor"] and e.kind == "fault"
-                    and e.t >= f["t_injected"] - 1e-9), None)
-        rec = next((e for e in events if e.sensor == f["sensor"] and e.kind == "recovered"
-                    and det is not None and e.t > det.t), None)
-        faults_out.append({**f,
-                           "t_detected": det.t if det else None,
-                           "latency_s": (det.t - f["t_injected"]) if det else None,
-                           "detectors": list(det.detectors) if det else [],
-                           "t_recovered": rec.t if rec else None})
-    false_alarms = [
-        {"t": e.t, "sensor": e.sensor, "detectors": list(e.detectors)} for e in events
-        if e.kind == "fault" and not any(
-            f["sensor"] == e.sensor and f["t_injected"] <= e.t + 1e-9 and (
-                f["until"] is None or e.t <= f["until"] + a.config.detector.stuck_window + 1.0)
-            for f in injected)]
-    first_fault = min((f["t_injected"] for f in injected), default=None)
-    after = [s for s in strokes if first_fault is not None and s["t_start"] >= first_fault]
-    s = a.status
-    return {
-        "report_version": REPORT_VERSION,
-        "scenario": sc.name, "description": sc.description,
-        "duration_s": sc.duration, "control_period_s": a.dt,
-        "plant_substeps": a.n_sub, "steps": steps, "seed": a.config.seed,
-        "wall_time_s": wall, "real_time_factor": sc.duration / wall if wall > 0 else math.inf,
-        "cycles": cyc_out,
-        "strokes": strokes,
-        "faults": faults_out,
-        "false_alarms": false_alarms,
-        "after_first_fault": {
-            "strokes": len(after),
-            "max_abs_plant_target_error_deg": max(
-                (abs(x["plant_target_error_deg"]) for x in after), default=None),
-            "all_completed": all(x["end_state"] in ("S4_CLOSED", "S5_OPEN", "S6_HOLDING")
-                                 for x in after),
-        },
-        "final": {
-            "t": s.t, "state": s.state.name,
-            "position_source": Source(s.position_source).name.lower(),
-            "eta_open": s.eta_open, "eta_open_var": s.eta_open_var,
-            "eta_close": s.eta_close, "eta_close_var": s.eta_close_var,
-            "coulomb_nm": s.coulomb, "coulomb_var": s.coulomb_var,
-            "process_torque_nm": s.process_torque, "process_torque_var": s.process_torque_var,
-            "estimator_frozen": {"open": bool(s.estimator_flags & 1),
-                                 "close": bool(s.estimator_flags & 2),
-                                 "friction": bool(s.estimator_flags & 4)},
-        },
-        "transitions": [{"t": t, "transition": tr.name, "to": tr.target.name}
-                        for t, tr in a.transitions],
-        "config": to_plain(a.config),
-    }
