@@ -160,9 +160,12 @@ def _cycles(cycles: list[CycleStats], strokes: list[dict[str, Any]], a: Actuator
     return out
 
 
-def _after(strokes: list[dict[str, Any]], t0: float | None) -> dict[str, Any]:
-    """The strokes that began at or after ``t0``: how well they ended."""
-    after = [s for s in strokes if t0 is not None and s["t_start"] >= t0 - 1e-9]
+def _after(strokes: list[dict[str, Any]], t0: float | None, key: str = "t_end"
+           ) -> dict[str, Any]:
+    """The strokes that ended (``key="t_start"``: began) at or after ``t0``: how they ended.
+
+    Per fault, the stroke the fault struck in counts: it ended after the fault."""
+    after = [s for s in strokes if t0 is not None and s[key] >= t0 - 1e-9]
     return {
         "strokes": len(after),
         "max_abs_plant_target_error_deg": max(
@@ -279,7 +282,7 @@ def build_report(sc: Scenario, a: Actuator, cycles: list[CycleStats], log: RunLo
                  if f["t_injected"] is not None]
     plant_faults = [{**f, "after": _after(strokes, f["t_injected"])}
                     for _, f in sorted(log.plant_faults.items())]
-    after_first = _after(strokes, min(injected, default=None))
+    after_first = _after(strokes, min(injected, default=None), "t_start")
     del after_first["any_s11"]
     sensors = {}
     for name in ("position", "torque"):

@@ -196,8 +196,9 @@ class _PlantSchedule:
             return
         values = {}
         for r in self.active:
-            frac = min(1.0, (now - r.t0) / (r.t1 - r.t0))
-            values[r.param] = r.v1 if frac >= 1.0 else r.v0 + (r.v1 - r.v0) * frac
+            done = now >= r.t1 - 1e-9  # exactly the end value, whatever the rounding of t
+            values[r.param] = r.v1 if done else r.v0 + (r.v1 - r.v0) * (now - r.t0) / (
+                r.t1 - r.t0)
         self.active = [r for r in self.active if now < r.t1 - 1e-9]
         self._apply(values)
         self.next_update = now + self.period if self.active else math.inf
