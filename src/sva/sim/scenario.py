@@ -43,7 +43,10 @@ from sva.config.schema import ActuatorConfig, PlantParams
 from sva.profile import Command, FaultKind
 from sva.world import MUTABLE_SECTIONS
 
-BUILTIN = ("paper-1", "paper-2", "healthy-1h")
+BUILTIN = ("paper-1", "paper-2", "healthy-1h",
+           # issue 11: the faults real sensors have, and a plant that changes
+           "drift-rest", "drift-motion", "bias-step", "noise-burst", "torque-stuck",
+           "pump-wear", "sudden-leak")
 
 #: Points of a cycle a time can be given relative to. ``start-*``: the command; ``mid-*``: the
 #: valve (truly) passing mid-travel; ``end-*``: the end of the stroke; ``rest-*``: halfway

@@ -1,0 +1,20 @@
+name: torque-stuck
+description: >
+  Torque sensor stuck at 180 N m (a plausible running torque) from mid-travel of the third
+  opening stroke; permanent.
+duration: 400.0
+actuator:
+  seed: 15
+  plant:
+    load:
+      seat_factor: 0.0        # the paper's constant resistive load
+  twin:
+    eta_open_init: 0.72
+    eta_close_init: 0.72
+cycle:                      # the paper's cycle: open, 20 s dwell, close, 20 s dwell
+  start: 2.0
+  open_dwell: 20.0
+  close_dwell: 20.0
+  count: 0
+faults:
+  - {at: {cycle: 3, phase: mid-open}, sensor: torque, kind: STUCK, value: 180.0}
