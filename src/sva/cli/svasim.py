@@ -5,6 +5,7 @@
     svasim list
     svasim config            # the default configuration as YAML (every key, documented units)
     svasim validate FILE     # check a scenario or --config file without running it
+    svasim sweep examples/sweep-drift.yaml --out results/drift   # Monte-Carlo sweep
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ def _summary(report: dict[str, Any]) -> str:
                      f"{aff['max_abs_plant_target_error_deg']:.2f} deg, all completed: "
                      f"{aff['all_completed']}")
     lines.append(f"  false alarms: {len(report['false_alarms'])}")
+    for r in report.get("refusals", []):
+        lines.append(f"  refused {r['command']} at {r['t']:.2f} s: {r['refusal']}")
     fin = report["final"]
     lines.append(f"  final: eta open {fin['eta_open']:.4f} (var {fin['eta_open_var']:.1e}), "
                  f"eta close {fin['eta_close']:.4f} (var {fin['eta_close_var']:.1e}), "
@@ -105,6 +108,12 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from sva.sim.sweep import main_sweep
+
+    return main_sweep(args.file, args.out, args.workers, args.backend, plot=not args.no_plot)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="svasim", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -124,6 +133,16 @@ def build_parser() -> argparse.ArgumentParser:
     val = sub.add_parser("validate", help="check a scenario or configuration file")
     val.add_argument("file")
     val.set_defaults(func=_cmd_validate)
+    sw = sub.add_parser("sweep", help="Monte-Carlo sweep of a scenario (parallel, resumable)")
+    sw.add_argument("file", help="sweep file (YAML: base, runs, seed, fault, axes)")
+    sw.add_argument("--out", metavar="PREFIX",
+                    help="results PREFIX.jsonl, table PREFIX.md, plot PREFIX.png "
+                         "(default: the sweep file's name, here)")
+    sw.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores)")
+    sw.add_argument("--backend", choices=("process", "dask"), default="process",
+                    help="process pool (default) or dask.distributed (if installed)")
+    sw.add_argument("--no-plot", action="store_true", help="no summary plot")
+    sw.set_defaults(func=_cmd_sweep)
     return parser
 
 
