@@ -70,6 +70,7 @@ class RunLog:
         self.bias: dict[str, list[tuple[float, float]]] = {"position": [], "torque": []}
         self.plant_changed: dict[str, Any] = {}
         self._faulty = {"position": False, "torque": False}
+        self.faulty_any = False  # a sensor is declared faulty (watch() must see it recover)
 
     def sensor_fault(self, i: int, f: TimedFault) -> dict[str, Any]:
         rec = {"index": i, "sensor": f.sensor, "kind": f.kind.name, "value": f.value,
@@ -110,6 +111,7 @@ class RunLog:
             self._faulty["torque"] = tf
             if tf:
                 self.bias["torque"].append((s.t, s.torque_sensor - truth.torque))
+        self.faulty_any = pf or tf
 
     def bias_at(self, sensor: str, t: float) -> float | None:
         return next((b for tb, b in self.bias.get(sensor, ()) if abs(tb - t) < 1e-6), None)

@@ -15,7 +15,14 @@ from typing import Any
 
 from sva.profile import Command, Refusal, State
 from sva.sim.actuator import Actuator, Sample
-from sva.sim.report import REPORT_VERSION, CycleStats, RunLog, accumulate, build_report
+from sva.sim.report import (
+    FAULTY,
+    REPORT_VERSION,
+    CycleStats,
+    RunLog,
+    accumulate,
+    build_report,
+)
 from sva.sim.scenario import (
     CycleSpec,
     PlantChange,
@@ -345,10 +352,14 @@ def run_scenario(scenario: Scenario) -> RunResult:
             cycle.poll(a)
         if events.pending:
             events.poll(now)
-        plant.poll(now)
+        if now >= plant.next_update - 1e-9:
+            plant.poll(now)
         sample = a.step()
         s = sample.status
-        log.watch(sample)
+        # The common case (sensors trusted, nothing faulty) costs one test, not a call.
+        if s.position_source or s.torque_source or log.faulty_any or \
+                (s.position_flags | s.torque_flags) & FAULTY:
+            log.watch(sample)
         # Cycles start with each opening stroke.
         if s.state == S.S10_OPENING and prev_state != S.S10_OPENING and \
                 prev_state != S.S9_CLOSING:
