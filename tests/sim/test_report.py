@@ -8,13 +8,16 @@ import pytest
 from sva.sim.runner import run_scenario
 from sva.sim.scenario import scenario_from_text
 
+# The second fault starts 2.8 s after the first is cleared: recovery takes recovery_time
+# (2 s) of positive evidence, which begins once the stuck window and a roughness block after
+# the jump back are clean again (up to ~0.5 s).
 TEXT = """name: attribution
 duration: 40
 actuator: {seed: 5, detector: {recovery_time: 2.0}}
 cycle: {start: 1, open_dwell: 6, close_dwell: 6, count: 0}
 faults:
   - {t: 0.5, sensor: position, kind: ZERO_VOLT, until: 0.8}
-  - {t: 3.0, sensor: position, kind: ZERO_VOLT, until: 4.0}
+  - {t: 3.6, sensor: position, kind: ZERO_VOLT, until: 4.6}
   - {t: 20.0, sensor: torque, kind: NOISE_BURST, value: 3000, duration: 0.5}
 """
 
@@ -30,7 +33,7 @@ def test_every_detection_and_recovery_is_attributed(report: dict) -> None:
         assert f["latency_s"] is not None and f["latency_s"] <= 0.1
         assert len(f["detections"]) == 1 and len(f["recoveries"]) == 1
     assert second["t_detected"] > second["t_injected"] >= first["t_recovered"]
-    # bias = reading (-30 deg: 0 V) - true angle: closed at 0.5 s, opening at 3 s
+    # bias = reading (-30 deg: 0 V) - true angle: closed at 0.5 s, opening at 3.6 s
     assert first["bias_at_detection"] == pytest.approx(-30.0, abs=0.5)
     assert second["bias_at_detection"] < -35.0
     pos = report["sensors"]["position"]
