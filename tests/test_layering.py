@@ -2,7 +2,7 @@
 
     profile      <- everything                (imports nothing of the project)
     config       <- plant, firmware, world, ... (imports nothing but itself)
-    plant        <- world; twin uses its kinematics (pure geometry)
+    plant        <- world; twin uses its kinematics and friction laws (pure, shared design laws)
     firmware (firmware, control, twin, redundancy): no world, sim, node, master, bus, cli
     world        <- sim, cli                  (plant + sensors; the firmware's I/O contract)
     node         : no world, sim, master, cli (the firmware and its I/O are handed to it)
@@ -18,6 +18,12 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "sva"
 FIRMWARE = {"firmware", "control", "twin", "redundancy"}
+#: What the firmware may use of the plant: the laws the real actuator's datasheet gives and
+#: its twin shares (geometry; the friction laws: seat shape, friction ageing), pure functions
+#: of numbers. The plant's modules that hold its true parameters or state are off limits.
+PLANT_SHARED = {"kinematics", "friction"}
+PLANT_STATE = {f"plant.{p.stem}" for p in (SRC / "plant").glob("*.py")
+               if p.stem not in PLANT_SHARED | {"__init__"}}
 #: package -> packages it must not import (``sva.`` prefix implied; a dotted name forbids that
 #: module only).
 FORBIDDEN: dict[str, set[str]] = {
@@ -27,8 +33,7 @@ FORBIDDEN: dict[str, set[str]] = {
                "sim", "twin", "world"},
     "plant": {"bus", "cli", "control", "firmware", "master", "node", "redundancy", "sim",
               "twin", "world"},
-    **{pkg: {"world", "sim", "node", "master", "bus", "cli", "plant.model", "plant.load"}
-       for pkg in FIRMWARE},
+    **{pkg: {"world", "sim", "node", "master", "bus", "cli", *PLANT_STATE} for pkg in FIRMWARE},
     "world": {"node", "master", "sim", "cli", "bus", "control", "twin", "redundancy",
               "firmware.firmware"},
     "node": {"world", "sim", "master", "cli", "plant"},
@@ -75,3 +80,12 @@ def test_the_checker_finds_a_violation(tmp_path: Path) -> None:
 def test_every_package_has_rules() -> None:
     packages = {p.name for p in SRC.iterdir() if (p / "__init__.py").exists()}
     assert packages - set(FORBIDDEN) <= {"bus", "cli", "sim"}  # the top of the stack
+
+
+def test_the_firmware_may_use_only_the_shared_laws_of_the_plant() -> None:
+    assert {"plant.model", "plant.load"} <= PLANT_STATE
+    assert not {f"plant.{p}" for p in PLANT_SHARED} & PLANT_STATE
+    for name in PLANT_SHARED:  # they reach no plant state through an import of their own
+        used = {i.removeprefix("sva.") for i in _imports(SRC / "plant" / f"{name}.py")}
+        assert not {u for u in used if u.startswith("plant.")} & PLANT_STATE
+        assert all(u.startswith(("config", "plant")) for u in used)

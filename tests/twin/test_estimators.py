@@ -89,3 +89,35 @@ def test_impossible_observation_is_rejected_by_the_innovation_gate() -> None:
     assert z < 0.0
     assert est.filter.update(100.0, z, np.array([1.0]), r) is None
     assert est.filter.rejected == 1 and len(est.filter.history) == n and est.eta == eta
+
+
+def test_seat_friction_is_observed_in_the_seat_zones() -> None:
+    """Windows away from the seats (s = 0) and in the creep into each seat (s ~ 0.6) give H of
+    rank 3: the seat friction separates from Coulomb friction and process torque."""
+    rng = np.random.default_rng(16)
+    est = FrictionEstimator(100.0, 0.0, 2500.0, 0.01, 0.25, window=1.0, sigma_torque=1.5,
+                            seat0=50.0)
+    t = 0.0
+    coulomb, process, seat = 150.0, 30.0, 75.0
+    for direction in (1.0, -1.0) * 3:
+        for prox, n in ((0.0, 600), (0.6, 150)):  # mid-stroke, then the creep into a seat
+            for _ in range(n):
+                t += 0.01
+                torque = (coulomb + seat * prox) * direction + process + rng.normal(0, 1.5)
+                est.sample(t, torque, direction, 0.0, healthy=True, valid=True,
+                           proximity=prox)
+    assert est.seat_torque == pytest.approx(seat, abs=1.0)
+    assert est.coulomb == pytest.approx(coulomb, abs=0.5)
+    assert est.process_torque == pytest.approx(process, abs=0.5)
+    seat_windows = [h for h in est.filter.history if h.x[2] != 50.0]
+    assert seat_windows  # the seat zone was observed
+
+
+def test_a_window_does_not_straddle_the_edge_of_a_seat_zone() -> None:
+    est = FrictionEstimator(150.0, 30.0, 2500.0, 0.01, 0.25, window=1.0, sigma_torque=1.5)
+    t = 0.0
+    for k in range(150):  # 0.75 s away from the seat, then 0.75 s in it: no full window
+        t += 0.01
+        est.sample(t, 180.0, 1.0, 0.0, healthy=True, valid=True,
+                   proximity=0.0 if k < 75 else 0.5)
+    assert est.filter.history == []

@@ -51,3 +51,50 @@ def test_esd_spring_closes_the_twin() -> None:
     for _ in range(200):
         tw.step(PlantInput(solenoid_energised=False), 0.0, 0.01)
     assert math.isclose(tw.angle_deg, -1.0, abs_tol=0.05)  # on the closing stop
+
+
+def _seat_twin() -> DigitalTwin:
+    # design seat factor 0.5 of a 150 Nm Coulomb friction: 75 Nm more on a seat
+    return DigitalTwin(PlantParams(), TwinParams(eta_open_init=0.9, coulomb_init=150.0,
+                                                 process_torque_init=30.0))
+
+
+def test_seat_friction_fades_over_the_seat_width_and_is_the_plants_law() -> None:
+    from sva.plant.load import running_friction as plant_running
+
+    tw = _seat_twin()
+    load = PlantParams().load
+    assert tw.seat_torque == pytest.approx(75.0)
+    for deg in (0.0, 1.0, 2.5, 4.9, 5.0, 45.0, 87.0, 90.0):
+        th = math.radians(deg)
+        assert tw.running_friction(th) == pytest.approx(plant_running(th, load), rel=1e-12)
+    assert tw.running_friction(math.radians(2.5)) == pytest.approx(150.0 + 37.5)
+
+
+def test_opening_into_the_seat_traps_the_seat_friction() -> None:
+    tw = _seat_twin()
+    tw.anchor(80.0)
+    u = PlantInput(omega_cmd=3000 * RPM, blocking_open=True)
+    while tw.angle_deg < 89.5:
+        tw.step(u, 3000 * RPM, 0.01)
+    prox = 1.0 - (90.0 - tw.angle_deg) / 5.0
+    tw.step(PlantInput(blocking_open=False), 0.0, 0.01)  # the pump stops: blocked at rest
+    at_rest = tw.outputs().torque
+    # within the last step's rise of the seat friction (0.1 deg at full speed: 1.5 Nm)
+    assert at_rest == pytest.approx(150.0 + 75.0 * prox + 30.0, abs=3.0)  # ~250 Nm, not 180
+
+
+def test_breakaway_after_a_dwell_needs_more_pressure_than_running() -> None:
+    tw = _seat_twin()
+    tw.anchor(45.0)
+    for _ in range(300):  # 3 s at rest: static friction aged to (almost) the full 1.3x
+        tw.step(PlantInput(blocking_open=False), 0.0, 0.01)
+    u = PlantInput(omega_cmd=3000 * RPM, blocking_open=True)
+    peak = 0.0
+    for _ in range(100):
+        tw.step(u, 3000 * RPM, 0.01)
+        peak = max(peak, tw.dp * tw.area * tw.kin.arm(tw.x))
+    assert peak == pytest.approx(1.3 * 150.0 + 30.0, rel=0.02)  # broke away at 225 Nm
+    running = tw.dp * tw.area * tw.kin.arm(tw.x)
+    assert running == pytest.approx(180.0, rel=0.01)  # the excess went into motion
+    assert tw.rest == 0.0

@@ -333,8 +333,13 @@ class TwinParams:
     # being debounced), not the valve: anchor_gate_deg + anchor_gate_sigmas * noise + 2 ADC steps.
     anchor_gate_deg: float = 0.5
     anchor_gate_sigmas: float = 6.0
+    # Nm of extra running friction on a seat the twin starts from; None: the design seat factor
+    # (plant.load.seat_factor) times coulomb_init. The friction filter estimates it.
+    seat_torque_init: float | None = None
 
     def __post_init__(self) -> None:
+        if self.seat_torque_init is not None:
+            _non_negative(self, "seat_torque_init")
         if self.max_open_loop_strokes < 1:
             raise ValueError("max_open_loop_strokes must be >= 1")
         _fraction(self, "eta_open_init", "eta_close_init")
@@ -358,7 +363,10 @@ class EstimatorParams:
     min_speed_rpm: float = 300.0  # no torque observation below this motor speed
     settle_time: float = 0.5  # s after the start of motion before torque is observed
     steady_min_deg: float = 6.0  # torque is observed only inside this window of the travel,
-    steady_max_deg: float = 84.0  # away from the seats (the twin has no seat friction)
+    steady_max_deg: float = 84.0  # away from the seats (where the twin's friction is plain)
+    # ... and, with the twin's seat model, within seat_width_deg of each seat (the creep into
+    # the seat at the end of a stroke): the friction filter's seat-friction state.
+    observe_seats: bool = True
     # An observation whose innovation exceeds this many standard deviations is rejected: wide,
     # because the tiling of a stroke needs every window, but it stops a wild value.
     innovation_gate: float = 25.0

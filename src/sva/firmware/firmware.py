@@ -292,12 +292,17 @@ class Firmware:
         self.est_open.filter.frozen = self.est_close.filter.frozen = not pos_ok
         if state in STROKE_STATES:
             e = self.config.estimator
+            # The twin models the seats: their zones are observed too (the seat friction), with
+            # the seat term at the vouched sensor's angle (an untrained twin lags by degrees).
+            seat = 0.0
+            if e.observe_seats:
+                seat = twin.seat_proximity(math.radians(r.position) if pos_ok else None)
             steady = (t - self._motion_start >= e.settle_time
                       and abs(r.motor_speed) >= e.min_speed_rpm * RPM
-                      and e.steady_min_deg <= twin_deg <= e.steady_max_deg)
+                      and (e.steady_min_deg <= twin_deg <= e.steady_max_deg or seat > 0.0))
             direction = 1.0 if twin.speed > 0.0 else -1.0 if twin.speed < 0.0 else 0.0
             self.est_friction.sample(t, r.torque, direction, twin.viscous * twin.speed, tq_ok,
-                                     steady)
+                                     steady, proximity=seat)
         else:
             self.est_friction.filter.frozen = not tq_ok
         n_updates = (len(self.est_open.filter.history) + len(self.est_close.filter.history)
@@ -424,6 +429,7 @@ class Firmware:
         tw.eta_close = self.est_close.eta
         tw.coulomb = self.est_friction.coulomb
         tw.process_torque = self.est_friction.process_torque
+        tw.seat_torque = max(self.est_friction.seat_torque, 0.0)  # friction can't push
 
     def _on_transition(self, before: State, tr: Transition) -> None:
         t = self.t

@@ -53,5 +53,5 @@ def build_estimators(cfg: ActuatorConfig, twin: DigitalTwin
     est_friction = FrictionEstimator(
         cfg.twin.coulomb_init, cfg.twin.process_torque_init, e.friction_var_init, e.friction_q,
         e.friction_r_floor, window=e.window, sigma_torque=cfg.sensors.torque.noise_std,
-        gate=e.innovation_gate)
+        gate=e.innovation_gate, seat0=twin.seat_torque)
     return est_open, est_close, est_friction

@@ -17,9 +17,14 @@ Volumetric efficiency (one filter for opening, one for closing; 1 state)
     stroke matches the plant's when the estimate equals the mean of the observations.  The
     observation variance R follows from the sensor's noise and quantisation over the window.
 
-Load friction (2 states: Coulomb friction and process torque)
+Load friction (3 states: Coulomb friction T_c, process torque T_p, seat friction T_s)
     Observation: the mean measured stem torque over a window of steady motion minus the viscous
-    term, with H = [sign(omega_v), 1]; opening and closing together make both states observable.
+    term, z = mean(T - c*omega_v), with H = [sign(omega_v), 1, sign(omega_v) * mean(s(theta))]
+    where s(theta) is the seat-shape term (1 on a seat, 0 at the seat width; the model is
+    linear in the states, so the window's mean of H is exact).  A window lies either in a seat
+    zone (s > 0) or away from the seats (s = 0, the third column is 0).  Opening and closing
+    away from the seats separate T_c from T_p; the creep into each seat at the end of every
+    stroke (mean s of about 0.5) observes T_s: the four kinds of window give H of rank 3.
 
 Each filter keeps its prior (after predict) and posterior (after update) and the last innovation
 y and its variance S: what a fault detector or a master wants to see.
@@ -174,16 +179,19 @@ class FrictionEstimator:
 
     def __init__(self, coulomb0: float, process0: float, var0: float, q: float,
                  r_floor: float, *, window: float, sigma_torque: float,
-                 gate: float = 25.0) -> None:
-        self.filter = RandomWalkKF(np.array([coulomb0, process0]), np.eye(2) * var0,
-                                   np.eye(2) * q, gate)
+                 gate: float = 25.0, seat0: float = 0.0) -> None:
+        """States x = [T_c, T_p, T_s] (Nm), shape (3, 1); P0 = var0 * I, Q = q * I (3, 3)."""
+        self.filter = RandomWalkKF(np.array([coulomb0, process0, seat0]), np.eye(3) * var0,
+                                   np.eye(3) * q, gate)
         self.window = window
         self.r_floor = r_floor
         self.sigma = sigma_torque
         self._sum = 0.0
+        self._prox = 0.0  # sum of the seat-shape term over the window
         self._n = 0
         self._t0 = 0.0
         self._sign = 0.0
+        self._seat = False  # the window lies in a seat zone
 
     @property
     def coulomb(self) -> float:
@@ -193,29 +201,41 @@ class FrictionEstimator:
     def process_torque(self) -> float:
         return self.filter.x[1]
 
+    @property
+    def seat_torque(self) -> float:
+        """Extra running friction on a seat, Nm (T_s)."""
+        return self.filter.x[2]
+
     def reset_window(self) -> None:
         self._n = 0
         self._sum = 0.0
+        self._prox = 0.0
 
     def sample(self, t: float, torque: float, direction: float, viscous_torque: float,
-               healthy: bool, valid: bool) -> None:
-        """Accumulate a sample of (measured torque - viscous term) while moving steadily."""
+               healthy: bool, valid: bool, proximity: float = 0.0) -> None:
+        """Accumulate a sample of (measured torque - viscous term) while moving steadily;
+        ``proximity``: the seat-shape term s(theta) at the sample (0 away from the seats)."""
         if not healthy:
             self.filter.frozen = True
             self.reset_window()
             return
         self.filter.frozen = False
-        if not valid or direction == 0.0 or (self._n and direction != self._sign):
+        seat = proximity > 0.0
+        if not valid or direction == 0.0 or (self._n and (direction != self._sign
+                                                          or seat != self._seat)):
             self.reset_window()
-            return
+            if not valid or direction == 0.0:
+                return
         if self._n == 0:
-            self._t0, self._sign = t, direction
+            self._t0, self._sign, self._seat = t, direction, seat
         self._sum += torque - viscous_torque
+        self._prox += proximity
         self._n += 1
         if t - self._t0 >= self.window - 1e-9:
             z = self._sum / self._n
             r = max(self.sigma**2 / self._n, self.r_floor)
-            self.filter.update(t, z, np.array([self._sign, 1.0]), r)
+            h = np.array([self._sign, 1.0, self._sign * self._prox / self._n])
+            self.filter.update(t, z, h, r)
             self.reset_window()
 
 

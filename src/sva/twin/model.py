@@ -19,14 +19,19 @@ with scalar blocks, written out rather than as matrices because they are 1x1 or 
   p_k = p_{k-1} +- (dt * beta / V) Q_k, the suction side being held at the anti-cavitation valves'
   cracking pressure; once it is reached, x_k = x_{k-1} + (dt/A) Q_k, clamped at the end stops.
   A blocked cylinder keeps its trapped pressures.  The kinematics give the valve angle;
-* load: y = H theta_p + viscous*omega_v with H = [sign(omega_v), 1] and the parameter vector
-  theta_p = [Coulomb friction, process torque] (estimated);
+* load: y = H theta_p + viscous*omega_v with H = [sign(omega_v), 1, sign(omega_v)*s(theta)] and
+  the parameter vector theta_p = [Coulomb friction, process torque, seat friction] (estimated);
+  s(theta) is the seat-shape term (1 on a seat, 0 at ``seat_width_deg`` from it).  To start
+  moving, the stem must also overcome the static friction, which grows with the time at rest
+  up to ``breakaway_ratio`` times the running friction (friction ageing); the laws and the
+  seat width, breakaway ratio and ageing time constant are the design data
+  (:mod:`sva.plant.friction`), the friction levels are estimated;
 * fail-safe spring: quasi-static, the spring pushes oil through the damping orifice on ESD.
 
 It is simpler than the plant: no inertia, no pressure dynamics beyond the oil's compliance,
-friction lumped (no breakaway, no seats), no stick-slip.  It shares the design data (geometry,
-displacement, spring) with the plant configuration, but never the plant's state or its true
-efficiency and friction.
+no stick-slip.  It shares the design data (geometry, displacement, spring, the friction laws
+and their shape parameters) with the plant configuration, but never the plant's state or its
+true efficiency and friction levels.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from typing import NamedTuple
 
 from sva.config.schema import BAR, RPM, PlantParams, TwinParams
 from sva.firmware.io import DriveCommand
+from sva.plant.friction import breakaway_friction, running_friction, seat_proximity
 from sva.plant.kinematics import Kinematics
 
 
@@ -56,7 +62,11 @@ class DigitalTwin:
         self.stroke = plant.cylinder.stroke
         self.disp = plant.pump.displacement
         self.omega_ref = twin.speed_ref_rpm * RPM
-        self.viscous = plant.load.viscous  # design value
+        load = plant.load  # design values: the friction laws' shape, not their levels
+        self.viscous = load.viscous
+        self.seat_width = math.radians(load.seat_width_deg)
+        self.breakaway_ratio = load.breakaway_ratio
+        self.dwell_time_constant = load.dwell_time_constant
         fs = plant.failsafe
         self.spring_area = fs.spring_area
         self.spring_stroke = fs.spring_stroke
@@ -73,6 +83,10 @@ class DigitalTwin:
         self.eta_close = twin.eta_close_init
         self.coulomb = twin.coulomb_init
         self.process_torque = twin.process_torque_init
+        # Extra friction on a seat (Nm): the datasheet's seat factor applied to the twin's own
+        # friction belief, unless configured.
+        self.seat_torque = (load.seat_factor * twin.coulomb_init if twin.seat_torque_init is None
+                            else twin.seat_torque_init)
         # State.
         self.x = 0.0
         self.p_a = 0.0  # Pa gauge
@@ -82,6 +96,7 @@ class DigitalTwin:
         self.path_deg = 0.0  # cumulative modelled motion (deg), not moved by anchoring
         self.speed = 0.0
         self.flow = 0.0
+        self.rest = 1.0e3  # s the piston has been at rest (friction ageing); boot: long at rest
         self.anchored = False
 
     # ---- modules -------------------------------------------------------------------------
@@ -96,10 +111,27 @@ class DigitalTwin:
             return 0.0
         return mag if omega > 0.0 else -mag
 
-    def load_torque(self, speed: float) -> float:
-        """Load module: stem torque at valve speed ``speed`` (rad/s)."""
+    def seat_proximity(self, theta: float | None = None) -> float:
+        """The seat-shape term s(theta) at ``theta`` (rad; default: the twin's angle), 0..1."""
+        return seat_proximity(self.angle if theta is None else theta, self.seat_width)
+
+    def running_friction(self, theta: float) -> float:
+        """Running friction magnitude (Nm) at ``theta`` (rad): Coulomb plus the seat term."""
+        return running_friction(self.coulomb, self.seat_torque, self.seat_proximity(theta))
+
+    def load_torque(self, speed: float, theta: float | None = None) -> float:
+        """Load module: stem torque at valve speed ``speed`` (rad/s) and angle ``theta`` (rad;
+        default: the twin's angle)."""
         sign = 1.0 if speed > 0.0 else -1.0 if speed < 0.0 else 0.0
-        return self.coulomb * sign + self.process_torque + self.viscous * speed
+        th = self.angle if theta is None else theta
+        return self.running_friction(th) * sign + self.process_torque + self.viscous * speed
+
+    def start_torque(self, sign: float, theta: float) -> float:
+        """Stem torque (Nm, signed) to start or keep moving in direction ``sign`` at ``theta``:
+        the static friction after the twin's time at rest (0 while it moves)."""
+        friction = breakaway_friction(self.running_friction(theta), self.breakaway_ratio,
+                                      self.rest, self.dwell_time_constant)
+        return friction * sign + self.process_torque + self.viscous * sign * 1e-3
 
     def spring_flow(self) -> float:
         """Fail-safe module: flow from the released spring through the orifice into B."""
@@ -108,7 +140,8 @@ class DigitalTwin:
         arm = self.kin.arm(self.x)
         p_spring = (self.f_min + self.k_spring * self.spring) / self.spring_area
         # Chamber B must carry the closing load; A vents through the ESD valve.
-        closing = max(self.coulomb - self.process_torque, 0.0) / (self.area * arm)
+        closing = max(self.running_friction(self.angle) - self.process_torque, 0.0) / (
+            self.area * arm)
         q = 0.0
         for _ in range(3):  # fixed point on the vent back-pressure
             p_b = closing + q / self.g_vent
@@ -138,12 +171,14 @@ class DigitalTwin:
             flow -= q
             moved = dt * flow
             self.p_a = 0.0
-            self.p_b = max(self.coulomb - self.process_torque, 0.0) / (self.area * arm)
+            self.p_b = max(self.running_friction(self.angle) - self.process_torque, 0.0) / (
+                self.area * arm)
         elif flow != 0.0:
             moved = self._pressurise(dt * flow, x, arm)
             self.absorbed += abs(dt * flow) - abs(moved)
         x_new = min(max(x + moved / self.area, 0.0), self.stroke)
         self.speed = (x_new - x) / dt / arm if dt > 0.0 else 0.0
+        self.rest = self.rest + dt if x_new == x else 0.0
         if x_new != x:
             self.path_deg += math.degrees(self.kin.angle(x_new) - self.kin.angle(x))
         self.flow = flow
@@ -159,7 +194,17 @@ class DigitalTwin:
         else:
             hi, lo, v_hi, v_lo, sign = self.p_b, self.p_a, vb, va, -1.0
         v = abs(vol)
-        need = sign * self.load_torque(sign * 1e-3) / (self.area * arm)  # dp magnitude to move
+        theta = self.kin.angle(x)
+        need = sign * self.start_torque(sign, theta) / (self.area * arm)  # dp magnitude to move
+        if hi - lo > need:
+            # Less friction ahead than the oil holds (broken away, leaving a seat): the
+            # compressed oil expands into motion, as it does in the plant.
+            hi, lo, released = self._release(hi, lo, need, v_hi, v_lo)
+            if sign > 0.0:
+                self.p_a, self.p_b = hi, lo
+            else:
+                self.p_b, self.p_a = hi, lo
+            return sign * (v + released)
         left = 0.0
         k_a = beta * (1.0 / v_hi + 1.0 / v_lo)  # both chambers change
         v_floor = max(lo - self.floor, 0.0) * v_lo / beta  # until suction reaches the floor
@@ -187,6 +232,16 @@ class DigitalTwin:
         else:
             self.p_b, self.p_a = hi, lo
         return sign * left
+
+    def _release(self, hi: float, lo: float, need: float, v_hi: float, v_lo: float
+                 ) -> tuple[float, float, float]:
+        """Expand the oil down to the pressure difference ``need``: (hi, lo, volume, m^3)."""
+        beta = self.beta
+        excess = (hi - lo) - need
+        if lo <= self.floor:  # suction held by the anti-cavitation valves: delivery expands
+            return hi - excess, lo, excess * v_hi / beta
+        vol = excess / (beta * (1.0 / v_hi + 1.0 / v_lo))
+        return hi - vol * beta / v_hi, lo + vol * beta / v_lo, vol
 
     @property
     def dp(self) -> float:
