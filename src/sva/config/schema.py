@@ -370,8 +370,21 @@ class EstimatorParams:
     # An observation whose innovation exceeds this many standard deviations is rejected: wide,
     # because the tiling of a stroke needs every window, but it stops a wild value.
     innovation_gate: float = 25.0
+    # Wear: the efficiency may change by this much (fraction) per stroke of its direction; the
+    # random-walk Q per window is max(eta_q, w^2 * window / nominal stroke time)
+    # (sva.twin.wear). 1e-4 = 1 point per 100 strokes.
+    eta_wear_per_stroke: float = 1.0e-4
+    # A step (sudden leak): |y| > eta_step_sigmas * sqrt(S) in eta_step_windows consecutive
+    # windows of one sign (false-alarm reasoning in sva.twin.wear).
+    eta_step_sigmas: float = 4.0
+    eta_step_windows: int = 3
+    trend_strokes: int = 20  # stroke-end estimates in the least-squares trends (0x2201)
 
     def __post_init__(self) -> None:
+        _non_negative(self, "eta_wear_per_stroke")
+        _positive(self, "eta_step_sigmas")
+        if self.eta_step_windows < 1 or self.trend_strokes < 3:
+            raise ValueError("eta_step_windows must be >= 1 and trend_strokes >= 3")
         _positive(self, "window", "min_window", "eta_var_init", "eta_r_floor",
                   "friction_var_init", "friction_r_floor")
         _non_negative(self, "eta_q", "friction_q", "min_speed_rpm", "settle_time")

@@ -35,6 +35,7 @@ from sva.profile import Command, EstimatorFlags, Refusal, State
 from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector
 from sva.redundancy.manager import RedundancyEvent
 from sva.twin.model import DigitalTwin
+from sva.twin.wear import WearMonitor
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +88,7 @@ class Firmware:
         self.fsm = StateMachine(S.S1_OFF)
         self.channels = build_channels(cfg)
         self.est_open, self.est_close, self.est_friction = build_estimators(cfg, self.twin)
+        self.wear = WearMonitor(cfg.estimator.trend_strokes)
         self.supervisor = Supervisor(cfg)
         self.drive = DriveCommand(powered=False, solenoid_energised=False)
         self.target = cfg.controller.close_target_deg
@@ -351,7 +353,7 @@ class Firmware:
             eta_close_var=ec.variance, coulomb=ef.coulomb, coulomb_var=float(fvar[0]),
             process_torque=ef.process_torque, process_torque_var=float(fvar[1]),
             estimator_flags=int(flags), position_flags=pos_ch.flags(),
-            torque_flags=tq_ch.flags())
+            torque_flags=tq_ch.flags(), **self.wear.status_fields(eo, ec, ef))
 
     # ---- supervision -----------------------------------------------------------------------
     def _preloaded(self, r: Readings) -> bool:
@@ -461,6 +463,8 @@ class Firmware:
         pos_ch = self.channels["position"]
         est.finish(self.t, self._piston(reading), pos_ch.sample_ok, self.twin.absorbed)
         self._push_parameters()
+        self.wear.end_stroke("open" if state == S.S10_OPENING else "close", est.eta, est.steps,
+                             self.est_friction.coulomb)
         start, self._stroke = self._stroke, None
         if start is None:
             return

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-from sva.config.schema import ActuatorConfig
+import math
+from typing import Any
+
+from sva.config.schema import RPM, ActuatorConfig
 from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector
 from sva.redundancy.manager import FLAG_RANGE, FLAG_STUCK, SensorChannel
 from sva.twin.estimators import EfficiencyEstimator, FrictionEstimator, displacement_sigma
 from sva.twin.model import DigitalTwin
+from sva.twin.wear import StepTest, wear_process_noise
 
 
 def position_band(cfg: ActuatorConfig) -> tuple[float, float]:
@@ -44,14 +48,33 @@ def build_estimators(cfg: ActuatorConfig, twin: DigitalTwin
     e = cfg.estimator
     pos = cfg.sensors.position
     sigma_dx = displacement_sigma(pos.noise_std, pos.quantum, twin.kin.arm(0.05))
-    common = dict(window=e.window, min_window=e.min_window, disp=twin.disp, area=twin.area,
-                  omega_ref=twin.omega_ref, sigma_dx=sigma_dx, gate=e.innovation_gate)
-    est_open = EfficiencyEstimator(cfg.twin.eta_open_init, e.eta_var_init, e.eta_q,
-                                   e.eta_r_floor, **common)
-    est_close = EfficiencyEstimator(cfg.twin.eta_close_init, e.eta_var_init, e.eta_q,
-                                    e.eta_r_floor, **common)
+    # The step test looks at windows away from the seats only (EfficiencyEstimator).
+    zone = (twin.kin.position(math.radians(e.steady_min_deg)),
+            twin.kin.position(math.radians(e.steady_max_deg)))
+    common: dict[str, Any] = dict(
+        window=e.window, min_window=e.min_window, disp=twin.disp, area=twin.area,
+        omega_ref=twin.omega_ref, sigma_dx=sigma_dx, gate=e.innovation_gate, step_zone=zone)
+    q = max(e.eta_q, wear_process_noise(e.eta_wear_per_stroke, e.window,
+                                        nominal_stroke_time(cfg, twin)))
+    est_open = EfficiencyEstimator(cfg.twin.eta_open_init, e.eta_var_init, q, e.eta_r_floor,
+                                   step_test=StepTest(e.eta_step_sigmas, e.eta_step_windows),
+                                   name="eta open", **common)
+    est_close = EfficiencyEstimator(cfg.twin.eta_close_init, e.eta_var_init, q, e.eta_r_floor,
+                                    step_test=StepTest(e.eta_step_sigmas, e.eta_step_windows),
+                                    name="eta close", **common)
     est_friction = FrictionEstimator(
         cfg.twin.coulomb_init, cfg.twin.process_torque_init, e.friction_var_init, e.friction_q,
         e.friction_r_floor, window=e.window, sigma_torque=cfg.sensors.torque.noise_std,
         gate=e.innovation_gate, seat0=twin.seat_torque)
     return est_open, est_close, est_friction
+
+
+def nominal_stroke_time(cfg: ActuatorConfig, twin: DigitalTwin) -> float:
+    """s for a full stroke at the maximum speed with the twin's initial (design) efficiency:
+    the time scale of the wear rate's process noise (a real stroke is a little longer)."""
+    c = cfg.controller
+    travel = abs(twin.kin.position(math.radians(c.open_target_deg))
+                 - twin.kin.position(math.radians(c.close_target_deg)))
+    flow = twin.disp * c.max_speed_rpm * RPM * min(cfg.twin.eta_open_init,
+                                                    cfg.twin.eta_close_init)
+    return twin.area * travel / flow

@@ -49,6 +49,18 @@ class Status(NamedTuple):
     estimator_flags: int  # sva.profile.EstimatorFlags
     position_flags: int  # sva.profile.SensorFlags (without INJECTED: the firmware can't know)
     torque_flags: int
+    # seat friction and wear (0x2201): trends per 100 strokes (openings and closings count)
+    seat_torque: float = 0.0  # N m, extra running friction on a seat (estimated)
+    seat_torque_var: float = 0.0
+    eta_open_trend: float = 0.0  # fraction per 100 strokes
+    eta_close_trend: float = 0.0
+    coulomb_trend: float = 0.0  # N m per 100 strokes
+    strokes: int = 0  # completed strokes since the firmware started
+    wear_flags: int = 0  # sva.profile.WearFlags: a step (sudden leak) detected, re-converging
+    open_steps: int = 0  # steps detected in the opening efficiency
+    close_steps: int = 0
+    last_open_step: float = 0.0  # the innovation (fraction) that confirmed the last step
+    last_close_step: float = 0.0
 
 
 class StrokeSummary(NamedTuple):

@@ -69,6 +69,17 @@ PLAIN_VALUES: tuple[tuple[Obj, Callable[[Status], float | int]], ...] = (
     (Sva.ESTIMATOR_FLAGS, lambda s: s.estimator_flags),
     (Sva.MOTOR_SPEED_RPM, lambda s: s.motor_speed_rpm),
     (Sva.MOTOR_CURRENT_A, lambda s: s.motor_current),
+    (Sva.ETA_OPEN_TREND, lambda s: s.eta_open_trend),
+    (Sva.ETA_CLOSE_TREND, lambda s: s.eta_close_trend),
+    (Sva.COULOMB_TREND, lambda s: s.coulomb_trend),
+    (Sva.STROKES, lambda s: s.strokes),
+    (Sva.WEAR_FLAGS, lambda s: s.wear_flags),
+    (Sva.OPEN_STEPS, lambda s: s.open_steps),
+    (Sva.CLOSE_STEPS, lambda s: s.close_steps),
+    (Sva.LAST_OPEN_STEP, lambda s: s.last_open_step),
+    (Sva.LAST_CLOSE_STEP, lambda s: s.last_close_step),
+    (Sva.SEAT_FRICTION, lambda s: s.seat_torque),
+    (Sva.SEAT_FRICTION_VAR, lambda s: s.seat_torque_var),
 )
 
 
@@ -106,6 +117,8 @@ class StatusWriter:
             EMCY_OF_SENSOR[sid]: (bool(f & SensorFlags.FAULTY), f, True)
             for sid, f in flags.items()}
         wanted[EmcyCode.DEVICE_SPECIFIC] = (s.state == State.S11_FAULT, int(s.state), False)
+        # A step in a pump efficiency (sudden leak): while the twin re-converges.
+        wanted[EmcyCode.EFFICIENCY_STEP] = (s.wear_flags != 0, s.wear_flags, False)
         for code, (active, detail_flags, substituted) in wanted.items():
             if active and code not in self.emcy_active:
                 # manufacturer bytes: which sensor, its flags, substituted by the twin

@@ -33,6 +33,7 @@ from sva.profile.enums import (
     SensorId,
     Source,
     State,
+    WearFlags,
     emcy_description,
 )
 from sva.profile.objects import (
@@ -76,6 +77,7 @@ __all__ = [
     "Source",
     "State",
     "Sva",
+    "WearFlags",
     "eds_path",
     "emcy_description",
 ]

@@ -15,7 +15,7 @@ _LAYOUT = struct.Struct("<BBBH")
 
 class EmcyDetail(NamedTuple):
     code_low: int
-    flags: int  # SensorFlags of the sensor EMCYs; the State for 0xFF00
+    flags: int  # SensorFlags of the sensor EMCYs; the State for 0xFF00; WearFlags for 0xFF01
     substituted: bool
     t_s: int
 

@@ -185,6 +185,7 @@ class EmcyCode(IntEnum):
     PDO_LENGTH_EXCEEDED = 0x8220
     RPDO_TIMEOUT = 0x8250
     DEVICE_SPECIFIC = 0xFF00  # the actuator's fault state S11
+    EFFICIENCY_STEP = 0xFF01  # a step in a pump efficiency (sudden leak), twin re-converging
 
 
 #: Which sensor an EMCY code reports, and the code of each sensor.
@@ -199,6 +200,7 @@ EMCY_TEXT: dict[int, str] = {
     EmcyCode.TORQUE_SENSOR: "torque sensor faulty (substituted by the twin)",
     EmcyCode.DEVICE_SOFTWARE: "device software: application loop failed",
     EmcyCode.DEVICE_SPECIFIC: "actuator fault (S11)",
+    EmcyCode.EFFICIENCY_STEP: "pump efficiency step (sudden leak), twin re-converging",
     EmcyCode.CAN_OVERRUN: "CAN overrun",
     EmcyCode.CAN_ERROR_PASSIVE: "CAN error passive",
     EmcyCode.HEARTBEAT: "life guard / heartbeat error",
@@ -267,3 +269,11 @@ class NmtCommand(IntEnum):
     ENTER_PRE_OPERATIONAL = 0x80
     RESET_NODE = 0x81
     RESET_COMMUNICATION = 0x82
+
+
+class WearFlags(IntFlag):
+    """0x2201 sub 5: a step (sudden change, e.g. a leak) detected in a pump efficiency; set from
+    the detection to the end of the next complete stroke of that direction (re-converging)."""
+
+    OPEN_STEP = 0x01
+    CLOSE_STEP = 0x02

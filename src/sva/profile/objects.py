@@ -179,6 +179,19 @@ class Sva:
     PROCESS_TORQUE_VAR = Obj("process_torque_var", 0x2200, 8, R32)
     ESTIMATOR_FLAGS = Obj("estimator_flags", 0x2200, 9, U8)
 
+    # Twin wear and trends: per 100 strokes, openings and closings counted.
+    ETA_OPEN_TREND = Obj("eta_open_trend", 0x2201, 1, R32)
+    ETA_CLOSE_TREND = Obj("eta_close_trend", 0x2201, 2, R32)
+    COULOMB_TREND = Obj("coulomb_trend", 0x2201, 3, R32)
+    STROKES = Obj("strokes", 0x2201, 4, U32)
+    WEAR_FLAGS = Obj("wear_flags", 0x2201, 5, U8)
+    OPEN_STEPS = Obj("open_steps", 0x2201, 6, U16)
+    CLOSE_STEPS = Obj("close_steps", 0x2201, 7, U16)
+    LAST_OPEN_STEP = Obj("last_open_step", 0x2201, 8, R32)
+    LAST_CLOSE_STEP = Obj("last_close_step", 0x2201, 9, R32)
+    SEAT_FRICTION = Obj("seat_friction", 0x2201, 10, R32)
+    SEAT_FRICTION_VAR = Obj("seat_friction_var", 0x2201, 11, R32)
+
     MAX_SPEED_RPM = Obj("max_speed_rpm", 0x2300, 1, U16, Access.RW)
     EOS_TOLERANCE_DEG = Obj("eos_tolerance_deg", 0x2300, 2, R32, Access.RW)
     STROKE_TIMEOUT_S = Obj("stroke_timeout_s", 0x2300, 3, U16, Access.RW)

@@ -32,11 +32,16 @@ y and its variance S: what a fault detector or a master wants to see.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+
+from sva.twin.wear import StepTest
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,14 +104,40 @@ class RandomWalkKF:
         self.history.append(rec)
         return rec
 
+    def innovation(self, z: float, h: np.ndarray, r: float) -> tuple[float, float]:
+        """(y, S) that :meth:`update` would see for z, without changing anything:
+        y = z - H x, S = H (P + Q) H^T + R (H shape (n,) or (1, n))."""
+        kf = self.kf
+        hm = np.asarray(h, dtype=float).reshape(1, -1)
+        y = z - float((hm @ kf.x)[0, 0])
+        return y, float((hm @ (kf.P + kf.Q) @ hm.T)[0, 0]) + r
+
+    def inflate(self, var: float) -> None:
+        """P += var * I: forget what the state was known to, so it re-converges quickly."""
+        self.kf.P = self.kf.P + var * np.eye(len(self.x))
+        self._cache()
+
 
 class EfficiencyEstimator:
     """Open or close volumetric efficiency from windows that tile each stroke."""
 
     def __init__(self, eta0: float, var0: float, q: float, r_floor: float, *, window: float,
                  min_window: float, disp: float, area: float, omega_ref: float,
-                 sigma_dx: float, gate: float = 25.0) -> None:
+                 sigma_dx: float, gate: float = 25.0, step_test: StepTest | None = None,
+                 step_zone: tuple[float, float] = (-math.inf, math.inf),
+                 name: str = "eta") -> None:
+        """``step_test`` sees only windows that start and end inside ``step_zone`` (piston
+        positions, m): away from the seats, where the plant's leakage grows with the seat
+        friction's pressure and the twin's lumped leakage does not (those windows sit several
+        sigma low every stroke, and still feed the filter: the tiling needs them)."""
         self.filter = RandomWalkKF(np.array([eta0]), np.array([[var0]]), np.array([[q]]), gate)
+        self.step_test = step_test
+        self.step_zone = step_zone
+        self.name = name
+        self.steps = 0  # steps (sudden changes) detected
+        self.last_step = 0.0  # the innovation that confirmed the last one
+        self.step_active = False  # set on detection, cleared after the next complete stroke
+        self._step_in_stroke = False
         self.window = window
         self.min_window = min_window
         self.disp = disp
@@ -167,11 +198,26 @@ class EfficiencyEstimator:
         if self._active and healthy and t - self._t0 >= self.min_window:
             self._close(t, x, absorbed)
         self._active = False
+        # A step stays flagged for the rest of its stroke and the whole next one (re-converging).
+        if self.step_active and not self._step_in_stroke:
+            self.step_active = False
+        self._step_in_stroke = False
 
     def _close(self, t: float, x: float, absorbed: float) -> None:
         duration = t - self._t0
         z, r = self.observation(x - self._x0, self._swept, duration, absorbed - self._a0)
-        self.filter.update(t, z, np.array([1.0]), r)
+        h = np.array([1.0])
+        lo, hi = self.step_zone
+        if self.step_test is not None and lo <= self._x0 <= hi and lo <= x <= hi:
+            y, s = self.filter.innovation(z, h, r)
+            if self.step_test.check(y, s):
+                self.steps += 1
+                self.last_step = y
+                self.step_active = self._step_in_stroke = True
+                self.filter.inflate(y * y)
+                log.warning("t=%.2f %s step detected: innovation %+.4f (%.1f sigma), filter "
+                            "re-converging", t, self.name, y, abs(y) / math.sqrt(s))
+        self.filter.update(t, z, h, r)
 
 
 class FrictionEstimator:
