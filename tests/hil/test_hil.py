@@ -242,8 +242,10 @@ def test_reset_node_mid_stroke_leaves_the_valve_where_it_is(hil: Hil) -> None:
     hil.wait_sim_time(1.0)  # the motor has stopped: the valve holds where it is
     positions = [float(v) for v in hil.tpdo.values(POSITION, after)]
     assert positions, "no TPDO1 after the restart"
-    # The valve coasts for a period or two after the drive stops (at most ~1 deg at 9 deg/s).
-    assert min(positions) > before - 0.5 and max(positions) < before + 2.0, (before, positions)
+    # The last TPDO1 may be one inhibit time (10 ms wall = 0.2 s simulated at 20x) older than
+    # the reset, and the valve coasts for a period or two after the drive stops: at 9 deg/s
+    # that is up to ~3 deg further on, never back towards 0.
+    assert min(positions) > before - 0.5 and max(positions) < before + 3.5, (before, positions)
     assert max(positions) - min(positions) < 1.0, positions
     assert set(hil.tpdo.values(STATE, after)) <= {State.S6_HOLDING}
     # ... and it goes on from there.

@@ -343,8 +343,13 @@ class TwinParams:
     process_torque_init: float = 0.0  # Nm
     speed_ref_rpm: float = 3000.0  # the efficiencies are referred to this speed
     max_open_loop_strokes: int = 20  # strokes on the twin alone before it is no longer trusted
+    # Nm of extra running friction on a seat the twin starts from; None: the design seat factor
+    # (plant.load.seat_factor) times coulomb_init. The friction filter estimates it.
+    seat_torque_init: float | None = None
 
     def __post_init__(self) -> None:
+        if self.seat_torque_init is not None:
+            _non_negative(self, "seat_torque_init")
         if self.max_open_loop_strokes < 1:
             raise ValueError("max_open_loop_strokes must be >= 1")
         _fraction(self, "eta_open_init", "eta_close_init")
@@ -367,12 +372,28 @@ class EstimatorParams:
     min_speed_rpm: float = 300.0  # no torque observation below this motor speed
     settle_time: float = 0.5  # s after the start of motion before torque is observed
     steady_min_deg: float = 6.0  # torque is observed only inside this window of the travel,
-    steady_max_deg: float = 84.0  # away from the seats (the twin has no seat friction)
+    steady_max_deg: float = 84.0  # away from the seats (where the twin's friction is plain)
+    # ... and, with the twin's seat model, within seat_width_deg of each seat (the creep into
+    # the seat at the end of a stroke): the friction filter's seat-friction state.
+    observe_seats: bool = True
     # An observation whose innovation exceeds this many standard deviations is rejected: wide,
     # because the tiling of a stroke needs every window, but it stops a wild value.
     innovation_gate: float = 25.0
+    # Wear: the efficiency may change by this much (fraction) per stroke of its direction; the
+    # random-walk Q per window is max(eta_q, w^2 * window / nominal stroke time)
+    # (sva.twin.wear). 1e-4 = 1 point per 100 strokes.
+    eta_wear_per_stroke: float = 1.0e-4
+    # A step (sudden leak): |y| > eta_step_sigmas * sqrt(S) in eta_step_windows consecutive
+    # windows of one sign (false-alarm reasoning in sva.twin.wear).
+    eta_step_sigmas: float = 4.0
+    eta_step_windows: int = 3
+    trend_strokes: int = 20  # stroke-end estimates in the least-squares trends (0x2201)
 
     def __post_init__(self) -> None:
+        _non_negative(self, "eta_wear_per_stroke")
+        _positive(self, "eta_step_sigmas")
+        if self.eta_step_windows < 1 or self.trend_strokes < 3:
+            raise ValueError("eta_step_windows must be >= 1 and trend_strokes >= 3")
         _positive(self, "window", "min_window", "eta_var_init", "eta_r_floor",
                   "friction_var_init", "friction_r_floor")
         _non_negative(self, "eta_q", "friction_q", "min_speed_rpm", "settle_time")

@@ -36,6 +36,7 @@ from sva.profile import Command, EstimatorFlags, Refusal, State
 from sva.redundancy.detectors import OutOfRangeDetector, StuckAtDetector
 from sva.redundancy.manager import RedundancyEvent
 from sva.twin.model import DigitalTwin
+from sva.twin.wear import WearMonitor
 
 log = logging.getLogger(__name__)
 
@@ -88,6 +89,7 @@ class Firmware:
         self.fsm = StateMachine(S.S1_OFF)
         self.channels = build_channels(cfg)
         self.est_open, self.est_close, self.est_friction = build_estimators(cfg, self.twin)
+        self.wear = WearMonitor(cfg.estimator.trend_strokes)
         self.supervisor = Supervisor(cfg)
         self.drive = DriveCommand(powered=False, solenoid_energised=False)
         self.target = cfg.controller.close_target_deg
@@ -272,7 +274,7 @@ class Firmware:
         """Estimation, only in the causal states, only from samples every detector vouches for:
         a fault still being debounced (UNKNOWN) must not reach a Kalman filter."""
         t, dt = r.t, self.dt
-        pos_ok = self.channels["position"].sample_ok
+        pos_ok = self.trust.position_usable()
         tq_ok = self.channels["torque"].sample_ok
         twin = self.twin
         if state == S.S10_OPENING:
@@ -286,9 +288,17 @@ class Firmware:
         pos_usable = pos_ok if state in STROKE_STATES else self.channels["position"].ok_now
         self.est_open.filter.frozen = self.est_close.filter.frozen = not pos_usable
         if state in STROKE_STATES:
+            e = self.config.estimator
+            # The twin models the seats: their zones are observed too (the seat friction), with
+            # the seat term at the vouched sensor's angle (an untrained twin lags by degrees).
+            seat = 0.0
+            if e.observe_seats:
+                seat = twin.seat_proximity(math.radians(r.position) if pos_ok else None)
+            steady = steady or (seat > 0.0 and r.t - self._motion_start >= e.settle_time
+                                and abs(r.motor_speed) >= e.min_speed_rpm * RPM)
             direction = 1.0 if twin.speed > 0.0 else -1.0 if twin.speed < 0.0 else 0.0
             self.est_friction.sample(t, r.torque, direction, twin.viscous * twin.speed, tq_ok,
-                                     steady)
+                                     steady, proximity=seat)
         else:
             self.est_friction.filter.frozen = not self.channels["torque"].ok_now
         n_updates = (len(self.est_open.filter.history) + len(self.est_close.filter.history)
@@ -320,7 +330,7 @@ class Firmware:
             eta_close_var=ec.variance, coulomb=ef.coulomb, coulomb_var=float(fvar[0]),
             process_torque=ef.process_torque, process_torque_var=float(fvar[1]),
             estimator_flags=int(flags), position_flags=pos_ch.flags(),
-            torque_flags=tq_ch.flags())
+            torque_flags=tq_ch.flags(), **self.wear.status_fields(eo, ec, ef))
 
     # ---- supervision -----------------------------------------------------------------------
     def _preloaded(self, r: Readings) -> bool:
@@ -399,6 +409,7 @@ class Firmware:
         tw.eta_close = self.est_close.eta
         tw.coulomb = self.est_friction.coulomb
         tw.process_torque = self.est_friction.process_torque
+        tw.seat_torque = max(self.est_friction.seat_torque, 0.0)  # friction can't push
 
     def _on_transition(self, before: State, tr: Transition) -> None:
         t = self.t
@@ -431,8 +442,11 @@ class Firmware:
         r = self.readings
         reading = r.position if r is not None else self.feedback()
         pos_ch = self.channels["position"]
-        est.finish(self.t, self._piston(reading), pos_ch.sample_ok, self.twin.absorbed)
+        est.finish(self.t, self._piston(reading), self.trust.position_usable(),
+                   self.twin.absorbed)
         self._push_parameters()
+        self.wear.end_stroke("open" if state == S.S10_OPENING else "close", est.eta, est.steps,
+                             self.est_friction.coulomb)
         start, self._stroke = self._stroke, None
         if start is None:
             return

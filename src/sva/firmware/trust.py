@@ -111,6 +111,13 @@ class Trust:
         #: Rollbacks made when a fault was found late: (t, sensor, estimator updates undone,
         #: anchoring undone).
         self.undone: list[tuple[float, str, int, bool]] = []
+        #: Onset of a position fault seen only as a disagreement with the twin in motion: the
+        #: sensor drifts, or the plant changed (a leak) and the twin is the one that is wrong.
+        #: Until the next rest decides, the sensor is substituted but still feeds the
+        #: estimators (provisionally: a confirmed fault rolls them back to this onset).
+        self.suspect_onset: float | None = None
+        #: Faults taken back because the plant, not the sensor, had changed: their times.
+        self.plant_changes: list[float] = []
 
     def track(self) -> None:
         """The twin moved since the last period: its error grows with the path."""
@@ -148,16 +155,39 @@ class Trust:
         hydraulic, hydraulic_sigma = self.hydraulic_torque(r)
         torque = tq_ch.update(Observation(
             t, r.torque, twin_torque, hydraulic, hydraulic_sigma, at_rest), dt)
-        for ch in (pos_ch, tq_ch):
-            if ch.new_fault is not None:
-                self.undo_after(ch.name, ch.new_fault)
+        event = pos_ch.new_fault
+        if event is not None and event.detectors == ("twin",) and not at_rest:
+            self.suspect_onset = event.t if event.onset is None else event.onset
+            log.warning("t=%.2f position disagrees with the twin in motion: sensor or plant? "
+                        "(decided at rest)", t)
+        elif event is not None:
+            self.undo_after("position", event)
+        elif self.suspect_onset is not None and pos_ch.tripped - {"twin"}:
+            # Another detector objects too (e.g. the reading drifts at rest): a sensor fault.
+            self.undo_after("position", RedundancyEvent(
+                t, "position", "fault", tuple(sorted(pos_ch.tripped)), self.suspect_onset))
+        if self.suspect_onset is not None and not pos_ch.faulty:
+            # Recovered on evidence (the estimators caught up with the plant): it was the twin.
+            self.suspect_onset = None
+            self.plant_changes.append(t)
+        if tq_ch.new_fault is not None:
+            self.undo_after("torque", tq_ch.new_fault)
         return feedback, torque
+
+    def position_usable(self) -> bool:
+        """May the position reading feed the estimators? Vouched for, or suspected only of
+        disagreeing with a twin that may be the one that is wrong (provisionally)."""
+        ch = self.channels["position"]
+        return ch.sample_ok or (self.suspect_onset is not None and ch.vouched_except("twin"))
 
     def undo_after(self, sensor: str, event: RedundancyEvent) -> None:
         """The fault began at ``event.onset``: what its samples fed since is taken back."""
         onset = event.t if event.onset is None else event.onset
         reanchored = False
         if sensor == "position":
+            if self.suspect_onset is not None:
+                onset = min(onset, self.suspect_onset)
+                self.suspect_onset = None
             undone = self.est_open.rollback(onset) + self.est_close.rollback(onset)
             anchor = self._last_anchor
             if anchor is not None and anchor.t > onset:
@@ -183,6 +213,9 @@ class Trust:
             self._rest_anchored = False
             self._vouched_since = None
             return
+        if self.suspect_onset is not None:
+            self._decide_suspect(r)
+            return
         if not pos_ch.sample_ok:
             self._vouched_since = None
             return
@@ -198,6 +231,30 @@ class Trust:
         self.uncertainty.anchor(self.sigma_position / math.sqrt(rest.n_ref))
         self.open_loop_strokes = 0
         self._rest_anchored = True
+
+    def _decide_suspect(self, r: Readings) -> None:
+        """At rest a drifting sensor keeps drifting (the rest CUSUM sees it); a sensor that
+        stays put while every other detector vouches for it was right, and the twin was wrong:
+        the plant changed. Then the twin is re-anchored, the fault taken back and the
+        provisional estimates kept (the estimators' step test sees the change)."""
+        pos_ch = self.channels["position"]
+        rest = self.rest_detector()
+        if rest is None or rest.reference is None or not pos_ch.vouched_except("twin"):
+            self._vouched_since = None
+            return
+        if self._vouched_since is None:
+            self._vouched_since = r.t
+        if r.t - self._vouched_since < self.config.detector.trust_window:
+            return
+        log.warning("t=%.2f position sensor steady at rest: the twin was wrong (the plant "
+                    "changed); re-anchored, fault taken back", r.t)
+        self.twin.anchor(rest.reference)
+        self.uncertainty.anchor(self.sigma_position / math.sqrt(rest.n_ref))
+        self.open_loop_strokes = 0
+        self._rest_anchored = True
+        self.suspect_onset = None
+        self.plant_changes.append(r.t)
+        pos_ch.exonerate(r.t, "plant-change")
 
     def rest_detector(self) -> RestCusum | None:
         for _, _, det in self.channels["position"].detectors:

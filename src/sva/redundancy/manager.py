@@ -59,6 +59,8 @@ class SensorChannel:
         self.events: list[RedundancyEvent] = []
         #: The fault declared by the latest update (None if none was).
         self.new_fault: RedundancyEvent | None = None
+        #: The latest verdict of each detector, by name.
+        self.verdicts: dict[str, Verdict] = {}
 
     @property
     def ok_now(self) -> bool:
@@ -75,8 +77,10 @@ class SensorChannel:
         onsets: list[float] = []
         evidence = True
         all_ok = True
+        verdicts = self.verdicts
         for name, bit, det in self.detectors:
             verdict = det.update(obs)
+            verdicts[name] = verdict
             if verdict == Verdict.FAULT:
                 flags |= bit
                 faults.append(name)
@@ -88,6 +92,12 @@ class SensorChannel:
                     evidence = False
             elif verdict == Verdict.IDLE and name in self.tripped:
                 evidence = False  # no opinion is not evidence that the sensor works again
+        if faults:
+            # A reference a detector is still building must not take in samples another
+            # detector objects to (a rest level measured while the reading is 0 V).
+            for name, _, det in self.detectors:
+                if name not in faults and hasattr(det, "objection"):
+                    det.objection()
         t = obs.t
         self.active_flags = flags
         self.sample_ok = all_ok and not self.faulty
@@ -112,6 +122,26 @@ class SensorChannel:
         self.source = Source.TWIN if self.faulty else Source.SENSOR
         self.value = obs.twin if self.faulty else obs.value
         return self.value
+
+    def vouched_except(self, *names: str) -> bool:
+        """Every detector but ``names`` gave OK (or had no opinion) on the latest sample."""
+        return all(v in (Verdict.OK, Verdict.IDLE) for n, v in self.verdicts.items()
+                   if n not in names) and any(
+            v == Verdict.OK for n, v in self.verdicts.items() if n not in names)
+
+    def exonerate(self, t: float, why: str) -> None:
+        """Take back a fault declaration: the sensor was right, the reference was wrong."""
+        if not self.faulty:
+            return
+        self.faulty = False
+        self.events.append(RedundancyEvent(t, self.name, "recovered",
+                                           (*sorted(self.tripped), why)))
+        self.tripped.clear()
+        self.healthy_for = 0.0
+        self.source = Source.SENSOR
+        for _, _, det in self.detectors:
+            if hasattr(det, "forget"):
+                det.forget()
 
     def flags(self) -> int:
         """The 0x2100 flags as the firmware knows them (INJECTED is the test bench's)."""

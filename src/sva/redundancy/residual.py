@@ -102,6 +102,13 @@ class RestCusum:
     def ready(self) -> bool:
         return self.reference is not None
 
+    def objection(self) -> None:
+        """Another detector objects to this sample: a reference still being measured starts
+        again (one measured from healthy samples is kept: the reading must come back to it)."""
+        if self.reference is None:
+            self._sum = 0.0
+            self._n = 0
+
     def update(self, obs: Observation) -> Verdict:
         if not obs.at_rest:
             self.reset()
@@ -145,6 +152,11 @@ class TwinAgreement:
     def reset(self) -> None:
         self._r.clear()
         self._sum = 0.0
+
+    def forget(self) -> None:
+        """The reference was re-anchored after the fact: drop the residuals against it."""
+        self.reset()
+        self._last_sigma = math.inf
 
     def update(self, obs: Observation) -> Verdict:
         if not math.isfinite(obs.twin_sigma):

@@ -17,9 +17,14 @@ Volumetric efficiency (one filter for opening, one for closing; 1 state)
     stroke matches the plant's when the estimate equals the mean of the observations.  The
     observation variance R follows from the sensor's noise and quantisation over the window.
 
-Load friction (2 states: Coulomb friction and process torque)
+Load friction (3 states: Coulomb friction T_c, process torque T_p, seat friction T_s)
     Observation: the mean measured stem torque over a window of steady motion minus the viscous
-    term, with H = [sign(omega_v), 1]; opening and closing together make both states observable.
+    term, z = mean(T - c*omega_v), with H = [sign(omega_v), 1, sign(omega_v) * mean(s(theta))]
+    where s(theta) is the seat-shape term (1 on a seat, 0 at the seat width; the model is
+    linear in the states, so the window's mean of H is exact).  A window lies either in a seat
+    zone (s > 0) or away from the seats (s = 0, the third column is 0).  Opening and closing
+    away from the seats separate T_c from T_p; the creep into each seat at the end of every
+    stroke (mean s of about 0.5) observes T_s: the four kinds of window give H of rank 3.
 
 Each filter keeps its prior (after predict) and posterior (after update) and the last innovation
 y and its variance S: what a fault detector or a master wants to see.
@@ -27,12 +32,17 @@ y and its variance S: what a fault detector or a master wants to see.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
+
+from sva.twin.wear import StepTest
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +108,19 @@ class RandomWalkKF:
         self.history.append(rec)
         return rec
 
+    def innovation(self, z: float, h: np.ndarray, r: float) -> tuple[float, float]:
+        """(y, S) that :meth:`update` would see for z, without changing anything:
+        y = z - H x, S = H (P + Q) H^T + R (H shape (n,) or (1, n))."""
+        kf = self.kf
+        hm = np.asarray(h, dtype=float).reshape(1, -1)
+        y = z - float((hm @ kf.x)[0, 0])
+        return y, float((hm @ (kf.P + kf.Q) @ hm.T)[0, 0]) + r
+
+    def inflate(self, var: float) -> None:
+        """P += var * I: forget what the state was known to, so it re-converges quickly."""
+        self.kf.P = self.kf.P + var * np.eye(len(self.x))
+        self._cache()
+
 
     def rollback(self, after: float) -> int:
         """Undo every update made at a time later than ``after`` (its observation window held
@@ -120,8 +143,21 @@ class EfficiencyEstimator:
 
     def __init__(self, eta0: float, var0: float, q: float, r_floor: float, *, window: float,
                  min_window: float, disp: float, area: float, omega_ref: float,
-                 sigma_dx: float, gate: float = 25.0) -> None:
+                 sigma_dx: float, gate: float = 25.0, step_test: StepTest | None = None,
+                 step_zone: tuple[float, float] = (-math.inf, math.inf),
+                 name: str = "eta") -> None:
+        """``step_test`` sees only windows that start and end inside ``step_zone`` (piston
+        positions, m): away from the seats, where the plant's leakage grows with the seat
+        friction's pressure and the twin's lumped leakage does not (those windows sit several
+        sigma low every stroke, and still feed the filter: the tiling needs them)."""
         self.filter = RandomWalkKF(np.array([eta0]), np.array([[var0]]), np.array([[q]]), gate)
+        self.step_test = step_test
+        self.step_zone = step_zone
+        self.name = name
+        self.steps = 0  # steps (sudden changes) detected
+        self.last_step = 0.0  # the innovation that confirmed the last one
+        self.step_active = False  # set on detection, cleared after the next complete stroke
+        self._step_in_stroke = False
         self.window = window
         self.min_window = min_window
         self.disp = disp
@@ -187,11 +223,26 @@ class EfficiencyEstimator:
         if self._active and healthy and t - self._t0 >= self.min_window:
             self._close(t, x, absorbed)
         self._active = False
+        # A step stays flagged for the rest of its stroke and the whole next one (re-converging).
+        if self.step_active and not self._step_in_stroke:
+            self.step_active = False
+        self._step_in_stroke = False
 
     def _close(self, t: float, x: float, absorbed: float) -> None:
         duration = t - self._t0
         z, r = self.observation(x - self._x0, self._swept, duration, absorbed - self._a0)
-        self.filter.update(t, z, np.array([1.0]), r)
+        h = np.array([1.0])
+        lo, hi = self.step_zone
+        if self.step_test is not None and lo <= self._x0 <= hi and lo <= x <= hi:
+            y, s = self.filter.innovation(z, h, r)
+            if self.step_test.check(y, s):
+                self.steps += 1
+                self.last_step = y
+                self.step_active = self._step_in_stroke = True
+                self.filter.inflate(y * y)
+                log.warning("t=%.2f %s step detected: innovation %+.4f (%.1f sigma), filter "
+                            "re-converging", t, self.name, y, abs(y) / math.sqrt(s))
+        self.filter.update(t, z, h, r)
 
 
 class FrictionEstimator:
@@ -199,16 +250,19 @@ class FrictionEstimator:
 
     def __init__(self, coulomb0: float, process0: float, var0: float, q: float,
                  r_floor: float, *, window: float, sigma_torque: float,
-                 gate: float = 25.0) -> None:
-        self.filter = RandomWalkKF(np.array([coulomb0, process0]), np.eye(2) * var0,
-                                   np.eye(2) * q, gate)
+                 gate: float = 25.0, seat0: float = 0.0) -> None:
+        """States x = [T_c, T_p, T_s] (Nm), shape (3, 1); P0 = var0 * I, Q = q * I (3, 3)."""
+        self.filter = RandomWalkKF(np.array([coulomb0, process0, seat0]), np.eye(3) * var0,
+                                   np.eye(3) * q, gate)
         self.window = window
         self.r_floor = r_floor
         self.sigma = sigma_torque
         self._sum = 0.0
+        self._prox = 0.0  # sum of the seat-shape term over the window
         self._n = 0
         self._t0 = 0.0
         self._sign = 0.0
+        self._seat = False  # the window lies in a seat zone
 
     @property
     def coulomb(self) -> float:
@@ -218,9 +272,15 @@ class FrictionEstimator:
     def process_torque(self) -> float:
         return self.filter.x[1]
 
+    @property
+    def seat_torque(self) -> float:
+        """Extra running friction on a seat, Nm (T_s)."""
+        return self.filter.x[2]
+
     def reset_window(self) -> None:
         self._n = 0
         self._sum = 0.0
+        self._prox = 0.0
 
     def rollback(self, after: float) -> int:
         """Undo the updates after ``after`` and drop the window being collected."""
@@ -228,24 +288,30 @@ class FrictionEstimator:
         return self.filter.rollback(after)
 
     def sample(self, t: float, torque: float, direction: float, viscous_torque: float,
-               healthy: bool, valid: bool) -> None:
-        """Accumulate a sample of (measured torque - viscous term) while moving steadily."""
+               healthy: bool, valid: bool, proximity: float = 0.0) -> None:
+        """Accumulate a sample of (measured torque - viscous term) while moving steadily;
+        ``proximity``: the seat-shape term s(theta) at the sample (0 away from the seats)."""
         if not healthy:
             self.filter.frozen = True
             self.reset_window()
             return
         self.filter.frozen = False
-        if not valid or direction == 0.0 or (self._n and direction != self._sign):
+        seat = proximity > 0.0
+        if not valid or direction == 0.0 or (self._n and (direction != self._sign
+                                                          or seat != self._seat)):
             self.reset_window()
-            return
+            if not valid or direction == 0.0:
+                return
         if self._n == 0:
-            self._t0, self._sign = t, direction
+            self._t0, self._sign, self._seat = t, direction, seat
         self._sum += torque - viscous_torque
+        self._prox += proximity
         self._n += 1
         if t - self._t0 >= self.window - 1e-9:
             z = self._sum / self._n
             r = max(self.sigma**2 / self._n, self.r_floor)
-            self.filter.update(t, z, np.array([self._sign, 1.0]), r)
+            h = np.array([self._sign, 1.0, self._sign * self._prox / self._n])
+            self.filter.update(t, z, h, r)
             self.reset_window()
 
 
