@@ -1,0 +1,144 @@
+"""Residual detectors: their false-alarm design holds on healthy noise, and they catch bias,
+drift and noise faults within stated latencies."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sva.redundancy.detectors import Observation, Verdict
+from sva.redundancy.residual import (
+    RestCusum,
+    RoughnessDetector,
+    TwinAgreement,
+    cusum_arl0,
+    cusum_threshold,
+    samples_per_false_alarm,
+)
+
+DT = 0.01
+SIGMA = 0.03  # deg, the position sensor's noise
+ARL0 = samples_per_false_alarm(1e-4, DT)  # the default design: 1e-4 false alarms per hour
+
+
+def test_threshold_inverts_the_run_length_and_grows_with_it() -> None:
+    for k in (0.5, 1.0, 2.0):
+        h = cusum_threshold(k, 1e6)
+        assert cusum_arl0(k, h) == pytest.approx(1e6, rel=1e-6)
+        assert cusum_threshold(k, 1e8) > h
+    with pytest.raises(ValueError, match="k must be > 0"):
+        cusum_threshold(0.0, 100.0)
+
+
+def test_siegmund_run_length_matches_a_simulation() -> None:
+    # The design formula against Monte-Carlo, at a run length short enough to simulate.
+    rng = np.random.default_rng(11)
+    k, arl0 = 1.0, 400.0
+    h = cusum_threshold(k, arl0)
+    lengths = []
+    for _ in range(300):
+        s, n = 0.0, 0
+        while s <= h:
+            s = max(0.0, s + float(rng.standard_normal()) - k)
+            n += 1
+        lengths.append(n)
+    assert float(np.mean(lengths)) == pytest.approx(arl0, rel=0.2)
+
+
+def rest_run(values: list[float], *, at_rest: bool = True) -> tuple[list[Verdict], RestCusum]:
+    det = RestCusum(SIGMA, 100, 1.0, ARL0)
+    out = [det.update(Observation(i * DT, v, at_rest=at_rest)) for i, v in enumerate(values)]
+    return out, det
+
+
+def test_rest_cusum_no_false_alarm_in_a_noisy_hour_at_rest() -> None:
+    rng = np.random.default_rng(3)
+    det = RestCusum(SIGMA, 100, 1.0, ARL0)
+    faults = 0
+    for i, z in enumerate(rng.standard_normal(360_000)):
+        faults += det.update(Observation(i * DT, 45.0 + SIGMA * float(z), at_rest=True)) \
+            == Verdict.FAULT
+    assert faults == 0 and det.ready
+
+
+@pytest.mark.parametrize(("rate", "max_bias"), [(0.1, 0.1), (0.5, 0.2), (5.0, 0.6)])
+def test_rest_cusum_catches_a_drift_early(rate: float, max_bias: float) -> None:
+    rng = np.random.default_rng(4)
+    start = 300  # samples: the reference is built from the first 100
+    values = [45.0 + SIGMA * float(z) + (rate * (i - start) * DT if i > start else 0.0)
+              for i, z in enumerate(rng.standard_normal(3000))]
+    verdicts, det = rest_run(values)
+    first = verdicts.index(Verdict.FAULT)
+    assert (first - start) * DT * rate < max_bias  # the drift's bias at detection
+    assert start * DT - 0.2 <= det.onset <= first * DT  # the change point before detection
+
+
+def test_rest_cusum_catches_a_small_bias_step_in_samples() -> None:
+    rng = np.random.default_rng(5)
+    values = [45.0 + SIGMA * float(z) + (0.3 if i >= 300 else 0.0)
+              for i, z in enumerate(rng.standard_normal(400))]
+    verdicts, _ = rest_run(values)
+    assert 300 <= verdicts.index(Verdict.FAULT) <= 305
+
+
+def test_rest_cusum_is_idle_while_moving_and_restarts_its_reference() -> None:
+    verdicts, det = rest_run([10.0 + i for i in range(50)], at_rest=False)
+    assert set(verdicts) == {Verdict.IDLE} and not det.ready
+    det = RestCusum(SIGMA, 10, 1.0, ARL0)
+    for i in range(5):
+        det.update(Observation(i * DT, -30.0, at_rest=True))
+    det.objection()  # another detector objects: those samples are not the rest level
+    for i in range(5, 16):
+        det.update(Observation(i * DT, 45.0, at_rest=True))
+    assert det.reference == pytest.approx(45.0)
+
+
+def test_twin_agreement_uses_the_twins_own_error() -> None:
+    det = TwinAgreement(SIGMA, 10, 5.0)
+    rng = np.random.default_rng(6)
+
+    def run(offset: float, twin_sigma: float, n: int = 200) -> list[Verdict]:
+        return [det.update(Observation(i * DT, 40.0 + offset + SIGMA * float(z), twin=40.0,
+                                       twin_sigma=twin_sigma))
+                for i, z in enumerate(rng.standard_normal(n))]
+
+    assert Verdict.FAULT not in run(2.0, 1.0)  # 2 deg off a twin known to +-1 deg: fine
+    det.forget()
+    assert Verdict.FAULT in run(2.0, 0.2)  # ... but not a twin known to 0.2 deg
+    det.forget()
+    assert set(run(50.0, math.inf)) == {Verdict.IDLE}  # an unknown twin says nothing
+
+
+def test_twin_agreement_drops_old_residuals_when_the_twin_is_re_anchored() -> None:
+    det = TwinAgreement(SIGMA, 10, 5.0)
+    verdicts = [det.update(Observation(i * DT, 41.5, twin=40.0, twin_sigma=1.0))
+                for i in range(10)]
+    assert verdicts[-1] == Verdict.OK  # a twin 1.5 deg off, with sigma 1: agrees
+    # re-anchored: sigma drops; the old residuals must not be judged against the new sigma
+    assert det.update(Observation(0.1, 41.5, twin=41.5, twin_sigma=0.01)) == Verdict.UNKNOWN
+
+
+@pytest.mark.parametrize("factor", [20.0, 3.0])
+def test_roughness_catches_extra_noise_in_motion(factor: float) -> None:
+    rng = np.random.default_rng(7)
+    det = RoughnessDetector(SIGMA, 20, 1e-4 * 20 * DT / 3600.0)
+    verdicts = []
+    for i, z in enumerate(rng.standard_normal(2000)):
+        angle = 45.0 + 40.0 * math.sin(0.2 * i * DT)  # a smooth stroke
+        noise = SIGMA * (factor if i >= 1000 else 1.0)
+        verdicts.append(det.update(Observation(i * DT, angle + noise * float(z))))
+    assert Verdict.FAULT not in verdicts[:1000]
+    first = verdicts.index(Verdict.FAULT)
+    assert 1000 <= first <= 1000 + (2 if factor > 10 else 10) * 20
+
+
+def test_roughness_no_false_alarm_in_a_noisy_hour_of_strokes() -> None:
+    rng = np.random.default_rng(8)
+    det = RoughnessDetector(SIGMA, 20, 1e-4 * 20 * DT / 3600.0)
+    faults = 0
+    for i, z in enumerate(rng.standard_normal(360_000)):
+        angle = 45.0 + 44.0 * math.sin(2.0 * math.pi * i * DT / 20.0)
+        faults += det.update(Observation(i * DT, angle + SIGMA * float(z))) == Verdict.FAULT
+    assert faults == 0
