@@ -425,7 +425,7 @@ class Firmware:
 
     def _begin_stroke(self, state: State) -> None:
         self.controller.start_stroke(self.target, self.feedback())
-        self._motion_start = self.t
+        self._motion_start = self.trust.last_stroke_start = self.t
         self.supervisor.start_stroke()
         self.uncertainty.start_motion(self.config.detector.twin_start_error_deg)
         if self.channels["position"].faulty:

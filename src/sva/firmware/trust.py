@@ -102,6 +102,7 @@ class Trust:
         self.sigma_position = sensor_sigma(cfg.sensors.position)
         self._sigma_p = sensor_sigma(cfg.sensors.pressure)
         self.open_loop_strokes = 0  # strokes since the twin was last anchored to the sensor
+        self.last_stroke_start = 0.0
         self._unc_path = 0.0
         self._stuck_ref = 0.0
         self._last_path = 0.0
@@ -188,6 +189,12 @@ class Trust:
             if self.suspect_onset is not None:
                 onset = min(onset, self.suspect_onset)
                 self.suspect_onset = None
+            rest = self.rest_detector()
+            if "rest" in event.detectors and rest is not None and \
+                    onset <= rest.ready_at + self.config.controller.period:
+                # The reading was already moving when the rest began: the fault started in
+                # the stroke before, where an adapting twin could not tell it from the plant.
+                onset = min(onset, self.last_stroke_start)
             undone = self.est_open.rollback(onset) + self.est_close.rollback(onset)
             anchor = self._last_anchor
             if anchor is not None and anchor.t > onset:

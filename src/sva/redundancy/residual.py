@@ -89,6 +89,9 @@ class RestCusum:
         self.h = cusum_threshold(k_eff, 2.0 * arl0)  # two sides share the budget
         self.reference: float | None = None
         self.onset = 0.0
+        #: When the reference was complete. A fault whose onset is this moment was there
+        #: from the start of the rest: it began earlier (a drift that started in motion).
+        self.ready_at = 0.0
         self.reset()
 
     def reset(self) -> None:
@@ -118,7 +121,7 @@ class RestCusum:
             self._n += 1
             if self._n >= self.n_ref:
                 self.reference = self._sum / self._n
-                self._hi_zero = self._lo_zero = obs.t
+                self._hi_zero = self._lo_zero = self.ready_at = obs.t
             return Verdict.UNKNOWN
         z = (obs.value - self.reference) / self.sigma
         cap = 2.0 * self.h  # bounded memory: back to OK within 2h/k samples of a recovery
