@@ -386,7 +386,7 @@ class EstimatorParams:
     # A step (sudden leak): |y| > eta_step_sigmas * sqrt(S) in eta_step_windows consecutive
     # windows of one sign (false-alarm reasoning in sva.twin.wear).
     eta_step_sigmas: float = 4.0
-    eta_step_windows: int = 3
+    eta_step_windows: int = 2
     trend_strokes: int = 20  # stroke-end estimates in the least-squares trends (0x2201)
 
     def __post_init__(self) -> None:

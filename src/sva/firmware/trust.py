@@ -157,20 +157,29 @@ class Trust:
         torque = tq_ch.update(Observation(
             t, r.torque, twin_torque, hydraulic, hydraulic_sigma, at_rest), dt)
         event = pos_ch.new_fault
+        step = self.est_open.pending_step or self.est_close.pending_step
+        if event is None and step is not None and self.suspect_onset is None \
+                and not pos_ch.faulty:
+            # An efficiency step in motion: a leak, or this sensor drifting. Substitute it
+            # (the twin, not adapted, is right if the sensor drifts) and decide at rest.
+            event = pos_ch.declare(t, "step", step[0])
+            if event is not None:
+                self.suspect_onset = step[0]
+                pos_ch.hold = True
+                log.warning("t=%.2f efficiency step in motion: the plant, or the position "
+                            "sensor drifting? (decided at rest)", t)
+            event = None
         if event is not None and event.detectors == ("twin",) and not at_rest:
             self.suspect_onset = event.t if event.onset is None else event.onset
+            pos_ch.hold = True
             log.warning("t=%.2f position disagrees with the twin in motion: sensor or plant? "
                         "(decided at rest)", t)
         elif event is not None:
             self.undo_after("position", event)
-        elif self.suspect_onset is not None and pos_ch.tripped - {"twin"}:
+        elif self.suspect_onset is not None and pos_ch.tripped - {"twin", "step"}:
             # Another detector objects too (e.g. the reading drifts at rest): a sensor fault.
             self.undo_after("position", RedundancyEvent(
                 t, "position", "fault", tuple(sorted(pos_ch.tripped)), self.suspect_onset))
-        if self.suspect_onset is not None and not pos_ch.faulty:
-            # Recovered on evidence (the estimators caught up with the plant): it was the twin.
-            self.suspect_onset = None
-            self.plant_changes.append(t)
         if tq_ch.new_fault is not None:
             self.undo_after("torque", tq_ch.new_fault)
         return feedback, torque
@@ -179,7 +188,8 @@ class Trust:
         """May the position reading feed the estimators? Vouched for, or suspected only of
         disagreeing with a twin that may be the one that is wrong (provisionally)."""
         ch = self.channels["position"]
-        return ch.sample_ok or (self.suspect_onset is not None and ch.vouched_except("twin"))
+        return ch.sample_ok or (self.suspect_onset is not None
+                                and ch.vouched_except("twin", "step"))
 
     def undo_after(self, sensor: str, event: RedundancyEvent) -> None:
         """The fault began at ``event.onset``: what its samples fed since is taken back."""
@@ -189,6 +199,9 @@ class Trust:
             if self.suspect_onset is not None:
                 onset = min(onset, self.suspect_onset)
                 self.suspect_onset = None
+            self.channels["position"].hold = False
+            self.est_open.reject_step()
+            self.est_close.reject_step()
             rest = self.rest_detector()
             if "rest" in event.detectors and rest is not None and \
                     onset <= rest.ready_at + self.config.controller.period:
@@ -246,7 +259,7 @@ class Trust:
         provisional estimates kept (the estimators' step test sees the change)."""
         pos_ch = self.channels["position"]
         rest = self.rest_detector()
-        if rest is None or rest.reference is None or not pos_ch.vouched_except("twin"):
+        if rest is None or rest.reference is None or not pos_ch.vouched_except("twin", "step"):
             self._vouched_since = None
             return
         if self._vouched_since is None:
@@ -261,7 +274,10 @@ class Trust:
         self._rest_anchored = True
         self.suspect_onset = None
         self.plant_changes.append(r.t)
+        pos_ch.hold = False
         pos_ch.exonerate(r.t, "plant-change")
+        if self.est_open.accept_step() + self.est_close.accept_step():
+            self._push()
 
     def rest_detector(self) -> RestCusum | None:
         for _, _, det in self.channels["position"].detectors:

@@ -61,6 +61,8 @@ class SensorChannel:
         self.new_fault: RedundancyEvent | None = None
         #: The latest verdict of each detector, by name.
         self.verdicts: dict[str, Verdict] = {}
+        #: While set, a fault is not recovered on evidence: the firmware decides it.
+        self.hold = False
 
     @property
     def ok_now(self) -> bool:
@@ -111,6 +113,8 @@ class SensorChannel:
                 self.events.append(event)
                 self.new_fault = event
             self.tripped.update(faults)
+        elif self.faulty and self.hold:
+            self.healthy_for = 0.0  # the firmware decides this one itself
         elif self.faulty:
             self.healthy_for = self.healthy_for + dt if evidence else 0.0
             if self.healthy_for >= self.recovery_time:
@@ -128,6 +132,19 @@ class SensorChannel:
         return all(v in (Verdict.OK, Verdict.IDLE) for n, v in self.verdicts.items()
                    if n not in names) and any(
             v == Verdict.OK for n, v in self.verdicts.items() if n not in names)
+
+    def declare(self, t: float, why: str, onset: float) -> RedundancyEvent | None:
+        """A fault seen by the firmware outside the detectors (e.g. an estimator's step test):
+        substitute the sensor now."""
+        if self.faulty:
+            return None
+        self.faulty = True
+        self.sample_ok = False
+        self.tripped.add(why)
+        event = RedundancyEvent(t, self.name, "fault", (why,), onset)
+        self.events.append(event)
+        self.source = Source.TWIN
+        return event
 
     def exonerate(self, t: float, why: str) -> None:
         """Take back a fault declaration: the sensor was right, the reference was wrong."""

@@ -158,6 +158,13 @@ class EfficiencyEstimator:
         self.last_step = 0.0  # the innovation that confirmed the last one
         self.step_active = False  # set on detection, cleared after the next complete stroke
         self._step_in_stroke = False
+        #: A step seen but not yet learned: (t of its first window, y). A step in the
+        #: efficiency and a position sensor drifting in motion look the same from one stroke;
+        #: the firmware decides at rest (accept_step / reject_step). Until then the windows
+        #: are kept (``_deferred``), not applied.
+        self.pending_step: tuple[float, float] | None = None
+        self._deferred: list[tuple[float, float, float]] = []
+        self._window_starts: list[float] = []
         self.window = window
         self.min_window = min_window
         self.disp = disp
@@ -232,6 +239,10 @@ class EfficiencyEstimator:
         duration = t - self._t0
         z, r = self.observation(x - self._x0, self._swept, duration, absorbed - self._a0)
         h = np.array([1.0])
+        if self.pending_step is not None:
+            self._deferred.append((t, z, r))
+            return
+        self._window_starts = [*self._window_starts[-7:], self._t0]
         lo, hi = self.step_zone
         if self.step_test is not None and lo <= self._x0 <= hi and lo <= x <= hi:
             y, s = self.filter.innovation(z, h, r)
@@ -239,10 +250,39 @@ class EfficiencyEstimator:
                 self.steps += 1
                 self.last_step = y
                 self.step_active = self._step_in_stroke = True
-                self.filter.inflate(y * y)
-                log.warning("t=%.2f %s step detected: innovation %+.4f (%.1f sigma), filter "
-                            "re-converging", t, self.name, y, abs(y) / math.sqrt(s))
+                # The step test's windows in a row: the change began with the first of them.
+                first = self._window_starts[-self.step_test.windows] \
+                    if len(self._window_starts) >= self.step_test.windows else self._t0
+                self.pending_step = (first, y)
+                self._deferred = [(t, z, r)]
+                log.warning("t=%.2f %s step detected: innovation %+.4f (%.1f sigma): a leak, "
+                            "or the position sensor drifting (decided at rest)", t, self.name,
+                            y, abs(y) / math.sqrt(s))
+                return
         self.filter.update(t, z, h, r)
+
+    def accept_step(self) -> int:
+        """The plant changed (the position sensor was vouched for at rest): learn the step
+        from the kept windows, with P inflated by y^2 so that they re-converge the filter."""
+        if self.pending_step is None:
+            return 0
+        _, y = self.pending_step
+        self.pending_step = None
+        self.filter.inflate(y * y)
+        kept, self._deferred = self._deferred, []
+        for t, z, r in kept:
+            self.filter.update(t, z, np.array([1.0]), r)
+        log.warning("%s step learned from %d window(s): now %.4f", self.name, len(kept),
+                    self.eta)
+        return len(kept)
+
+    def reject_step(self) -> None:
+        """The position sensor was at fault: forget the step and its windows."""
+        if self.pending_step is not None:
+            self.steps -= 1
+            self.step_active = False
+        self.pending_step = None
+        self._deferred = []
 
 
 class FrictionEstimator:

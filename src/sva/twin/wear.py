@@ -17,10 +17,12 @@ Step (sudden leak) detection
     shows as innovations of one sign far outside sqrt(S) for window after window, because the
     gain is small; a single bad window (the first of a stroke, a breakaway) does not repeat.
     The test: |y| > n * sqrt(S) for m consecutive windows, all of the same sign.  For Gaussian
-    innovations one window exceeds with one sign with p = 1 - Phi(n) (n = 4: 3.2e-5), m = 3
-    windows in a row with p**m ~ 3e-14: with ~10 windows per stroke, far below one false alarm
-    in the life of an actuator, while a 5-point step (~10 sigma) is flagged on its 3rd window.
-    On detection the filter's P is inflated by y**2 so that the next windows re-converge it.
+    innovations one window exceeds with one sign with p = 1 - Phi(n) (n = 4: 3.2e-5), m = 2
+    windows in a row with p**m ~ 1e-9: with ~10 windows per stroke and ~145 strokes an hour,
+    about 1.5e-6 false alarms per hour, while a 5-point step (~10 sigma) is flagged on its 2nd
+    window. A step in motion looks the same as a position sensor drifting, so it is learned
+    only once the sensor has been vouched for at rest (accept_step: P inflated by y**2, the
+    kept windows applied); a sensor found drifting rejects it (reject_step).
 
 Trends
     Least-squares slope of the last N stroke-end estimates against the actuator's stroke
