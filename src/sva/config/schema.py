@@ -427,6 +427,7 @@ class DetectorParams:
     rest_reference_time: float = 1.0  # s of readings that make the rest reference
     agreement_window: float = 0.1  # s, mean residual against the twin
     agreement_sigmas: float = 5.0  # P(|N(0,1)| > 5) = 5.7e-7 per stroke
+    agreement_vouch_sigmas: float = 3.0  # only agreement this close is evidence of health
     roughness_block: float = 0.2  # s, blocks of the second-difference variance test
     # The twin's model error beyond what its estimate variances say, as a fraction of the
     # travel since it was anchored (leakage that varies with pressure, compression), and of
@@ -447,6 +448,7 @@ class DetectorParams:
         _fraction(self, "stuck_follow_ratio")
         _positive(self, "false_alarms_per_hour", "cusum_k", "rest_settle_time",
                   "rest_reference_time", "agreement_window", "agreement_sigmas",
+                  "agreement_vouch_sigmas",
                   "roughness_block", "trust_window")
         if self.range_debounce < 1:
             raise ValueError("range_debounce must be >= 1")

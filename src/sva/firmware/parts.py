@@ -56,7 +56,7 @@ def residual_detectors(cfg: ActuatorConfig, p: SensorParams, *, reference_sigma:
         ("rest", FLAG_RESIDUAL, RestCusum(sigma, max(2, round(d.rest_reference_time / dt)),
                                           d.cusum_k, arl0)),
         ("twin", FLAG_RESIDUAL, TwinAgreement(sigma, max(1, round(d.agreement_window / dt)),
-                                              d.agreement_sigmas)),
+                                              d.agreement_sigmas, d.agreement_vouch_sigmas)),
         ("noise", FLAG_NOISY, RoughnessDetector(
             rough_sigma, block, d.false_alarms_per_hour * block * dt / 3600.0,
             on_residual=reference_sigma > 0.0)),

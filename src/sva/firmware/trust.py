@@ -24,7 +24,7 @@ from sva.firmware.io import Readings
 from sva.firmware.parts import sensor_sigma
 from sva.redundancy.detectors import Observation
 from sva.redundancy.manager import RedundancyEvent, SensorChannel
-from sva.redundancy.residual import RestCusum
+from sva.redundancy.residual import RestCusum, TwinAgreement
 from sva.twin.estimators import EfficiencyEstimator, FrictionEstimator
 from sva.twin.model import DigitalTwin
 
@@ -157,6 +157,15 @@ class Trust:
         torque = tq_ch.update(Observation(
             t, r.torque, twin_torque, hydraulic, hydraulic_sigma, at_rest), dt)
         event = pos_ch.new_fault
+        if event is not None:
+            self._limit_vouching(pos_ch, event, r.position - twin_deg)
+        if tq_ch.new_fault is not None:
+            self._limit_vouching(tq_ch, tq_ch.new_fault, r.torque - hydraulic)
+        for ch in (pos_ch, tq_ch):
+            if not ch.faulty or ch.tripped & {"range", "stuck", "noise"}:
+                # healthy again, or the fault turned out gross (a noise burst trips the rest
+                # and twin tests a block before the roughness test): no offset to remember
+                self._agreement(ch).vouch_limit = math.inf
         step = self.est_open.pending_step or self.est_close.pending_step
         if event is None and step is not None and self.suspect_onset is None \
                 and not pos_ch.faulty:
@@ -183,6 +192,25 @@ class Trust:
         if tq_ch.new_fault is not None:
             self.undo_after("torque", tq_ch.new_fault)
         return feedback, torque
+
+    @staticmethod
+    def _agreement(ch: SensorChannel) -> TwinAgreement:
+        for _, _, det in ch.detectors:
+            if isinstance(det, TwinAgreement):
+                return det
+        raise LookupError(f"{ch.name}: no twin agreement detector")
+
+    def _limit_vouching(self, ch: SensorChannel, event: RedundancyEvent, residual: float
+                        ) -> None:
+        """An offset fault (a bias, a drift) of size |residual| can be told apart later only by
+        a twin still more precise than that: the sensor is vouched for again only while the
+        twin's error is below |residual| / vouch_sigmas (never re-anchor to a sensor that is
+        still biased by an amount the twin can no longer see). Gross faults (0 V, stuck,
+        noise) have no such limit: their signature is not an offset."""
+        if {"range", "stuck", "noise"} & set(event.detectors):
+            return
+        det = self._agreement(ch)
+        det.vouch_limit = max(abs(residual), 1e-9) / det.vouch_sigmas
 
     def position_usable(self) -> bool:
         """May the position reading feed the estimators? Vouched for, or suspected only of

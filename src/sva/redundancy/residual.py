@@ -141,10 +141,17 @@ class TwinAgreement:
     """The mean residual (reading - twin) over a window, within n_sigma of what the twin's
     error and the sensor's noise explain."""
 
-    def __init__(self, sigma: float, window: int, n_sigma: float) -> None:
+    def __init__(self, sigma: float, window: int, n_sigma: float,
+                 vouch_sigmas: float | None = None) -> None:
+        """``n_sigma``: a larger mean residual is a FAULT; ``vouch_sigmas`` (default
+        n_sigma): only a smaller one is positive evidence (OK); in between: UNKNOWN."""
         self.sigma = sigma
         self.window = window
         self.n_sigma = n_sigma
+        self.vouch_sigmas = n_sigma if vouch_sigmas is None else vouch_sigmas
+        #: After an offset fault of size b the sensor can only be vouched for by a twin that
+        #: would still see it: twin_sigma <= b / vouch_sigmas (inf: no such fault).
+        self.vouch_limit = math.inf
         self._r: deque[float] = deque(maxlen=window)
         self._sum = 0.0
         self._small_since = 0.0
@@ -188,6 +195,8 @@ class TwinAgreement:
         if self.last_ratio > self.n_sigma:
             self.onset = self._small_since
             return Verdict.FAULT
+        if self.last_ratio > self.vouch_sigmas or obs.twin_sigma > self.vouch_limit:
+            return Verdict.UNKNOWN  # not proven faulty, not evidence of health either
         return Verdict.OK
 
 
