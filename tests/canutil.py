@@ -123,3 +123,20 @@ class FrameLog(can.Listener):
             got = len(self.frames(can_id, since))
             raise AssertionError(f"{got} of {count} frames on 0x{can_id:03X} in {timeout:.1f} s")
         return self.data(can_id, since)
+
+
+class FakeClock:
+    """A monotonic clock the test (or a test's driver thread) moves by hand."""
+
+    def __init__(self, start: float = 1000.0) -> None:
+        self.now = start
+        self._lock = threading.Lock()
+
+    def __call__(self) -> float:
+        with self._lock:
+            return self.now
+
+    def advance(self, seconds: float) -> float:
+        with self._lock:
+            self.now += seconds
+            return self.now

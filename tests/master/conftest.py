@@ -21,6 +21,7 @@ import can
 import pytest
 from can.interfaces import virtual
 
+from canutil import FakeClock
 from sva.master import SvaMaster
 from sva.node.app import ActuatorNode
 from sva.node.od import default_eds_path
@@ -45,23 +46,6 @@ def wait_until(condition: Callable[[], bool], timeout: float = TIMEOUT) -> None:
             raise AssertionError(f"condition not met within {timeout} s")
         event.wait(0.005)
         waited += 0.005
-
-
-class FakeClock:
-    """A monotonic clock that only the driver moves (the node's and its device's clock)."""
-
-    def __init__(self, start: float = 1000.0) -> None:
-        self.now = start
-        self._lock = threading.Lock()
-
-    def __call__(self) -> float:
-        with self._lock:
-            return self.now
-
-    def advance(self, seconds: float) -> float:
-        with self._lock:
-            self.now += seconds
-            return self.now
 
 
 def make_node(buses: BusFactory, clock: FakeClock, *, test_mode: bool = True

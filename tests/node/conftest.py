@@ -16,30 +16,13 @@ import pytest
 from can.interfaces import virtual
 from canopen.sdo.exceptions import SdoAbortedError
 
-from canutil import FrameLog
+from canutil import FakeClock, FrameLog
 from sva.node.device import CanopenDevice
 
 EDS = Path(__file__).resolve().parents[2] / "eds" / "sva.eds"
 NODE_ID = 5
 TIMEOUT = 3.0
 _channel_numbers = itertools.count()
-
-
-class FakeClock:
-    """A monotonic clock the test moves by hand."""
-
-    def __init__(self, start: float = 1000.0) -> None:
-        self.now = start
-        self._lock = threading.Lock()
-
-    def __call__(self) -> float:
-        with self._lock:
-            return self.now
-
-    def advance(self, seconds: float) -> float:
-        with self._lock:
-            self.now += seconds
-            return self.now
 
 
 @functools.cache

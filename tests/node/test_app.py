@@ -11,6 +11,7 @@ from typing import Any
 import can
 import pytest
 
+from canutil import FakeClock
 from sva.config.schema import ActuatorConfig, DetectorParams
 from sva.node.app import ActuatorNode
 from sva.node.device import STATUS_SUBSTITUTED
@@ -20,18 +21,6 @@ from sva.profile.objects import Obj
 from sva.world import World
 
 _n = itertools.count()
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 1000.0
-
-    def __call__(self) -> float:
-        return self.now
-
-    def advance(self, seconds: float) -> float:
-        self.now += seconds
-        return self.now
 
 
 @pytest.fixture
