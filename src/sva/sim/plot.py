@@ -263,12 +263,14 @@ def _markers(ax: Any, report: dict[str, Any]) -> None:
 
 
 def _label_markers(ax: Any, report: dict[str, Any]) -> None:
-    """The markers' labels along the top of ``ax``: injections and clears left of their
-    line, detections and recoveries right of it (they are often a few ms apart)."""
+    """The markers' labels on ``ax``: injections and clears left of their line, detections
+    and recoveries right of it (they are often a few ms apart); what begins a fault from the
+    top, what ends it from the middle (a clear is often close to the detection)."""
     for kind, t, text in marker_times(report):
         colour, _, _ = MARKERS[kind]
         left = kind in ("injected", "cleared", "plant")
-        ax.text(t, 0.97, f"{text} " if left else f" {text}", transform=ax.get_xaxis_transform(),
+        y = 0.48 if kind in ("cleared", "recovered") else 0.97
+        ax.text(t, y, f"{text} " if left else f" {text}", transform=ax.get_xaxis_transform(),
                 rotation=90, va="top", ha="right" if left else "left", fontsize=7,
                 color=colour, zorder=4,
                 bbox={"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.7})
