@@ -142,3 +142,30 @@ def test_roughness_no_false_alarm_in_a_noisy_hour_of_strokes() -> None:
         angle = 45.0 + 44.0 * math.sin(2.0 * math.pi * i * DT / 20.0)
         faults += det.update(Observation(i * DT, angle + SIGMA * float(z))) == Verdict.FAULT
     assert faults == 0
+
+
+def test_flat_line_threshold_meets_its_false_alarm_rate() -> None:
+    from sva.redundancy.residual import flat_line_threshold, range_below_probability
+
+    n = 31  # a 0.3 s stuck window at 100 Hz
+    w = flat_line_threshold(n, 1e-4, DT)
+    per_window = range_below_probability(w, n)
+    assert per_window * 3600.0 / DT == pytest.approx(1e-4, rel=0.01)  # sliding windows/h
+    assert 1.0 < w < 1.67  # tighter than the old 0.05 deg (1.67 sigma: ~0.1 alarms/h)
+    # the old fixed 0.05 deg (1.67 sigma of the position sensor) looked flat far too often
+    assert range_below_probability(1.67, n) * 3600.0 / DT > 0.1
+    # and the formula agrees with a simulation where the probability is large enough to see
+    rng = np.random.default_rng(9)
+    ranges = np.ptp(rng.standard_normal((200_000, 5)), axis=1)
+    assert float(np.mean(ranges < 0.5)) == pytest.approx(range_below_probability(0.5, 5),
+                                                          rel=0.1)
+
+
+def test_a_stuck_sensor_is_still_flat_under_the_designed_threshold() -> None:
+    from sva.config.schema import ActuatorConfig
+    from sva.firmware.parts import stuck_position_threshold
+
+    cfg = ActuatorConfig()
+    w = stuck_position_threshold(cfg)
+    quantum = cfg.sensors.position.quantum
+    assert 2.0 * quantum < w < 0.05  # a constant reading (range 0 or 1 ADC step) is flat

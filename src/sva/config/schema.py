@@ -410,7 +410,10 @@ class DetectorParams:
 
     stuck_window: float = 0.3  # s
     stuck_min_motion_deg: float = 1.0  # twin motion over the window that arms the detector
-    stuck_threshold_deg: float = 0.05  # max-min below this while moving = stuck
+    # max-min of the position over the stuck window below this = a flat line (stuck). None:
+    # designed from false_alarms_per_hour and the sensor's noise (sva.redundancy.residual.
+    # flat_line_threshold); a live transmitter always shows its noise.
+    stuck_threshold_deg: float | None = None
     stuck_torque_threshold: float = 0.5  # Nm
     range_margin_deg: float = 5.0  # valid position: [stop_min - m, stop_max + m]
     torque_valid_abs: float = 980.0  # |torque| above this is out of range (relief: ~935 Nm)
@@ -440,7 +443,9 @@ class DetectorParams:
     trust_window: float = 1.0
 
     def __post_init__(self) -> None:
-        _positive(self, "stuck_window", "stuck_min_motion_deg", "stuck_threshold_deg",
+        if self.stuck_threshold_deg is not None and not self.stuck_threshold_deg > 0.0:
+            raise ValueError(f"stuck_threshold_deg must be > 0 (got {self.stuck_threshold_deg!r})")
+        _positive(self, "stuck_window", "stuck_min_motion_deg",
                   "stuck_torque_threshold", "torque_valid_abs",
                   "recovery_time")
         _non_negative(self, "range_margin_deg", "twin_model_error", "twin_torque_error_nm",

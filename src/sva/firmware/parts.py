@@ -20,6 +20,7 @@ from sva.redundancy.residual import (
     RestCusum,
     RoughnessDetector,
     TwinAgreement,
+    flat_line_threshold,
     samples_per_false_alarm,
 )
 from sva.twin.estimators import EfficiencyEstimator, FrictionEstimator, displacement_sigma
@@ -72,6 +73,17 @@ def hydraulic_torque_sigma(cfg: ActuatorConfig) -> float:
     return cyl.area * arm * BAR * math.sqrt(2.0) * sensor_sigma(cfg.sensors.pressure)
 
 
+def stuck_position_threshold(cfg: ActuatorConfig) -> float:
+    """deg: the configured flat-line range, or the one the false-alarm rate gives."""
+    d = cfg.detector
+    if d.stuck_threshold_deg is not None:
+        return d.stuck_threshold_deg
+    dt = cfg.controller.period
+    n = max(2, round(d.stuck_window / dt) + 1)
+    w = flat_line_threshold(n, d.false_alarms_per_hour, dt)
+    return w * sensor_sigma(cfg.sensors.position)
+
+
 def build_channels(cfg: ActuatorConfig) -> dict[str, SensorChannel]:
     """Stuck-at, out-of-range and residual detection for the position and the torque sensor."""
     d = cfg.detector
@@ -81,7 +93,7 @@ def build_channels(cfg: ActuatorConfig) -> dict[str, SensorChannel]:
     return {
         "position": SensorChannel("position", [
             ("stuck", FLAG_STUCK, StuckAtDetector(
-                d.stuck_window, max(d.stuck_threshold_deg, 2.0 * pos_q),
+                d.stuck_window, max(stuck_position_threshold(cfg), 2.0 * pos_q),
                 min_motion=d.stuck_min_motion_deg, follow_ratio=d.stuck_follow_ratio)),
             ("range", FLAG_RANGE, OutOfRangeDetector(lo, hi, d.range_debounce)),
             *residual_detectors(cfg, cfg.sensors.position),

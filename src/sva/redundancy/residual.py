@@ -30,10 +30,12 @@ block's start).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import deque
 
-from scipy.stats import chi2
+from scipy import integrate
+from scipy.stats import chi2, norm
 
 from sva.redundancy.detectors import Observation, Verdict
 
@@ -64,6 +66,30 @@ def cusum_threshold(k: float, arl0: float) -> float:
         else:
             hi = mid
     return hi
+
+
+def range_below_probability(w: float, n: int) -> float:
+    """P(max - min of n i.i.d. N(0, 1) samples < w): the chance a live sensor looks flat."""
+    def density(x: float) -> float:
+        return float(n * norm.pdf(x) * (norm.cdf(x + w) - norm.cdf(x)) ** (n - 1))
+
+    return float(integrate.quad(density, -10.0, 10.0, limit=200)[0])
+
+
+@functools.lru_cache(maxsize=32)
+def flat_line_threshold(n: int, rate_per_hour: float, dt: float) -> float:
+    """The widest range (in sigma) a window of ``n`` samples may have and still count as a flat
+    line (stuck), such that a live sensor's noise looks that flat at most ``rate_per_hour``
+    (every sample starts a window: the union bound over the sliding windows)."""
+    p_target = rate_per_hour * dt / 3600.0
+    lo, hi = 0.0, 6.0
+    for _ in range(30):  # 6 / 2^30: far below an ADC step
+        mid = 0.5 * (lo + hi)
+        if range_below_probability(mid, n) > p_target:
+            hi = mid
+        else:
+            lo = mid
+    return lo
 
 
 def samples_per_false_alarm(rate_per_hour: float, dt: float) -> float:
