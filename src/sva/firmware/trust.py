@@ -22,7 +22,7 @@ from typing import NamedTuple
 from sva.config.schema import BAR, ActuatorConfig
 from sva.firmware.io import Readings
 from sva.firmware.parts import sensor_sigma
-from sva.redundancy.detectors import Observation
+from sva.redundancy.detectors import Observation, Verdict
 from sva.redundancy.manager import RedundancyEvent, SensorChannel
 from sva.redundancy.residual import RestCusum, TwinAgreement
 from sva.twin.estimators import EfficiencyEstimator, FrictionEstimator
@@ -161,10 +161,15 @@ class Trust:
             self._limit_vouching(pos_ch, event, r.position - twin_deg)
         if tq_ch.new_fault is not None:
             self._limit_vouching(tq_ch, tq_ch.new_fault, r.torque - hydraulic)
+        block = self.config.detector.roughness_block
         for ch in (pos_ch, tq_ch):
-            if not ch.faulty or ch.tripped & {"range", "stuck", "noise"}:
-                # healthy again, or the fault turned out gross (a noise burst trips the rest
-                # and twin tests a block before the roughness test): no offset to remember
+            since = ch.events[-1].t if ch.events else t
+            still_rough = ch.verdicts.get("noise") == Verdict.FAULT and t - since > 1.5 * block
+            if not ch.faulty or ch.tripped & {"range", "stuck"} or still_rough:
+                # Healthy again, or the fault turned out gross: 0 V, stuck, or a noise burst
+                # (it trips the rest and twin tests a block before the roughness test, and
+                # stays rough; the jump of a bias step is rough for one block only): no offset
+                # to remember.
                 self._agreement(ch).vouch_limit = math.inf
         step = self.est_open.pending_step or self.est_close.pending_step
         if event is None and step is not None and self.suspect_onset is None \
