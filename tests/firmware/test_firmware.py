@@ -111,3 +111,24 @@ def test_unknown_fsm_event_is_an_error() -> None:
     assert fsm.event(Event.OPEN_REACHED, ctx, 1.0) is not None
     assert fsm.state == State.S5_OPEN
     assert fsm.event(Event.PRELOADED, ctx, 2.0) is None  # inapplicable here: nothing happens
+
+
+def test_a_stall_on_the_stop_is_published_with_the_stop_position() -> None:
+    # The position sensor fails early in the very first stroke: the untrained twin closes
+    # slower than the valve, which stalls on the closed stop while the twin is still short.
+    from sva.profile import FaultKind
+
+    a = Actuator(ActuatorConfig(seed=7))
+    a.command(Command.OPEN)
+    while a.t < 2.0:
+        a.step()
+    a.inject_fault("position", FaultKind.ZERO_VOLT)
+    while a.state != State.S5_OPEN:
+        a.step()
+    a.command(Command.CLOSE)
+    while a.state == State.S9_CLOSING:
+        a.step()
+    # the period that ended the stroke already publishes the stop, not the twin's old value
+    assert a.state == State.S4_CLOSED
+    assert a.status.state == State.S4_CLOSED
+    assert a.status.position == pytest.approx(-1.0)

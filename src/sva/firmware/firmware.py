@@ -259,6 +259,9 @@ class Firmware:
             if self.fsm.state != state:  # the new state's outputs take effect at once
                 ctl = self.controller.update(self.fsm.state, self.target, feedback)
             self.drive = ctl.drive
+            # An event may have moved the feedback (a stall on the stop ahead anchors the twin
+            # there): publish what the controller now believes, with the state it led to.
+            feedback = self.channels["position"].value
             self.supervisor.record(feedback)
         self.status = self._status(r, feedback, torque, twin_out.torque)
         return self.status
