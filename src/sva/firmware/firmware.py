@@ -249,9 +249,8 @@ class Firmware:
         state = self.fsm.state
         at_rest = state in REST_STATES and \
             t - self.fsm.since >= self.config.detector.rest_settle_time
-        steady = self._steady(state, r, twin_deg)
         feedback, torque = self.trust.update(r, dt, twin_deg, twin_out.torque, at_rest)
-        self._estimate(state, r, steady)
+        self._estimate(state, r, twin_deg)
         self.trust.anchor_at_rest(r, at_rest)
         if control:
             ctl = self.controller.update(state, self.target, feedback)
@@ -266,14 +265,7 @@ class Firmware:
         self.status = self._status(r, feedback, torque, twin_out.torque)
         return self.status
 
-    def _steady(self, state: State, r: Readings, twin_deg: float) -> bool:
-        """Steady motion: the load's torque is what the twin's load module describes."""
-        e = self.config.estimator
-        return (state in STROKE_STATES and r.t - self._motion_start >= e.settle_time
-                and abs(r.motor_speed) >= e.min_speed_rpm * RPM
-                and e.steady_min_deg <= twin_deg <= e.steady_max_deg)
-
-    def _estimate(self, state: State, r: Readings, steady: bool) -> None:
+    def _estimate(self, state: State, r: Readings, twin_deg: float) -> None:
         """Estimation, only in the causal states, only from samples every detector vouches for:
         a fault still being debounced (UNKNOWN) must not reach a Kalman filter."""
         t, dt = r.t, self.dt
@@ -297,8 +289,11 @@ class Firmware:
             seat = 0.0
             if e.observe_seats:
                 seat = twin.seat_proximity(math.radians(r.position) if pos_ok else None)
-            steady = steady or (seat > 0.0 and r.t - self._motion_start >= e.settle_time
-                                and abs(r.motor_speed) >= e.min_speed_rpm * RPM)
+            # Steady motion (the load's torque is what the load module describes), away from
+            # the seats or in a seat zone the twin models.
+            steady = (t - self._motion_start >= e.settle_time
+                      and abs(r.motor_speed) >= e.min_speed_rpm * RPM
+                      and (e.steady_min_deg <= twin_deg <= e.steady_max_deg or seat > 0.0))
             direction = 1.0 if twin.speed > 0.0 else -1.0 if twin.speed < 0.0 else 0.0
             self.est_friction.sample(t, r.torque, direction, twin.viscous * twin.speed, tq_ok,
                                      steady, proximity=seat)

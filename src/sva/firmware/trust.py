@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 from sva.config.schema import BAR, ActuatorConfig
 from sva.firmware.io import Readings
@@ -29,6 +29,8 @@ from sva.twin.estimators import EfficiencyEstimator, FrictionEstimator
 from sva.twin.model import DigitalTwin
 
 log = logging.getLogger(__name__)
+
+_D = TypeVar("_D")
 
 
 class TwinUncertainty:
@@ -96,6 +98,9 @@ class Trust:
         self.config = cfg
         self.twin = twin
         self.channels = channels
+        # The detectors the trust rules talk to, found once (they are consulted every period).
+        self._agreements = {name: _find(ch, TwinAgreement) for name, ch in channels.items()}
+        self._rest = _find(channels["position"], RestCusum)
         self.est_open, self.est_close, self.est_friction = estimators
         self._push = push_parameters
         self.uncertainty = TwinUncertainty(cfg.detector.twin_model_error)
@@ -198,12 +203,8 @@ class Trust:
             self.undo_after("torque", tq_ch.new_fault)
         return feedback, torque
 
-    @staticmethod
-    def _agreement(ch: SensorChannel) -> TwinAgreement:
-        for _, _, det in ch.detectors:
-            if isinstance(det, TwinAgreement):
-                return det
-        raise LookupError(f"{ch.name}: no twin agreement detector")
+    def _agreement(self, ch: SensorChannel) -> TwinAgreement:
+        return self._agreements[ch.name]
 
     def _limit_vouching(self, ch: SensorChannel, event: RedundancyEvent, residual: float
                         ) -> None:
@@ -236,7 +237,7 @@ class Trust:
             self.est_open.reject_step()
             self.est_close.reject_step()
             rest = self.rest_detector()
-            if "rest" in event.detectors and rest is not None and \
+            if "rest" in event.detectors and \
                     onset <= rest.ready_at + self.config.controller.period:
                 # The reading was already moving when the rest began: the fault started in
                 # the stroke before, where an adapting twin could not tell it from the plant.
@@ -275,7 +276,7 @@ class Trust:
         if self._vouched_since is None:
             self._vouched_since = r.t
         rest = self.rest_detector()
-        if self._rest_anchored or rest is None or rest.reference is None or \
+        if self._rest_anchored or rest.reference is None or \
                 r.t - self._vouched_since < self.config.detector.trust_window:
             return
         self._last_anchor = AnchorRecord(r.t, self.twin.x, self.uncertainty.state(),
@@ -292,7 +293,7 @@ class Trust:
         provisional estimates kept (the estimators' step test sees the change)."""
         pos_ch = self.channels["position"]
         rest = self.rest_detector()
-        if rest is None or rest.reference is None or not pos_ch.vouched_except("twin", "step"):
+        if rest.reference is None or not pos_ch.vouched_except("twin", "step"):
             self._vouched_since = None
             return
         if self._vouched_since is None:
@@ -312,8 +313,12 @@ class Trust:
         if self.est_open.accept_step() + self.est_close.accept_step():
             self._push()
 
-    def rest_detector(self) -> RestCusum | None:
-        for _, _, det in self.channels["position"].detectors:
-            if isinstance(det, RestCusum):
-                return det
-        return None
+    def rest_detector(self) -> RestCusum:
+        return self._rest
+
+
+def _find(ch: SensorChannel, kind: type[_D]) -> _D:
+    for _, _, det in ch.detectors:
+        if isinstance(det, kind):
+            return det
+    raise LookupError(f"{ch.name}: no {kind.__name__}")
