@@ -13,6 +13,8 @@ from sva.redundancy.residual import (
     RestCusum,
     RoughnessDetector,
     TwinAgreement,
+    TwinRate,
+    _Slope,
     cusum_arl0,
     cusum_threshold,
     samples_per_false_alarm,
@@ -169,3 +171,82 @@ def test_a_stuck_sensor_is_still_flat_under_the_designed_threshold() -> None:
     w = stuck_position_threshold(cfg)
     quantum = cfg.sensors.position.quantum
     assert 2.0 * quantum < w < 0.05  # a constant reading (range 0 or 1 ADC step) is flat
+
+
+def test_running_slope_is_the_least_squares_slope() -> None:
+    rng = np.random.default_rng(11)
+    r = np.cumsum(rng.standard_normal(300)) * 0.01
+    slope = _Slope(50, DT)
+    got = [slope.add(float(v)) for v in r]
+    assert got[48] is None and got[49] is not None
+    for k in (49, 120, 299):
+        want = np.polyfit(np.arange(50) * DT, r[k - 49:k + 1], 1)[0]
+        assert got[k] == pytest.approx(want, rel=1e-9, abs=1e-9)
+    slope.reset()
+    assert slope.add(1.0) is None  # a reset starts a new window
+
+
+# The twin's rate error in steady motion: 0.5 % of 10 deg/s (the default model error).
+RATE_SIGMA = 10.0 * 0.005
+
+
+def _rate_run(det: TwinRate, drift: float, seconds: float, seed: int,
+              twin_error: float = 0.0) -> tuple[list[Verdict], np.ndarray]:
+    """Steady motion at 10 deg/s; the twin runs ``twin_error`` (fraction) fast; the reading
+    drifts at ``drift`` deg/s from the start. Returns the verdicts and the biases."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(round(seconds / DT)) * DT
+    true = 10.0 + 10.0 * t
+    twin = 10.0 + 10.0 * (1.0 + twin_error) * t
+    bias = drift * t
+    reading = true + bias + SIGMA * rng.standard_normal(t.size)
+    verdicts = [det.update(Observation(float(ti), float(x), twin=float(w),
+                                       twin_rate_sigma=RATE_SIGMA))
+                for ti, x, w in zip(t, reading, twin, strict=True)]
+    return verdicts, bias
+
+
+def _rate_detector() -> TwinRate:
+    return TwinRate(SIGMA, (50, 200), DT, 5.0)
+
+
+def test_twin_rate_no_false_alarm_with_a_twin_off_by_its_stated_error() -> None:
+    # A twin 0.3 % off in rate (what the built-in scenarios show) and noise, over 500 s of
+    # steady motion in 1 s strokes of comparable samples: no fault.
+    det = _rate_detector()
+    for seed in range(50):
+        verdicts, _ = _rate_run(det, 0.0, 10.0, seed, twin_error=0.003 * (-1) ** seed)
+        assert Verdict.FAULT not in verdicts
+        assert verdicts[-1] == Verdict.OK
+        det.update(Observation(0.0, 0.0, twin_rate_sigma=math.inf))  # a rest between strokes
+
+
+@pytest.mark.parametrize(("drift", "max_bias"), [(0.3, 0.6), (1.0, 0.4), (5.0, 0.6)])
+def test_twin_rate_catches_a_drift_in_motion_early(drift: float, max_bias: float) -> None:
+    det = _rate_detector()
+    for _ in range(300):  # 3 s of healthy steady motion first: the windows are full
+        det.update(Observation(0.0, 0.0, twin=0.0, twin_rate_sigma=RATE_SIGMA))
+    onsets: list[float] = []
+    original = det.update
+
+    def update(obs: Observation) -> Verdict:
+        verdict = original(obs)
+        onsets.append(det.onset)
+        return verdict
+
+    det.update = update  # type: ignore[method-assign]
+    verdicts, bias = _rate_run(det, drift, 10.0, 3)
+    first = verdicts.index(Verdict.FAULT)
+    assert abs(bias[first]) < max_bias
+    assert onsets[first] <= first * DT  # the onset estimate is not after the detection
+
+
+def test_twin_rate_has_no_opinion_outside_steady_motion() -> None:
+    det = _rate_detector()
+    far = [det.update(Observation(i * DT, 50.0 + i, twin=0.0, twin_rate_sigma=math.inf))
+           for i in range(300)]
+    assert set(far) == {Verdict.IDLE}
+    # back in steady motion: no verdict until the short window is full again
+    back = [det.update(Observation(i * DT, 0.0, twin=0.0, twin_rate_sigma=RATE_SIGMA))
+            for i in range(50)]
+    assert set(back[:49]) == {Verdict.IDLE} and back[49] == Verdict.OK

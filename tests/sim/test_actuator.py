@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from sva.config.schema import ActuatorConfig, DetectorParams
+from sva.config.schema import ActuatorConfig, DetectorParams, TwinParams
 from sva.profile import Command, FaultKind, Source, State
+from sva.redundancy.detectors import Verdict
 from sva.sim.actuator import Actuator
 
 
@@ -34,11 +35,12 @@ def settle_open_stroke(a: Actuator, seconds: float) -> None:
 
 
 # The detectors that may catch each fault first: a jump to a stuck value is also a step the
-# roughness test sees, and it disagrees with the twin.
+# roughness test sees, and it disagrees with the twin; a position reading that jumps or stops
+# in steady motion has the wrong slope too.
 @pytest.mark.parametrize(("sensor", "kind", "value", "limit", "detector"), [
-    ("position", FaultKind.ZERO_VOLT, 0.0, 0.05, {"range", "noise", "twin"}),
-    ("position", FaultKind.STUCK, 30.0, 0.35, {"stuck", "noise", "twin"}),
-    ("position", FaultKind.FROZEN, 0.0, 0.35, {"stuck", "twin"}),
+    ("position", FaultKind.ZERO_VOLT, 0.0, 0.05, {"range", "noise", "twin", "rate"}),
+    ("position", FaultKind.STUCK, 30.0, 0.35, {"stuck", "noise", "twin", "rate"}),
+    ("position", FaultKind.FROZEN, 0.0, 0.35, {"stuck", "twin", "rate"}),
     ("torque", FaultKind.ZERO_VOLT, 0.0, 0.05, {"range", "noise", "twin"}),
     ("torque", FaultKind.FROZEN, 0.0, 0.35, {"stuck", "twin"}),
 ])
@@ -157,3 +159,37 @@ def test_twin_is_trusted_for_a_bounded_number_of_open_loop_strokes() -> None:
     run_until(a, lambda a: not a.firmware.channels["position"].faulty, 10.0)
     run_until(a, lambda a: a.firmware.open_loop_strokes == 0, 2.0)  # re-anchored at rest
     assert a.command(Command.OPEN) == 0
+
+
+def test_a_drift_in_steady_motion_is_caught_by_the_residual_slope() -> None:
+    a = trained(8)
+    settle_open_stroke(a, 3.0)  # 3 s into the opening stroke: steady motion, mid-travel
+    assert a.state == State.S10_OPENING
+    t0 = a.t
+    a.inject_fault("position", FaultKind.DRIFT, 1.0)  # deg/s
+    run_until(a, lambda a: a.firmware.channels["position"].faulty, 2.0)
+    (event,) = [e for e in a.redundancy_events() if e.kind == "fault" and e.t >= t0]
+    assert "rate" in event.detectors
+    assert (event.t - t0) * 1.0 < 0.5  # the bias at detection, deg (target: 1.5)
+    assert a.status.position_source == Source.TWIN
+    run_until(a, lambda a: a.state == State.S5_OPEN, 20.0)
+    assert abs(a.truth.position - 90.0) < 1.0  # the stroke ended on the twin
+    # at rest the reading keeps drifting: a sensor fault, not a plant change
+    run_until(a, lambda a: a.firmware.trust.suspect_onset is None, 5.0)
+    assert a.firmware.channels["position"].faulty and not a.firmware.trust.plant_changes
+
+
+def test_the_slope_test_waits_for_a_trained_twin() -> None:
+    # The twin starts 16 points off in efficiency: in its first stroke it is several per cent
+    # wrong in rate, which its variance does not show. The slope test has no opinion then.
+    a = Actuator(ActuatorConfig(seed=4, twin=TwinParams(eta_open_init=0.72,
+                                                        eta_close_init=0.72)))
+    a.command(Command.OPEN)
+    verdicts = set()
+    while a.state != State.S5_OPEN:
+        assert a.t < 20.0
+        a.step()
+        verdicts.add(a.firmware.channels["position"].verdicts.get("rate"))
+    assert verdicts == {Verdict.IDLE}
+    assert not a.redundancy_events()
+    assert a.firmware.est_open.trained and not a.firmware.est_close.trained

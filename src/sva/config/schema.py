@@ -431,6 +431,10 @@ class DetectorParams:
     agreement_window: float = 0.1  # s, mean residual against the twin
     agreement_sigmas: float = 5.0  # P(|N(0,1)| > 5) = 5.7e-7 per stroke
     agreement_vouch_sigmas: float = 3.0  # only agreement this close is evidence of health
+    # The residual's slope in steady motion (sva.redundancy.residual.TwinRate), tested with
+    # agreement_sigmas over a short window (fast drifts) and a long one (slow drifts).
+    rate_window: float = 0.5  # s
+    rate_long_window: float = 2.0  # s
     roughness_block: float = 0.2  # s, blocks of the second-difference variance test
     # The twin's model error beyond what its estimate variances say, as a fraction of the
     # travel since it was anchored (leakage that varies with pressure, compression), and of
@@ -453,7 +457,7 @@ class DetectorParams:
         _fraction(self, "stuck_follow_ratio")
         _positive(self, "false_alarms_per_hour", "cusum_k", "rest_settle_time",
                   "rest_reference_time", "agreement_window", "agreement_sigmas",
-                  "agreement_vouch_sigmas",
+                  "agreement_vouch_sigmas", "rate_window", "rate_long_window",
                   "roughness_block", "trust_window")
         if self.range_debounce < 1:
             raise ValueError("range_debounce must be >= 1")

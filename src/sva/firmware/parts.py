@@ -20,6 +20,7 @@ from sva.redundancy.residual import (
     RestCusum,
     RoughnessDetector,
     TwinAgreement,
+    TwinRate,
     flat_line_threshold,
     samples_per_false_alarm,
 )
@@ -97,6 +98,11 @@ def build_channels(cfg: ActuatorConfig) -> dict[str, SensorChannel]:
                 min_motion=d.stuck_min_motion_deg, follow_ratio=d.stuck_follow_ratio)),
             ("range", FLAG_RANGE, OutOfRangeDetector(lo, hi, d.range_debounce)),
             *residual_detectors(cfg, cfg.sensors.position),
+            ("rate", FLAG_RESIDUAL, TwinRate(
+                sensor_sigma(cfg.sensors.position),
+                tuple(max(3, round(w / cfg.controller.period))
+                      for w in (d.rate_window, d.rate_long_window)),
+                cfg.controller.period, d.agreement_sigmas)),
         ], d.recovery_time),
         "torque": SensorChannel("torque", [
             ("stuck", FLAG_STUCK, StuckAtDetector(

@@ -19,7 +19,7 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple, TypeVar
 
-from sva.config.schema import BAR, ActuatorConfig
+from sva.config.schema import BAR, RPM, ActuatorConfig
 from sva.firmware.io import Readings
 from sva.firmware.parts import sensor_sigma
 from sva.redundancy.detectors import Observation, Verdict
@@ -145,6 +145,27 @@ class Trust:
                            self.config.detector.twin_torque_error_nm)
         return torque, sigma
 
+    def twin_rate_sigma(self, r: Readings, twin_deg: float, torque_gap: float,
+                        torque_sigma: float, at_rest: bool) -> float:
+        """Std (deg/s) of the twin's rate error now, or inf where its rate is not to be
+        compared with the sensor's: at rest, at a start of motion or a slow approach, near the
+        seats (the plant's leakage grows with the seat friction's pressure, the twin's lumped
+        leakage does not), before its efficiency for this direction has learned a whole stroke,
+        and whenever the measured pressures say the load is not what the twin models (a jam
+        slowing the valve is not a sensor drifting)."""
+        e = self.config.estimator
+        speed = math.degrees(self.twin.speed)
+        if at_rest or speed == 0.0 or r.t - self.last_stroke_start < e.settle_time \
+                or abs(r.motor_speed) < e.min_speed_rpm * RPM \
+                or not e.steady_min_deg <= twin_deg <= e.steady_max_deg:
+            return math.inf
+        est = self.est_open if speed > 0.0 else self.est_close
+        if not est.trained or abs(torque_gap) > \
+                self.config.detector.agreement_sigmas * torque_sigma:
+            return math.inf
+        rel = math.sqrt(max(est.variance, 0.0)) / est.eta
+        return abs(speed) * math.hypot(rel, self.uncertainty.model_error)
+
     def update(self, r: Readings, dt: float, twin_deg: float, twin_torque: float,
                at_rest: bool) -> tuple[float, float]:
         """Both channels' verdicts; returns the position feedback and the reported torque."""
@@ -156,9 +177,12 @@ class Trust:
             self._stuck_ref += path - self._last_path
         self._last_path = path
         t = r.t
-        feedback = pos_ch.update(Observation(
-            t, r.position, self._stuck_ref, twin_deg, self.uncertainty.sigma, at_rest), dt)
         hydraulic, hydraulic_sigma = self.hydraulic_torque(r)
+        rate_sigma = self.twin_rate_sigma(r, twin_deg, twin_torque - hydraulic, hydraulic_sigma,
+                                          at_rest)
+        feedback = pos_ch.update(Observation(
+            t, r.position, self._stuck_ref, twin_deg, self.uncertainty.sigma, at_rest,
+            twin_rate_sigma=rate_sigma), dt)
         torque = tq_ch.update(Observation(
             t, r.torque, twin_torque, hydraulic, hydraulic_sigma, at_rest), dt)
         event = pos_ch.new_fault
@@ -188,14 +212,15 @@ class Trust:
                 log.warning("t=%.2f efficiency step in motion: the plant, or the position "
                             "sensor drifting? (decided at rest)", t)
             event = None
-        if event is not None and event.detectors == ("twin",) and not at_rest:
+        in_motion_only = event is not None and set(event.detectors) <= {"twin", "rate"}
+        if event is not None and in_motion_only and not at_rest:
             self.suspect_onset = event.t if event.onset is None else event.onset
             pos_ch.hold = True
             log.warning("t=%.2f position disagrees with the twin in motion: sensor or plant? "
                         "(decided at rest)", t)
         elif event is not None:
             self.undo_after("position", event)
-        elif self.suspect_onset is not None and pos_ch.tripped - {"twin", "step"}:
+        elif self.suspect_onset is not None and pos_ch.tripped - {"twin", "rate", "step"}:
             # Another detector objects too (e.g. the reading drifts at rest): a sensor fault.
             self.undo_after("position", RedundancyEvent(
                 t, "position", "fault", tuple(sorted(pos_ch.tripped)), self.suspect_onset))
@@ -223,7 +248,7 @@ class Trust:
         disagreeing with a twin that may be the one that is wrong (provisionally)."""
         ch = self.channels["position"]
         return ch.sample_ok or (self.suspect_onset is not None
-                                and ch.vouched_except("twin", "step"))
+                                and ch.vouched_except("twin", "rate", "step"))
 
     def undo_after(self, sensor: str, event: RedundancyEvent) -> None:
         """The fault began at ``event.onset``: what its samples fed since is taken back."""
@@ -293,7 +318,7 @@ class Trust:
         provisional estimates kept (the estimators' step test sees the change)."""
         pos_ch = self.channels["position"]
         rest = self.rest_detector()
-        if rest.reference is None or not pos_ch.vouched_except("twin", "step"):
+        if rest.reference is None or not pos_ch.vouched_except("twin", "rate", "step"):
             self._vouched_since = None
             return
         if self._vouched_since is None:

@@ -38,6 +38,9 @@ class Observation(NamedTuple):
     twin_sigma: float = float("inf")  # std of the twin's (systematic) error; inf: unknown
     at_rest: bool = False  # the valve is at rest and settled: the true value is constant
     steady: bool = True  # the true value changes smoothly now (no torque step at a start)
+    #: Std (unit/s) of the twin's rate error; inf: the twin's rate is not comparable now
+    #: (not in steady motion, twin not trained, load not as modelled).
+    twin_rate_sigma: float = float("inf")
 
 
 class StuckAtDetector:

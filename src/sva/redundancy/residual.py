@@ -1,6 +1,6 @@
 """Residual-based detection: faults a stuck-at or range check cannot see (bias, drift, noise).
 
-Three tests, each with a false-alarm rate designed from the configuration (sensor noise, the
+Four tests, each with a false-alarm rate designed from the configuration (sensor noise, the
 twin's own variance, a stated false alarms per hour), not from hand-tuned thresholds:
 
 * :class:`RestCusum` - at rest the valve does not move (the drive is stopped, the cylinder
@@ -16,6 +16,13 @@ twin's own variance, a stated false alarms per hour), not from hand-tuned thresh
   the noise of the mean. The twin's error is not white noise: it is one draw per stroke that
   grows with the path travelled since the twin was anchored (see the firmware's
   ``TwinUncertainty``). So the false-alarm design is per stroke: P(|N(0,1)| > n_sigma).
+* :class:`TwinRate` - in steady motion, the least-squares slope of the residual (reading -
+  twin) over a sliding window must lie within ``n_sigma`` standard deviations of the twin's
+  rate error (its flow model's relative error times the speed, one draw per stroke like the
+  level) plus the slope's noise. The level test's allowance grows with the path travelled
+  since the twin was anchored (about 1.5 deg in mid-stroke); the slope's does not, so a drift
+  of a few tenths of a degree per second is found in motion before it has built a large bias.
+  The windows are kept short for fast drifts and long for slow ones.
 * :class:`RoughnessDetector` - noise faults: the second difference of the reading
   ``d = x_k - 2 x_{k-1} + x_{k-2}`` cancels a smooth motion and has variance ``6 sigma^2`` for
   white noise. Over non-overlapping blocks of ``n`` samples, ``mean(d^2) / (6 sigma^2)`` is
@@ -224,6 +231,91 @@ class TwinAgreement:
         if self.last_ratio > self.vouch_sigmas or obs.twin_sigma > self.vouch_limit:
             return Verdict.UNKNOWN  # not proven faulty, not evidence of health either
         return Verdict.OK
+
+
+class _Slope:
+    """Least-squares slope of the last ``n`` uniformly spaced samples, O(1) per sample.
+
+    With samples r_i at indices i (restarted at 0 by :meth:`reset`), the slope over the last
+    n is sum((i - c) r_i) / (dt sum((i - c)^2)), c the window's mean index: kept as the
+    window's sums S0 = sum(r_i) and S1 = sum(i r_i), numerator S1 - c S0."""
+
+    def __init__(self, n: int, dt: float) -> None:
+        if n < 3:
+            raise ValueError("a slope window needs >= 3 samples")
+        self.n = n
+        self._scale = 1.0 / (dt * n * (n * n - 1) / 12.0)
+        #: Std of the slope (per unit noise std) for white noise: 1 / sqrt(dt^2 sum((i-c)^2)).
+        self.noise_gain = math.sqrt(12.0 / (n * (n * n - 1))) / dt
+        self._r: deque[float] = deque(maxlen=n)
+        self.reset()
+
+    def reset(self) -> None:
+        self._r.clear()
+        self._i = -1
+        self._s0 = self._s1 = 0.0
+
+    def add(self, r: float) -> float | None:
+        """Add a sample; the slope (per second) once the window is full, else None."""
+        self._i += 1
+        if len(self._r) == self.n:
+            old = self._r[0]
+            self._s0 -= old
+            self._s1 -= (self._i - self.n) * old
+        self._r.append(r)
+        self._s0 += r
+        self._s1 += self._i * r
+        if len(self._r) < self.n:
+            return None
+        c = self._i - 0.5 * (self.n - 1)
+        return (self._s1 - c * self._s0) * self._scale
+
+
+class TwinRate:
+    """The slope of the residual (reading - twin) in steady motion, within n_sigma of the
+    twin's rate error (``Observation.twin_rate_sigma``, unit/s) and the slope's noise."""
+
+    def __init__(self, sigma: float, windows: tuple[int, ...], dt: float, n_sigma: float
+                 ) -> None:
+        """``windows``: samples per slope window (each >= 3); ``sigma``: the reading's noise."""
+        if not windows:
+            raise ValueError("TwinRate needs at least one window")
+        self.sigma = sigma
+        self.dt = dt
+        self.n_sigma = n_sigma
+        self._slopes = tuple(_Slope(n, dt) for n in windows)
+        self._since = 0.0  # start of the present run of comparable samples
+        self.onset = 0.0
+        self.last_ratio = 0.0
+
+    def reset(self) -> None:
+        for s in self._slopes:
+            s.reset()
+
+    def update(self, obs: Observation) -> Verdict:
+        if not math.isfinite(obs.twin_rate_sigma):
+            self.reset()
+            self._since = obs.t
+            return Verdict.IDLE  # not in steady motion: no opinion
+        r = obs.value - obs.twin
+        verdict = Verdict.IDLE  # until a window is full
+        ratio = 0.0
+        for s in self._slopes:
+            slope = s.add(r)
+            if slope is None:
+                continue
+            allowed = math.hypot(obs.twin_rate_sigma, self.sigma * s.noise_gain)
+            z = abs(slope) / allowed
+            if z > self.n_sigma and verdict != Verdict.FAULT:
+                # A drift that the slope sees began at the latest at the window's start
+                # (rolling back from there also undoes what it fed).
+                self.onset = max(self._since, obs.t - s.n * self.dt)
+                verdict = Verdict.FAULT
+            elif verdict == Verdict.IDLE:
+                verdict = Verdict.OK
+            ratio = max(ratio, z)
+        self.last_ratio = ratio
+        return verdict
 
 
 class RoughnessDetector:

@@ -158,6 +158,7 @@ class EfficiencyEstimator:
         self.last_step = 0.0  # the innovation that confirmed the last one
         self.step_active = False  # set on detection, cleared after the next complete stroke
         self._step_in_stroke = False
+        self.strokes = 0  # strokes finished with a healthy sensor (the filter saw them)
         #: A step seen but not yet learned: (t of its first window, y). A step in the
         #: efficiency and a position sensor drifting in motion look the same from one stroke;
         #: the firmware decides at rest (accept_step / reject_step). Until then the windows
@@ -225,8 +226,17 @@ class EfficiencyEstimator:
         self._active = False
         return self.filter.rollback(after)
 
+    @property
+    def trained(self) -> bool:
+        """The estimate has converged on at least one whole stroke and is not re-converging
+        after a step: the twin's rate in this direction is as good as its variance says
+        (within the first stroke the estimate still moves by several per cent)."""
+        return self.strokes > 0 and not self.step_active and self.pending_step is None
+
     def finish(self, t: float, x: float, healthy: bool, absorbed: float = 0.0) -> None:
         """The stroke ended at (t, x): use the tail window if long enough."""
+        if healthy:
+            self.strokes += 1
         if self._active and healthy and t - self._t0 >= self.min_window:
             self._close(t, x, absorbed)
         self._active = False
