@@ -30,7 +30,8 @@ VERSION = canopen.__version__
 CANOPEN_PRIVATE = frozenset({"_node", "_buffer", "_toggle", "_index", "_subindex",
                              "_write_callbacks"})
 #: Private attributes sva.node.sdo adds itself (they must not collide with canopen's).
-OWN_PRIVATE = frozenset({"_device_node", "_downloading", "_server", "_is_served"})
+OWN_PRIVATE = frozenset({"_device_node", "_downloading", "_server", "_is_served", "_clock",
+                         "_timeout", "_announced", "_deadline"})
 TX_COBID = 0x585
 RX_COBID = 0x605
 

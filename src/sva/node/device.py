@@ -31,7 +31,7 @@ from sva.node.nmt import NmtSlave, StateListener
 from sva.node.objects import ObjectStore, Origin, WriteVeto
 from sva.node.od import DeviceDictionary, Entry, Value, load_object_dictionary
 from sva.node.pdo import PdoService
-from sva.node.sdo import SdoService
+from sva.node.sdo import DEFAULT_SDO_TIMEOUT, SdoService
 from sva.node.storage import ParameterStorage
 from sva.node.supervision import HeartbeatSupervision
 from sva.node.sync import SyncConsumer, check_cob_id
@@ -67,6 +67,7 @@ class DeviceStats:
     tx_errors: int = 0
     bus_errors: int = 0
     sdo_dropped: int = 0
+    sdo_timeouts: int = 0
     rpdo_refused: int = 0
     rpdo_length_errors: int = 0
     tpdo_sent: int = 0
@@ -82,7 +83,10 @@ class CanopenDevice:
     :param eds_path: the EDS (normally ``eds/sva.eds``).
     :param clock: monotonic time source in seconds, used for events raised from the
         Notifier thread and as the default ``now`` of :meth:`process`.
-    :param parameter_file: optional JSON file for the parameters saved with 0x1010.
+    :param parameter_file: JSON file for the parameters saved with 0x1010; without one a
+        "save" is refused with 0x08000020 (nothing would survive a restart).
+    :param sdo_timeout: seconds after which the SDO server aborts a segmented transfer whose
+        client went silent (0x05040000), measured on ``clock``.
     :param use_notifier: if False, no Notifier is started: feed received frames to
         :attr:`listener` yourself (e.g. from a redundancy layer).
     """
@@ -96,6 +100,7 @@ class CanopenDevice:
         clock: Callable[[], float] = time.monotonic,
         parameter_file: str | PathLike[str] | None = None,
         use_notifier: bool = True,
+        sdo_timeout: float = DEFAULT_SDO_TIMEOUT,
     ) -> None:
         if not 1 <= node_id <= 127:
             raise ValueError(f"node-ID must be 1..127, not {node_id}")
@@ -124,7 +129,9 @@ class CanopenDevice:
             reset_communication=self._reset_communication,
         )
         self._nmt.add_listener(self._on_state_change)
-        self._sdo = SdoService(node_id, self._store, self._network, self._sdo_served)
+        self._sdo = SdoService(
+            node_id, self._store, self._network, self._sdo_served, clock, sdo_timeout
+        )
         self._heartbeat = HeartbeatProducer(node_id, self._send)
         self._emcy = EmcyProducer(self._store, self._send, self._emcy_allowed)
         self._supervision = HeartbeatSupervision(
@@ -218,6 +225,7 @@ class CanopenDevice:
             stats.handler_errors += self._dispatcher.handler_errors
             stats.bus_errors = self._dispatcher.bus_errors
             stats.sdo_dropped = self._sdo.dropped
+            stats.sdo_timeouts = self._sdo.timeouts
             stats.rpdo_refused = self._pdo.rpdo_refused
             stats.rpdo_length_errors = self._pdo.rpdo_length_errors
             stats.tpdo_sent = self._pdo.tpdo_sent
@@ -235,6 +243,7 @@ class CanopenDevice:
                 now = self._clock()
             state = self._nmt.state
             self._heartbeat.process(now, state)
+            self._sdo.process(now)
             self._supervision.process(now)
             self._emcy.process(now)
             self._pdo.process(now)

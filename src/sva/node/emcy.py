@@ -9,6 +9,11 @@
 * Frames go to the COB-ID in 0x1014 (bit 31 set = EMCY disabled: the register and history
   are still maintained) and respect the inhibit time 0x1015 (100 us units): frames that come
   too early are queued and sent by :meth:`process`.
+* A write of 0x1014 (read-only in this EDS, checked anyway should an EDS make it writable) is
+  refused with 0x06090030 if it sets bit 29 / bit 30 or a 29-bit CAN-ID, changes the CAN-ID
+  while EMCY is valid (CiA 301: only while bit 31 = 1), or makes EMCY valid on a CAN-ID
+  CiA 301 restricts (:func:`sva.node.pdo.is_restricted_can_id`; the default 0x80 + node-ID
+  is not restricted).
 * Writing 0 to 0x1003 sub 0 clears the history; any other value is refused (0x06090030).
   Reading an entry above the number of errors gives 0x08000024.
 """
@@ -24,8 +29,15 @@ from dataclasses import dataclass
 from sva.node.errors import AbortCode, SdoAbort
 from sva.node.objects import ObjectStore, Origin
 from sva.node.od import Entry, Value
+from sva.node.pdo import is_restricted_can_id
 from sva.profile import Cia301, EmcyCode, ErrorRegister
-from sva.profile.cob import CAN_ID_MASK, COB_ID_INVALID
+from sva.profile.cob import (
+    CAN_ID_MASK,
+    COB_ID_EXTENDED,
+    COB_ID_INVALID,
+    COB_ID_NO_RTR,
+    EXTENDED_ID_BITS,
+)
 
 # ErrorRegister is re-exported for sva.node.app, which is being rewritten elsewhere.
 __all__ = ["ActiveError", "EmcyProducer", "ErrorRegister"]
@@ -67,6 +79,7 @@ class EmcyProducer:
         #: Frames not sent (STOPPED or EMCY disabled).
         self.suppressed = 0
         store.add_check((Cia301.ERROR_HISTORY,), self._check_history_write)
+        store.add_check((Cia301.EMCY_COB_ID.index,), self._check_cob_id_write)
         store.set_action(Cia301.ERROR_HISTORY, self._history_write)
         store.set_read_hook(Cia301.ERROR_HISTORY, self._history_read)
         self.configure()
@@ -183,6 +196,18 @@ class EmcyProducer:
 
     def _check_history_write(self, entry: Entry, value: Value) -> int | None:
         if entry.subindex == 0 and value != 0:
+            return AbortCode.INVALID_VALUE
+        return None
+
+    def _check_cob_id_write(self, entry: Entry, value: Value) -> int | None:
+        new = int(value)
+        if new & (COB_ID_EXTENDED | COB_ID_NO_RTR | EXTENDED_ID_BITS):
+            return AbortCode.INVALID_VALUE
+        old = int(self._store.value(Cia301.EMCY_COB_ID.index))
+        old_valid, new_valid = not old & COB_ID_INVALID, not new & COB_ID_INVALID
+        if old_valid and new_valid and new & CAN_ID_MASK != old & CAN_ID_MASK:
+            return AbortCode.INVALID_VALUE
+        if new_valid and is_restricted_can_id(new & CAN_ID_MASK):
             return AbortCode.INVALID_VALUE
         return None
 

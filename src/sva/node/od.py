@@ -117,13 +117,16 @@ class Entry:
         return bytes(data)
 
     def check_limits(self, value: Value) -> int | None:
-        """Return the abort code if ``value`` is outside LowLimit/HighLimit, else ``None``."""
+        """Return the abort code if ``value`` is outside LowLimit/HighLimit or is not a finite
+        number, else ``None``."""
         if not self.is_numeric or isinstance(value, (str, bytes)):
             return None
-        if isinstance(value, float) and math.isnan(value):
-            if self.low is not None or self.high is not None:
-                return AbortCode.INVALID_VALUE
-            return None
+        if isinstance(value, float) and not math.isfinite(value):
+            # NaN compares false with everything, so a NaN limit would silently switch its
+            # range check off (a CiA 443 channel limit: the out-of-range status bit never
+            # sets); +-inf is no measurement either. Refused on every REAL object, with or
+            # without Low/HighLimit.
+            return AbortCode.INVALID_VALUE
         if self.high is not None and value > self.high:
             return AbortCode.VALUE_TOO_HIGH
         if self.low is not None and value < self.low:

@@ -59,7 +59,10 @@ Subscribe = Callable[[int], None]
 
 
 def is_restricted_can_id(can_id: int) -> bool:
-    """CiA 301 restricted CAN-IDs (NMT, SYNC/EMCY range, TIME, SDO, heartbeat, LSS...)."""
+    """Whether CiA 301 forbids ``can_id`` to every configurable COB-ID (SYNC, TIME, EMCY, PDO,
+    SDO): 0x000, 0x001-0x07F, 0x101-0x180, 0x581-0x5FF, 0x601-0x67F, 0x6E0-0x6FF,
+    0x701-0x77F and 0x780-0x7FF (its table "restricted CAN-IDs"). 0x080 (SYNC), the EMCY
+    range 0x081-0x0FF, 0x100 (TIME) and the default PDO IDs are not restricted."""
     return can_id > CAN_ID_MASK or any(can_id in ids for ids in RESTRICTED_CAN_IDS)
 
 

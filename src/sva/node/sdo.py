@@ -7,6 +7,14 @@ The server is also hardened against frames a master would never send (wrong DLC,
 without an initiate, a client abort with no transfer open) and is not served in STOPPED:
 CiA 301 allows only NMT (and heartbeat) there, so requests are dropped without an answer.
 
+A segmented download must carry what it announced: an announced size other than a fixed-size
+object's own is refused at the initiate (0x06070012 too high / 0x06070013 too low), more or
+less data than announced at the segment that shows it (0x06070010: the length of the service
+parameter does not match). A segmented transfer (download or upload) whose client goes silent
+is aborted with 0x05040000 once the SDO timeout passed since its last frame: by
+:meth:`SdoService.process` (the device's timers, on the node's clock), or at the latest when
+the next request arrives, so that a segment arriving after the timeout is never written.
+
 This is the only module of the project that relies on canopen internals (canopen 2.4):
 SdoServer's private transfer state (``_node``, ``_buffer``, ``_toggle``, ``_index``,
 ``_subindex``), the handlers :meth:`SdoServer.on_request` dispatches to by command specifier,
@@ -28,6 +36,8 @@ from canopen.sdo import SdoServer
 from canopen.sdo.constants import (
     EXPEDITED,
     NO_MORE_DATA,
+    REQUEST_SEGMENT_DOWNLOAD,
+    REQUEST_SEGMENT_UPLOAD,
     RESPONSE_ABORTED,
     RESPONSE_SEGMENT_DOWNLOAD,
     SDO_STRUCT,
@@ -37,35 +47,78 @@ from canopen.sdo.constants import (
 
 from sva.node.errors import AbortCode, SdoAbort
 from sva.node.objects import ObjectStore, Origin
+from sva.node.od import Entry
 from sva.profile import cob
 
 logger = logging.getLogger(__name__)
 
 #: Largest object a segmented download may carry (the longest object here is a string).
 MAX_SEGMENTED_SIZE = 1024
+#: Default SDO server timeout in seconds: a segmented transfer silent this long is aborted.
+DEFAULT_SDO_TIMEOUT = 1.0
+#: The client command specifier bits of byte 0.
+_CCS_MASK = 0xE0
 
 
 class DeviceSdoServer(SdoServer):
     """canopen's SDO server with well-defined answers to malformed requests."""
 
-    def __init__(self, rx_cobid: int, tx_cobid: int, node: DeviceNode) -> None:
+    def __init__(
+        self,
+        rx_cobid: int,
+        tx_cobid: int,
+        node: DeviceNode,
+        clock: Callable[[], float],
+        timeout: float = DEFAULT_SDO_TIMEOUT,
+    ) -> None:
+        if not timeout > 0:
+            raise ValueError(f"SDO timeout must be > 0 s, not {timeout!r}")
         super().__init__(rx_cobid, tx_cobid, node)
         self._device_node = node
+        self._clock = clock
+        self._timeout = timeout
         self._buffer: bytearray | None = None
         self._downloading = False
+        #: Size the open segmented download announced (None: not indicated).
+        self._announced: int | None = None
+        #: When the open segmented transfer times out (None: no transfer open).
+        self._deadline: float | None = None
+        #: Transfers aborted with 0x05040000.
+        self.timeouts = 0
+
+    @property
+    def transfer_open(self) -> bool:
+        return self._buffer is not None
 
     def reset(self) -> None:
         """Forget any transfer in progress (reset communication)."""
         self._buffer = None
         self._downloading = False
         self._toggle = 0
+        self._announced = None
+        self._deadline = None
+
+    def expire(self, now: float) -> bool:
+        """Abort the open transfer with 0x05040000 if its timeout passed; True if it did."""
+        if self._deadline is None or now < self._deadline or not self.transfer_open:
+            return False
+        self.timeouts += 1
+        logger.warning("SDO transfer of 0x%04X:%02X timed out", self._index or 0,
+                       self._subindex or 0)
+        self.abort(AbortCode.TIMEOUT)
+        return True
 
     def on_request(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) != 8:
             # CiA 301: SDO frames always have 8 data bytes; anything else is not an SDO.
             logger.debug("Dropping SDO request with DLC %d", len(data))
             return
+        now = self._clock()
+        ccs = data[0] & _CCS_MASK
+        if self.expire(now) and ccs in (REQUEST_SEGMENT_DOWNLOAD, REQUEST_SEGMENT_UPLOAD):
+            return  # a segment of the timed-out transfer: the timeout abort is its answer
         super().on_request(can_id, data, timestamp)
+        self._deadline = now + self._timeout if self.transfer_open else None
 
     def abort(self, abort_code: int = AbortCode.GENERAL_ERROR) -> None:
         index = self._index if self._index is not None else 0
@@ -87,9 +140,13 @@ class DeviceSdoServer(SdoServer):
         command, index, subindex = SDO_STRUCT.unpack_from(request)
         self._index = index
         self._subindex = subindex
+        announced: int | None = None
         if not command & EXPEDITED:
             # Check the target when the transfer opens, not after the last segment.
-            self._device_node.check_download_target(index, subindex)
+            entry = self._device_node.check_download_target(index, subindex)
+            if command & SIZE_SPECIFIED:
+                (announced,) = struct.unpack_from("<L", request, 4)
+                _check_announced_size(entry.size, announced)
             self._downloading = True
         elif not command & SIZE_SPECIFIED:
             # Expedited, size not indicated: the object's own size applies (CiA 301).
@@ -98,6 +155,7 @@ class DeviceSdoServer(SdoServer):
                 request = bytearray(request)
                 request[0] = command | SIZE_SPECIFIED | ((4 - size) << 2)
         super().init_download(request)
+        self._announced = announced
 
     def segmented_download(self, command: int, request: bytearray) -> None:
         if not self._downloading or self._buffer is None:
@@ -108,9 +166,13 @@ class DeviceSdoServer(SdoServer):
         self._buffer.extend(request[1:last_byte])
         if len(self._buffer) > MAX_SEGMENTED_SIZE:
             raise SdoAbort(AbortCode.OUT_OF_MEMORY)
+        announced, received = self._announced, len(self._buffer)
+        last = bool(command & NO_MORE_DATA)
+        if announced is not None and (received > announced or (last and received < announced)):
+            raise SdoAbort(AbortCode.TYPE_MISMATCH, f"{received} bytes, {announced} announced")
         response = bytearray(8)
         response[0] = RESPONSE_SEGMENT_DOWNLOAD | self._toggle
-        if command & NO_MORE_DATA:
+        if last:
             data = bytes(self._buffer)
             self.reset()
             self._node.set_data(self._index, self._subindex, data, check_writable=True)
@@ -133,6 +195,15 @@ class DeviceSdoServer(SdoServer):
         raise SdoAbort(AbortCode.INVALID_COMMAND, "block upload not supported")
 
 
+def _check_announced_size(size: int | None, announced: int) -> None:
+    """The size a segmented download announces, against the object's (None: a string)."""
+    if size is not None and announced != size:
+        code = AbortCode.LENGTH_TOO_HIGH if announced > size else AbortCode.LENGTH_TOO_LOW
+        raise SdoAbort(code, f"{announced} bytes announced for a {size}-byte object")
+    if announced > MAX_SEGMENTED_SIZE:
+        raise SdoAbort(AbortCode.OUT_OF_MEMORY, f"{announced} bytes announced")
+
+
 class DeviceNode(LocalNode):
     """A :class:`canopen.LocalNode` whose SDO server reads and writes an :class:`ObjectStore`.
 
@@ -140,18 +211,27 @@ class DeviceNode(LocalNode):
     implements those services itself (see :mod:`sva.node.nmt` and friends).
     """
 
-    def __init__(self, node_id: int, store: ObjectStore) -> None:
+    def __init__(
+        self,
+        node_id: int,
+        store: ObjectStore,
+        clock: Callable[[], float],
+        timeout: float = DEFAULT_SDO_TIMEOUT,
+    ) -> None:
         super().__init__(node_id, store.dictionary.od)
         self.store = store
         # LocalNode registers its NmtSlave, which starts its own heartbeat on 0x1017 writes.
         self._write_callbacks.clear()
-        self.server = DeviceSdoServer(cob.sdo_rx(node_id), cob.sdo_tx(node_id), self)
+        self.server = DeviceSdoServer(
+            cob.sdo_rx(node_id), cob.sdo_tx(node_id), self, clock, timeout
+        )
         self.sdo = self.server
 
-    def check_download_target(self, index: int, subindex: int) -> None:
+    def check_download_target(self, index: int, subindex: int) -> Entry:
         entry = self.store.entry(index, subindex)
         if not entry.writable:
             raise SdoAbort(AbortCode.WRITE_READ_ONLY, entry.name)
+        return entry
 
     def get_data(self, index: int, subindex: int, check_readable: bool = False) -> bytes:
         if check_readable:
@@ -177,8 +257,10 @@ class SdoService:
         store: ObjectStore,
         network: canopen.Network,
         is_served: Callable[[], bool],
+        clock: Callable[[], float],
+        timeout: float = DEFAULT_SDO_TIMEOUT,
     ) -> None:
-        self.node = DeviceNode(node_id, store)
+        self.node = DeviceNode(node_id, store, clock, timeout)
         self.node.associate_network(network)
         self._server = self.node.server
         self._is_served = is_served
@@ -193,6 +275,19 @@ class SdoService:
             logger.debug("SDO request dropped: node is STOPPED")
             return
         self._server.on_request(can_id, bytearray(data), timestamp)
+
+    @property
+    def timeouts(self) -> int:
+        """Segmented transfers aborted because the client went silent."""
+        return self._server.timeouts
+
+    def process(self, now: float) -> None:
+        """Abort a segmented transfer whose client went silent (the SDO timeout)."""
+        if not self._is_served():
+            # STOPPED: no SDO frame may go out, and the transfer cannot go on: drop it.
+            self._server.reset()
+            return
+        self._server.expire(now)
 
     def reset(self) -> None:
         self._server.reset()

@@ -1,7 +1,10 @@
 """SYNC consumer (CiA 301): COB-ID from 0x1005.
 
 This device only consumes SYNC; a write setting bit 30 ("device generates SYNC") or bit 29
-(29-bit CAN-ID) is refused with 0x06090030.
+(29-bit CAN-ID), or naming a CAN-ID CiA 301 restricts (NMT 0x000, 0x001-0x07F, SDO and
+heartbeat ranges, LSS ...: :func:`sva.node.pdo.is_restricted_can_id`) is refused with
+0x06090030. Bit 31 is "do not care" for SYNC in CiA 301: a consumer listens whatever it is, so
+the restriction applies whatever bit 31 says.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ import logging
 from collections.abc import Callable
 
 from sva.node.errors import AbortCode
+from sva.node.pdo import is_restricted_can_id
 from sva.profile import cob
 
 logger = logging.getLogger(__name__)
@@ -21,6 +25,8 @@ SyncHandler = Callable[["int | None", float], None]
 def check_cob_id(value: int) -> int | None:
     """Validate a write of 0x1005."""
     if value & (cob.COB_ID_SYNC_GENERATE | cob.COB_ID_EXTENDED) or value & cob.EXTENDED_ID_BITS:
+        return AbortCode.INVALID_VALUE
+    if is_restricted_can_id(value & cob.CAN_ID_MASK):
         return AbortCode.INVALID_VALUE
     return None
 
