@@ -15,6 +15,7 @@ import queue
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -35,7 +36,10 @@ STOP_TIMEOUT = scaled(15.0)
 
 def _env() -> dict[str, str]:
     path = os.pathsep.join(p for p in (SRC_DIR, os.environ.get("PYTHONPATH")) if p)
-    return dict(os.environ, PYTHONPATH=path, PYTHONUNBUFFERED="1")
+    # svanode's default parameter file lives in $SVA_STATE_DIR: never the developer's own
+    # (~/.local/state/sva), which could hold saved parameters. Created only by a save.
+    state = Path(tempfile.gettempdir()) / f"sva-test-state-{os.getpid()}"
+    return dict(os.environ, PYTHONPATH=path, PYTHONUNBUFFERED="1", SVA_STATE_DIR=str(state))
 
 
 class Process:

@@ -150,6 +150,12 @@ def rig(bus_factory: Callable[[], can.BusABC]) -> Iterator[Rig]:
 
 
 @pytest.fixture
+def saving_rig(bus_factory: Callable[[], can.BusABC], tmp_path: Path) -> Iterator[Rig]:
+    """Like ``rig``, with a parameter file (in the test's tmp_path) for 0x1010 "save"."""
+    yield from make_rig(bus_factory, parameter_file=tmp_path / "params.json")
+
+
+@pytest.fixture
 def idle_rig(bus_factory: Callable[[], can.BusABC]) -> Iterator[Rig]:
     """Like ``rig`` but the device is not started."""
     yield from make_rig(bus_factory, start=False)

@@ -262,8 +262,9 @@ def test_rpdo_command_is_all_or_nothing(bus: can.BusABC, channel: str, command: 
         master.shutdown()
 
 
-def test_corrupt_saved_settings_are_ignored_and_the_node_starts(bus: can.BusABC,
-                                                               tmp_path) -> None:
+def test_corrupt_saved_settings_are_ignored_and_the_node_starts(
+    bus: can.BusABC, tmp_path, caplog: pytest.LogCaptureFixture
+) -> None:
     import json
     import struct
 
@@ -271,14 +272,18 @@ def test_corrupt_saved_settings_are_ignored_and_the_node_starts(bus: can.BusABC,
     params.write_text(json.dumps({"format": "sva-node-parameters", "version": 1, "parameters": {
         "2300:01": "0000",  # 0 rpm: below the EDS LowLimit (100)
         "2300:02": struct.pack("<f", float("nan")).hex(),  # not a number
-        "2301:02": struct.pack("<I", 1234).hex(),  # a valid one: kept
-    }}))
-    node = make(bus, parameter_file=params)
+        "2301:02": struct.pack("<I", 1234).hex(),  # valid, but in a bad file: not used either
+    }}, indent=1))
+    with caplog.at_level("ERROR", logger="sva.node.storage"):
+        node = make(bus, parameter_file=params)
+    errors = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert len(errors) == 1 and '"2300:01" (line 5)' in errors[0], errors
     node.device.start()
     try:
         c = node.firmware.config
         assert c.controller.max_speed_rpm == 3000.0 and c.controller.eos_tolerance_deg == 0.3
-        assert c.detector.recovery_time == pytest.approx(1.234)
+        assert c.detector.recovery_time == pytest.approx(5.0)  # the whole file is ignored
         assert value(node, Sva.MAX_SPEED_RPM) == 3000
+        assert not node.device.is_saved(0x2301, 2)
     finally:
         node.stop()

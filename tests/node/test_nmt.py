@@ -90,7 +90,8 @@ def test_reset_node_reloads_application_and_calls_hooks(rig: Rig) -> None:
     assert struct.unpack("<H", rig.upload(0x1017))[0] == 1000
 
 
-def test_reset_restores_saved_values(rig: Rig) -> None:
+def test_reset_restores_saved_values(saving_rig: Rig) -> None:
+    rig = saving_rig
     assert rig.download(0x1017, 0, struct.pack("<H", 250)) is None
     assert rig.download(0x2300, 3, struct.pack("<H", 120)) is None
     assert rig.write_u32(0x1010, 1, 0x65766173) is None  # "save" all

@@ -96,7 +96,7 @@ def test_bad_download_is_refused_and_changes_nothing(
     assert rig.download(index, subindex, data) == code
     if exists:
         assert rig.device._store.raw(index, subindex) == before
-        if rig.device.entry(index, subindex).readable and index != 0x1003:
+        if rig.device.entry(index, subindex).readable and index not in (0x1003, 0x1010):
             assert rig.upload(index, subindex) == before
     after_all = {
         (e.index, e.subindex): rig.device._store.raw(e.index, e.subindex)
@@ -146,7 +146,7 @@ def test_uploads(rig: Rig) -> None:
     assert rig.upload(0x1000) == u32(0x1BB)
     assert rig.upload(0x1008).decode() == "SVA-Twin virtual subsea valve actuator"
     assert rig.upload(0x1014) == u32(0x80 + NODE_ID)
-    assert rig.upload(0x1010, 1) == u32(1)  # saves on command
+    assert rig.upload(0x1010, 1) == u32(0)  # no parameter file: does not save
     assert rig.upload(0x1011, 3) == u32(1)
     assert rig.upload_abort(0x3000) == 0x06020000
     assert rig.upload_abort(0x1018, 7) == 0x06090011
@@ -188,7 +188,9 @@ def test_malformed_requests_get_defined_answers(rig: Rig) -> None:
     assert rig.upload(0x1000) == u32(0x1BB)
 
 
-def test_store_and_restore_signatures(rig: Rig) -> None:
+def test_store_and_restore_signatures(saving_rig: Rig) -> None:
+    rig = saving_rig
+    assert rig.upload(0x1010, 1) == u32(1)  # saves on command
     assert rig.download(0x2300, 1, u16(2000)) is None
     assert rig.download(0x1017, 0, u16(300)) is None
     assert rig.write_u32(0x1010, 2, SAVE) is None  # communication only
@@ -225,7 +227,8 @@ def test_parameter_file_survives_power_cycle(bus_factory, tmp_path) -> None:
 
 
 def test_store_failure_is_refused(bus_factory, tmp_path) -> None:
-    path = tmp_path / "missing-dir" / "params.json"
+    (tmp_path / "a-file").write_text("not a directory")
+    path = tmp_path / "a-file" / "params.json"
     rig_iter = make_rig(bus_factory, parameter_file=path)
     rig = next(rig_iter)
     assert rig.write_u32(0x1010, 1, SAVE) == 0x08000020

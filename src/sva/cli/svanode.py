@@ -4,6 +4,10 @@
     svanode --bus ws://127.0.0.1:54701/ --test-mode     # several processes through svahub
     svanode --bus virtual --speed 10 --duration 60      # in-process, 10x faster than real time
 
+Parameters saved with 0x1010 go to --params FILE, by default node-0xNN.json (per node-ID) in
+$SVA_STATE_DIR, else $XDG_STATE_HOME/sva, else ~/.local/state/sva; with --params none a save is
+refused (0x08000020) rather than acknowledged and lost at the next start.
+
 The object dictionary is imported from the EDS at start-up; the actuator loop runs at the
 control period of the configuration (100 Hz by default).  Ctrl-C or SIGTERM stops it cleanly
 (loop, heartbeat and EMCY stop, bus shut down) with exit status 0.
@@ -17,6 +21,7 @@ import signal
 import sys
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from types import FrameType
 
 import can
@@ -32,6 +37,7 @@ from sva.config.loader import ConfigError
 from sva.config.schema import ActuatorConfig
 from sva.node.app import ActuatorNode
 from sva.node.errors import NodeError
+from sva.node.storage import default_parameter_file
 from sva.sim.scenario import load_config
 from sva.world import World
 
@@ -51,13 +57,24 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--duration", type=float, help="stop after this many wall seconds")
     parser.add_argument("--test-mode", action="store_true",
                         help="allow fault injection from the bus (object 0x2101)")
-    parser.add_argument("--parameter-file", metavar="FILE",
-                        help="JSON file keeping parameters saved with 0x1010")
+    parser.add_argument("--params", "--parameter-file", dest="params", metavar="FILE|none",
+                        help="JSON file keeping the parameters saved with 0x1010 (default: "
+                        "node-0xNN.json in $SVA_STATE_DIR, else $XDG_STATE_HOME/sva, else "
+                        "~/.local/state/sva); 'none': no file, a save is refused (0x08000020)")
     parser.add_argument("--start-off", action="store_true",
                         help="start unpowered (S1) with the spring released, instead of closed "
                         "and preloaded (S4)")
     add_logging_arguments(parser)
     return parser
+
+
+def parameter_file(args: argparse.Namespace) -> Path | None:
+    """The parameter file of ``--params``: the per-node default, a path, or None ('none')."""
+    if args.params is None:
+        return default_parameter_file(args.node_id)
+    if args.params.lower() == "none":
+        return None
+    return Path(args.params)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -95,11 +112,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         # The simulated world is the node's I/O: it outlives firmware resets (NMT reset node).
         world = World(config)
+        params = parameter_file(args)
         node = ActuatorNode(bus, args.node_id, eds, config, io=world, speed=args.speed,
-                            test_mode=args.test_mode, parameter_file=args.parameter_file)
+                            test_mode=args.test_mode, parameter_file=params)
         node.start()
         print(f"svanode: node 0x{args.node_id:02X} on {bus.channel_info}, "
-              f"loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}", flush=True)
+              f"loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}, "
+              f"parameters {params if params is not None else 'not saved (--params none)'}",
+              flush=True)
         failed = node.failed
 
         def _watch() -> None:  # a dead loop ends svanode (non-zero), as a signal would

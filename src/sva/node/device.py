@@ -119,7 +119,6 @@ class CanopenDevice:
         self.dictionary: DeviceDictionary = load_object_dictionary(eds_path, node_id)
         self._store = ObjectStore(self.dictionary)
         self._storage = ParameterStorage(self._store, parameter_file)
-        self._store.reload(ALL_INDICES, self._storage.saved)  # power-on values
         self._network = canopen.Network(bus)  # used to send (and by LocalNode's SDO server)
 
         self._nmt = NmtSlave(
@@ -157,6 +156,10 @@ class CanopenDevice:
         self._store.add_check(
             (Cia301.SYNC_COB_ID.index,), lambda entry, value: check_cob_id(int(value))
         )
+        # Every check is registered now: the saved values pass them as SDO writes would.
+        # (Before the observer, which would reconfigure services the start configures anyway.)
+        self._storage.load()
+        self._store.reload(ALL_INDICES, self._storage.saved)  # power-on values
         self._store.add_observer(self._on_object_written)
 
     # -- lifecycle -----------------------------------------------------------------------
