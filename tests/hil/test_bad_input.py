@@ -3,6 +3,7 @@ changes nothing; random frames on the node's COB-IDs never crash the running nod
 
 from __future__ import annotations
 
+import math
 import random
 import struct
 
@@ -62,6 +63,16 @@ SDO_TABLE = [
     ("stroke timeout above 600 s", 0x2300, 3, struct.pack("<H", 601), 0x06090031),
     ("sensor select 3", 0x2101, 2, bytes([3]), 0x06090031),
     ("command with 2 bytes", 0x2000, 0, bytes([1, 0]), 0x06070012),
+    # issue 7: non-finite CiA 443 channel limits, restricted SYNC CAN-IDs, a segmented size
+    # other than the object's, a save with nowhere to store it
+    ("NaN channel lower limit", 0x6103, 5, _f32(math.nan), 0x06090030),
+    ("+inf channel upper limit", 0x6103, 4, _f32(math.inf), 0x06090030),
+    ("-inf channel value difference", 0x6105, 6, _f32(-math.inf), 0x06090030),
+    ("SYNC on the NMT CAN-ID", 0x1005, 0, struct.pack("<L", 0x000), 0x06090030),
+    ("SYNC on the LSS CAN-ID", 0x1005, 0, struct.pack("<L", 0x7E5), 0x06090030),
+    ("SYNC on an SDO CAN-ID", 0x1005, 0, struct.pack("<L", 0x620), 0x06090030),
+    ("target with 5 bytes (segmented)", 0x2001, 0, bytes(5), 0x06070012),
+    ("save without a parameter file", 0x1010, 1, struct.pack("<L", 0x65766173), 0x08000020),
 ]
 
 

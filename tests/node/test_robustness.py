@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import random
 import struct
+import threading
 
 from canutil import random_frame
 from sva.profile import NmtState
@@ -36,6 +37,10 @@ def test_random_frames_never_crash(rig: Rig) -> None:
     assert stats.frames_received > FRAMES // 2
     assert stats.handler_errors == 0
     assert rig.device.running
+    notifier = rig.device._notifier
+    assert notifier is not None
+    readers = [r for r in notifier._readers if isinstance(r, threading.Thread)]
+    assert readers and all(r.is_alive() for r in readers)  # no receive thread died
     rig.nmt(0x82)  # the storm may have left it STOPPED or reconfigured: reset communication
     wait_until(lambda: rig.device.nmt_state == NmtState.PRE_OPERATIONAL)
     # Barrier: answers to the storm may still be on their way to the master's SDO client.
