@@ -259,3 +259,14 @@ def test_a_stopped_node_drops_its_transfer_silently(rig: Rig) -> None:
     rig.nmt(0x80)
     wait_until(lambda: rig.device.nmt_state == 0x7F)
     assert abort_code(sdo_exchange(rig, bytes([0x07]) + r32(45.0) + bytes(3))) == 0x05040001
+
+
+def test_a_new_request_after_a_stale_transfer_gets_its_own_answer(rig: Rig) -> None:
+    """Timers not run: a client starting afresh must not get the old transfer's abort."""
+    assert sdo_exchange(rig, bytes([0x21, 0x01, 0x20, 0x00]) + u32(4))[0] == 0x60
+    rig.clock.advance(DEFAULT_SDO_TIMEOUT * 2)
+    mark = rig.log.mark()
+    assert rig.download(0x2001, 0, r32(30.0)) is None
+    assert rig.upload(0x2001) == r32(30.0)
+    assert [abort_code(f) for f in rig.log.data(SDO_TX, mark)] == [None, None]
+    assert rig.device.stats.sdo_timeouts == 1

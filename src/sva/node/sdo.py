@@ -98,14 +98,18 @@ class DeviceSdoServer(SdoServer):
         self._announced = None
         self._deadline = None
 
-    def expire(self, now: float) -> bool:
-        """Abort the open transfer with 0x05040000 if its timeout passed; True if it did."""
+    def expire(self, now: float, *, answer: bool = True) -> bool:
+        """End the open transfer if its timeout passed, with abort 0x05040000 if ``answer``;
+        True if it did."""
         if self._deadline is None or now < self._deadline or not self.transfer_open:
             return False
         self.timeouts += 1
         logger.warning("SDO transfer of 0x%04X:%02X timed out", self._index or 0,
                        self._subindex or 0)
-        self.abort(AbortCode.TIMEOUT)
+        if answer:
+            self.abort(AbortCode.TIMEOUT)
+        else:
+            self.reset()
         return True
 
     def on_request(self, can_id: int, data: bytearray, timestamp: float) -> None:
@@ -114,9 +118,12 @@ class DeviceSdoServer(SdoServer):
             logger.debug("Dropping SDO request with DLC %d", len(data))
             return
         now = self._clock()
-        ccs = data[0] & _CCS_MASK
-        if self.expire(now) and ccs in (REQUEST_SEGMENT_DOWNLOAD, REQUEST_SEGMENT_UPLOAD):
-            return  # a segment of the timed-out transfer: the timeout abort is its answer
+        segment = data[0] & _CCS_MASK in (REQUEST_SEGMENT_DOWNLOAD, REQUEST_SEGMENT_UPLOAD)
+        # A late segment gets the timeout abort as its answer; any other request (a client
+        # starting afresh) just finds the stale transfer gone: an abort sent then would be
+        # taken for the answer to the new request.
+        if self.expire(now, answer=segment) and segment:
+            return
         super().on_request(can_id, data, timestamp)
         self._deadline = now + self._timeout if self.transfer_open else None
 
