@@ -16,7 +16,10 @@ sensors and drive) to one :class:`~sva.node.device.CanopenDevice`:
   refuses gets abort 0x08000022, the reason lands in the refusal object and nothing else
   changes;
 * NMT reset node restarts the firmware only: the I/O (the valve) stays where it is, and the
-  new firmware boots from its readings (:meth:`Firmware.boot <sva.firmware.Firmware.boot>`).
+  new firmware boots from its readings (:meth:`Firmware.boot <sva.firmware.Firmware.boot>`);
+* when the device's master consumer (0x2500) reports the master lost, the next period gives
+  the firmware the reaction's command (0x2500 sub 3: hold, close to the fail-safe position,
+  ESD), through the same firmware entry point as a command from the bus.
 
 Every object is named through :mod:`sva.profile`. Lock order: the device lock (held while the
 veto runs) may take the application lock; the loop never holds the application lock while it
@@ -49,6 +52,7 @@ from sva.profile import (
     ErrorRegister,
     FaultAction,
     FaultKind,
+    MasterLossReaction,
     Refusal,
     SensorFlags,
     SensorId,
@@ -60,6 +64,18 @@ from sva.profile.objects import Channel, Obj
 logger = logging.getLogger(__name__)
 
 _SETTING_OF: dict[tuple[int, int], Setting] = {s.obj.key: s for s in SETTINGS}
+
+#: The commands a master loss gives the firmware, in order: the next one is tried only when
+#: the firmware refuses the previous one for a reason in :data:`_ESCALATE`; any other refusal
+#: means there is nothing to do (at rest, closed, ESD already under way).
+_LOSS_COMMANDS: dict[MasterLossReaction, tuple[Command, ...]] = {
+    MasterLossReaction.NONE: (),
+    MasterLossReaction.HOLD: (Command.HOLD,),
+    MasterLossReaction.FAIL_SAFE: (Command.CLOSE, Command.ESD),
+    MasterLossReaction.ESD: (Command.ESD,),
+}
+#: The drive cannot close under control: the spring (ESD) is the way to the fail-safe position.
+_ESCALATE = frozenset({Refusal.NO_POSITION_SOURCE, Refusal.FAULT_ACTIVE})
 
 
 @dataclass
@@ -113,6 +129,7 @@ class ActuatorNode:
         self._stop = threading.Event()
         self.failed = threading.Event()  # set when the application loop died (see error)
         self.error: BaseException | None = None
+        self._master_losses = 0  # 0x2500 sub 5 as the application last reacted to it
         self._initialise_objects()
 
     # ---- life cycle ----------------------------------------------------------------------
@@ -186,6 +203,10 @@ class ActuatorNode:
         """
         t0 = self._clock() if now is None else now
         try:
+            losses = int(self._get(Sva.MASTER_LOSSES))
+            if losses != self._master_losses:  # the device's master consumer timed out
+                self._master_losses = losses
+                self._react_to_master_loss()
             with self._lock:
                 fw = self.firmware
                 readings = self.io.exchange(fw.drive, fw.dt)
@@ -252,6 +273,7 @@ class ActuatorNode:
                     self._set(setting.obj, value)
         self._set(Sva.TARGET, self.firmware.target)
         self._set(Sva.TEST_MODE, 0)
+        self._master_losses = int(self._get(Sva.MASTER_LOSSES))
 
     def _sensor_flags(self, s: Status) -> tuple[int, int]:
         """The firmware's flags, plus INJECTED where the I/O says a fault is injected."""
@@ -357,6 +379,40 @@ class ActuatorNode:
         if refusal == Refusal.NONE:
             self._set(Sva.LAST_COMMAND, int(cmd))
         return refusal
+
+    def _react_to_master_loss(self) -> None:
+        """Give the firmware the command of the configured reaction to a master loss.
+
+        Check and command under one hold of the application lock (a command from the bus
+        cannot slip in between); the state objects are written afterwards (lock order).
+        """
+        raw = int(self._get(Sva.MASTER_LOSS_REACTION))
+        try:
+            reaction = MasterLossReaction(raw)
+        except ValueError:  # the EDS limits make this unreachable; fail safe all the same
+            reaction = MasterLossReaction.FAIL_SAFE
+        applied = Command.NONE
+        with self._lock:
+            fw = self.firmware
+            before = fw.state
+            for cmd in _LOSS_COMMANDS[reaction]:
+                refusal = fw.check_command(cmd)
+                if refusal == Refusal.NONE:
+                    fw.command(cmd)
+                    applied = cmd
+                    break
+                if refusal not in _ESCALATE:
+                    break
+            state = fw.state
+            if applied != Command.NONE:
+                self._generation += 1
+        if applied != Command.NONE:
+            self._set(Sva.REFUSAL, int(Refusal.NONE))
+            self._set(Sva.STATE, int(state))
+            self._set(Sva.LAST_COMMAND, int(applied))
+        self._set(Sva.MASTER_REACTION_COMMAND, int(applied))
+        logger.warning("master lost: reaction %s, command %s (%s -> %s)", reaction.name,
+                       applied.name, before.name, state.name)
 
     def _apply_fault_object(self, subindex: int, value: Value) -> int | None:
         if subindex == Sva.FAULT_VALUE.subindex and not math.isfinite(float(value)):

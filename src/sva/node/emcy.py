@@ -9,6 +9,11 @@
 * Frames go to the COB-ID in 0x1014 (bit 31 set = EMCY disabled: the register and history
   are still maintained) and respect the inhibit time 0x1015 (100 us units): frames that come
   too early are queued and sent by :meth:`process`.
+* A frame withheld by the NMT state (STOPPED) is not lost: as soon as EMCY is allowed again
+  (the first :meth:`process` out of STOPPED), the errors raised meanwhile that are still active
+  are sent, then the "error reset" if one was withheld and no error is left, so that the
+  master's view ends where the device is. (A frame dropped because 0x1014 disables EMCY is
+  not replayed: that is the configuration, not a state.)
 * Writing 0 to 0x1003 sub 0 clears the history; any other value is refused (0x06090030).
   Reading an entry above the number of errors gives 0x08000024.
 """
@@ -66,6 +71,8 @@ class EmcyProducer:
         self.overflows = 0
         #: Frames not sent (STOPPED or EMCY disabled).
         self.suppressed = 0
+        #: Codes whose frame the NMT state withheld (ERROR_RESET included), oldest first.
+        self._withheld: list[int] = []
         store.add_check((Cia301.ERROR_HISTORY,), self._check_history_write)
         store.set_action(Cia301.ERROR_HISTORY, self._history_write)
         store.set_read_hook(Cia301.ERROR_HISTORY, self._history_read)
@@ -83,6 +90,7 @@ class EmcyProducer:
         """After 0x1000-0x1FFF were reloaded: history empty, register from the active errors."""
         self._history = []
         self._queue.clear()
+        self._withheld = []
         self._last_tx = None
         self.configure()
         self._write_history()
@@ -147,14 +155,30 @@ class EmcyProducer:
         self._update_register()
 
     def process(self, now: float) -> None:
+        if not self._can_send():
+            return  # queued frames wait for a state that allows EMCY, as new ones do
+        if self._withheld:
+            self._resume(now)
         while self._queue and self._inhibit_elapsed(now):
             self._transmit(self._queue.popleft(), now)
+
+    def _resume(self, now: float) -> None:
+        """EMCY is allowed again: send what the NMT state withheld and still holds."""
+        withheld, self._withheld = self._withheld, []
+        for code in withheld:
+            error = self._active.get(code)
+            if error is not None:
+                self._emit(code, error.manufacturer, now)
+        if EmcyCode.ERROR_RESET in withheld and not self._active:
+            self._emit(EmcyCode.ERROR_RESET, bytes(5), now)
 
     # -- internals -----------------------------------------------------------------------
     def _emit(self, code: int, manufacturer: bytes, now: float) -> None:
         frame = struct.pack("<HB5s", code, self.error_register, manufacturer)
         if not self.enabled or not self._can_send():
             self.suppressed += 1
+            if self.enabled and code not in self._withheld:
+                self._withheld.append(code)
             return
         if not self._queue and self._inhibit_elapsed(now):
             self._transmit(frame, now)

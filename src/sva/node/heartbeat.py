@@ -61,6 +61,8 @@ class HeartbeatProducer:
 class _Monitor:
     node_id: int
     timeout: float
+    #: Armed from the configuration (power-on) instead of from the producer's first heartbeat.
+    armed: bool = False
     last: float | None = None
     state: int | None = None
     timed_out: bool = False
@@ -72,10 +74,12 @@ def split_consumer_entry(value: int) -> tuple[int, int]:
 
 
 class HeartbeatConsumer:
-    """Watches the heartbeats listed in 0x1016.
+    """Watches the heartbeats listed in 0x1016, and optionally one armed producer (the master).
 
-    Monitoring of a producer starts with its first heartbeat; a timeout calls ``on_timeout``
-    once and monitoring restarts with the next heartbeat, which calls ``on_recovered``.
+    Monitoring of a 0x1016 producer starts with its first heartbeat (CiA 301); an *armed*
+    producer is monitored from the moment it is configured, so that one never heard counts as
+    lost after its time too. A timeout calls ``on_timeout`` once and monitoring restarts with
+    the next heartbeat, which calls ``on_recovered``.
     """
 
     def __init__(
@@ -94,15 +98,47 @@ class HeartbeatConsumer:
         return any(m.timed_out for m in self._monitors.values())
 
     def remote_state(self, node_id: int) -> int | None:
+        """The last heartbeat state of ``node_id`` (None: not monitored or none seen yet)."""
         monitor = self._monitors.get(node_id)
         return monitor.state if monitor else None
 
-    def configure(self, entries: Iterable[int]) -> None:
-        monitors: dict[int, _Monitor] = {}
+    def last_heard(self, node_id: int) -> float | None:
+        """When the running monitoring of ``node_id`` last heard it (or was armed)."""
+        monitor = self._monitors.get(node_id)
+        return monitor.last if monitor else None
+
+    def monitored(self, node_id: int) -> bool:
+        return node_id in self._monitors
+
+    def timed_out(self, node_id: int) -> bool:
+        monitor = self._monitors.get(node_id)
+        return monitor is not None and monitor.timed_out
+
+    def configure(
+        self, entries: Iterable[int], *, armed: tuple[int, int] | None = None, now: float = 0.0
+    ) -> None:
+        """Monitor the 0x1016 ``entries`` and the ``armed`` producer ``(node-ID, time ms)``,
+        armed at ``now``; the armed producer replaces a 0x1016 entry of the same node-ID.
+
+        A producer whose node-ID, time and kind are unchanged keeps its monitoring state: a
+        write to one entry must not make another forget that it had timed out.
+        """
+        wanted: dict[int, tuple[float, bool]] = {}
         for value in entries:
             node_id, time_ms = split_consumer_entry(value)
             if 1 <= node_id <= 127 and time_ms > 0:
-                monitors[node_id] = _Monitor(node_id, time_ms / 1000.0)
+                wanted[node_id] = (time_ms / 1000.0, False)
+        if armed is not None and 1 <= armed[0] <= 127 and armed[1] > 0:
+            if armed[0] in wanted:
+                logger.info("Node %d: armed monitoring replaces its 0x1016 entry", armed[0])
+            wanted[armed[0]] = (armed[1] / 1000.0, True)
+        monitors: dict[int, _Monitor] = {}
+        for node_id, (timeout, arm) in wanted.items():
+            old = self._monitors.get(node_id)
+            if old is not None and old.timeout == timeout and old.armed == arm:
+                monitors[node_id] = old
+            else:
+                monitors[node_id] = _Monitor(node_id, timeout, arm, last=now if arm else None)
         self._monitors = monitors
 
     @staticmethod
@@ -140,5 +176,6 @@ class HeartbeatConsumer:
             if now - monitor.last > monitor.timeout:
                 monitor.timed_out = True
                 monitor.last = None
-                logger.warning("Heartbeat of node %d timed out", monitor.node_id)
+                logger.warning("Heartbeat of node %d timed out%s", monitor.node_id,
+                               "" if monitor.state is not None else " (never heard)")
                 self._on_timeout(monitor.node_id)

@@ -5,6 +5,14 @@ gives it its configuration from the object store, its frames from the dispatcher
 consequences CiA 301 asks for: a timeout raises EMCY 0x8130 (communication error, the node-ID
 in the first manufacturer byte) and applies the error behaviour of 0x1029 sub 1; the EMCY
 clears when every monitored producer is back.
+
+Besides the producers of 0x1016 it watches the master configured in 0x2500 (sub 1 node-ID,
+sub 2 time): that consumer is armed from power-on (and from reset communication or a new
+configuration), not from the master's first heartbeat, so a master that never appears counts
+as lost after its time. The master's state and its losses are published in 0x2500 subs 4-5;
+the application reads them and applies its reaction (0x2500 sub 3, see
+:mod:`sva.node.app` and docs/master-supervision.md). The EMCY of a master loss carries, in its
+second manufacturer byte, 0x80 + the configured reaction.
 """
 
 from __future__ import annotations
@@ -13,20 +21,34 @@ import logging
 from collections.abc import Callable
 
 from sva.node.emcy import EmcyProducer
+from sva.node.errors import AbortCode
 from sva.node.heartbeat import HeartbeatConsumer
 from sva.node.nmt import NmtSlave
-from sva.node.objects import ObjectStore
+from sva.node.objects import ObjectStore, Origin
 from sva.node.od import Entry, Value
-from sva.profile import Cia301, EmcyCode, ErrorBehaviour, ErrorRegister, NmtState
+from sva.profile import (
+    Cia301,
+    EmcyCode,
+    ErrorBehaviour,
+    ErrorRegister,
+    MasterState,
+    NmtState,
+    Sva,
+)
 
 logger = logging.getLogger(__name__)
 
 #: ``(can_id, handler)`` subscription and unsubscription at the frame dispatcher.
 Subscription = Callable[[int, Callable[[int, bytes, float], None]], None]
+#: Second manufacturer byte of the EMCY of a master loss: this flag + the reaction.
+MASTER_FLAG = 0x80
+#: The objects that configure the master consumer (a write re-reads them).
+_MASTER_CONFIG = frozenset({Sva.MASTER_NODE_ID.key, Sva.MASTER_HEARTBEAT_MS.key})
 
 
 class HeartbeatSupervision:
-    """The consumer of the heartbeats listed in 0x1016 and what their loss does."""
+    """The consumer of the heartbeats listed in 0x1016 and of the master's, and what their
+    loss does."""
 
     def __init__(
         self,
@@ -44,20 +66,41 @@ class HeartbeatSupervision:
         self._clock = clock
         self._subscribe = subscribe
         self._unsubscribe = unsubscribe
+        self._master = 0  # node-ID of the armed master consumer, 0 = none
         self.consumer = HeartbeatConsumer(self._on_timeout, self._on_back)
         store.add_check((Cia301.HEARTBEAT_CONSUMER,), self._check_entry)
+        store.add_check((Sva.MASTER_NODE_ID.index,), self._check_master)
+        store.add_observer(self._on_written)
+        # Reset communication, reset node and stop pass through INITIALISING: monitoring (the
+        # master's included) starts afresh from the configuration that follows.
+        nmt.add_listener(self._on_nmt_state)
+
+    @property
+    def master_node_id(self) -> int:
+        """The master being watched (0 = no master consumer configured)."""
+        return self._master
 
     def forget(self) -> None:
         """Stop monitoring without touching subscriptions (the dispatcher was cleared)."""
         self.consumer.configure(())
 
     def configure(self) -> None:
-        """Re-read 0x1016 and follow its producers' COB-IDs."""
+        """Re-read 0x1016 and 0x2500 and follow their producers' COB-IDs."""
+        had_timeout = self.consumer.any_timed_out
         for cob in self.consumer.cob_ids:
             self._unsubscribe(cob, self._on_frame)
-        self.consumer.configure(self._entries().values())
+        node_id = int(self._store.value(*Sva.MASTER_NODE_ID.key))
+        time_ms = int(self._store.value(*Sva.MASTER_HEARTBEAT_MS.key))
+        self._master = node_id if node_id and time_ms else 0
+        self.consumer.configure(self._entries().values(),
+                                armed=(node_id, time_ms) if self._master else None,
+                                now=self._clock())
         for cob in self.consumer.cob_ids:
             self._subscribe(cob, self._on_frame)
+        if had_timeout and not self.consumer.any_timed_out:
+            # The producers that had timed out are no longer monitored.
+            self._emcy.clear_error(EmcyCode.HEARTBEAT, now=self._clock())
+        self._publish_master_state()
 
     def process(self, now: float) -> None:
         self.consumer.process(now)
@@ -75,15 +118,41 @@ class HeartbeatSupervision:
             return None
         return HeartbeatConsumer.check_entry(int(value), entry.subindex, self._entries())
 
+    def _check_master(self, entry: Entry, value: Value) -> int | None:
+        if (entry.index, entry.subindex) == Sva.MASTER_NODE_ID.key and \
+                int(value) == self._nmt.node_id:
+            return AbortCode.INVALID_VALUE  # a node cannot be its own master
+        return None
+
+    def _on_written(self, index: int, subindex: int, value: Value, origin: Origin) -> None:
+        if (index, subindex) in _MASTER_CONFIG:
+            self.configure()
+
+    def _on_nmt_state(self, old: NmtState, new: NmtState) -> None:
+        # Entered once per reset (boot() then finds the state already INITIALISING), before
+        # the services are configured again.
+        if new == NmtState.INITIALISING:
+            for cob in self.consumer.cob_ids:
+                self._unsubscribe(cob, self._on_frame)
+            self.forget()
+
     def _on_frame(self, can_id: int, data: bytes, timestamp: float) -> None:
         # The device clock, not the frame's timestamp: timeouts are judged in process(now).
         self.consumer.on_heartbeat(can_id, data, self._clock())
+        if self._master:
+            self._publish_master_state()
 
     def _on_timeout(self, node_id: int) -> None:
         now = self._clock()
-        self._emcy.raise_error(
-            EmcyCode.HEARTBEAT, ErrorRegister.COMMUNICATION, bytes([node_id]), now=now
-        )
+        detail = bytes([node_id])
+        if node_id == self._master:
+            reaction = int(self._store.value(*Sva.MASTER_LOSS_REACTION.key))
+            detail += bytes([MASTER_FLAG | reaction])
+            losses = int(self._store.value(*Sva.MASTER_LOSSES.key))
+            self._store.set(*Sva.MASTER_LOSSES.key, (losses + 1) & 0xFFFF, Origin.DEVICE)
+            self._publish_master_state()
+            logger.warning("Master (node %d) lost: reaction %d", node_id, reaction)
+        self._emcy.raise_error(EmcyCode.HEARTBEAT, ErrorRegister.COMMUNICATION, detail, now=now)
         behaviour_obj = Cia301.ERROR_BEHAVIOUR
         behaviour = int(self._store.value(behaviour_obj.index, behaviour_obj.subindex))
         if behaviour == ErrorBehaviour.PRE_OPERATIONAL and self._nmt.state == NmtState.OPERATIONAL:
@@ -92,5 +161,22 @@ class HeartbeatSupervision:
             self._nmt.set_state(NmtState.STOPPED)
 
     def _on_back(self, node_id: int) -> None:
+        if node_id == self._master:
+            logger.info("Master (node %d) is back", node_id)
+            self._publish_master_state()
         if not self.consumer.any_timed_out:
             self._emcy.clear_error(EmcyCode.HEARTBEAT, now=self._clock())
+
+    def _publish_master_state(self) -> None:
+        consumer, node_id = self.consumer, self._master
+        if not node_id or not consumer.monitored(node_id):
+            state = MasterState.NOT_MONITORED
+        elif consumer.timed_out(node_id):
+            state = MasterState.LOST
+        elif consumer.remote_state(node_id) is None:
+            state = MasterState.WAITING
+        else:
+            state = MasterState.ALIVE
+        key = Sva.MASTER_STATE.key
+        if int(self._store.value(*key)) != state:
+            self._store.set(*key, int(state), Origin.DEVICE)

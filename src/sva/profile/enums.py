@@ -258,6 +258,31 @@ class ErrorBehaviour(IntEnum):
     STOPPED = 2
 
 
+class MasterLossReaction(IntEnum):
+    """0x2500 sub 3: what the actuator does when the master's heartbeat is lost.
+
+    Each reaction is a command the firmware receives from the node (the same path as a
+    command from the bus): HOLD stops a stroke where it is; FAIL_SAFE closes the valve with the
+    drive (the fail-safe position of this spring-return, fail-close actuator), and ESD if the
+    firmware cannot close under control (no position source, actuator fault); ESD releases the
+    spring (latched until PRELOAD). The default is FAIL_SAFE (docs/master-supervision.md).
+    """
+
+    NONE = 0
+    HOLD = 1
+    FAIL_SAFE = 2
+    ESD = 3
+
+
+class MasterState(IntEnum):
+    """0x2500 sub 4: the master heartbeat consumer's view of the master."""
+
+    NOT_MONITORED = 0  # no master configured (0x2500 sub 1 or sub 2 is 0)
+    WAITING = 1  # armed (from power-on or from the configuration), no heartbeat seen yet
+    ALIVE = 2
+    LOST = 3  # timed out; ALIVE again with the next heartbeat
+
+
 #: 0x1010 / 0x1011 signatures: "save" and "load" as little-endian ASCII (CiA 301).
 STORE_SIGNATURE = 0x65766173
 RESTORE_SIGNATURE = 0x64616F6C

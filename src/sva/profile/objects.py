@@ -204,6 +204,15 @@ class Sva:
     MOTOR_SPEED_RPM = Obj("motor_speed_rpm", 0x2400, 1, R32)
     MOTOR_CURRENT_A = Obj("motor_current_a", 0x2400, 2, R32)
 
+    # Master supervision: a heartbeat consumer for the master, armed from power-on, and the
+    # application's reaction when it is lost (docs/master-supervision.md).
+    MASTER_NODE_ID = Obj("master_node_id", 0x2500, 1, U8, Access.RW)  # 0 = none
+    MASTER_HEARTBEAT_MS = Obj("master_heartbeat_ms", 0x2500, 2, U16, Access.RW)  # 0 = off
+    MASTER_LOSS_REACTION = Obj("master_loss_reaction", 0x2500, 3, U8, Access.RW)
+    MASTER_STATE = Obj("master_state", 0x2500, 4, U8)  # MasterState
+    MASTER_LOSSES = Obj("master_losses", 0x2500, 5, U16)  # since power-on / reset node
+    MASTER_REACTION_COMMAND = Obj("master_reaction_command", 0x2500, 6, U8)  # Command applied
+
     HARDWARE_MODULE_VERSION = Obj("hardware_module_version", 0x6001, 1, U32)
 
     # CiA 443 process channels.
