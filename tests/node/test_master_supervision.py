@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 
+from sva.node.heartbeat import HeartbeatConsumer
 from sva.profile import (
     Cia301,
     EmcyCode,
@@ -208,3 +209,26 @@ def test_error_raised_in_stopped_is_sent_when_leaving_it(rig: Rig) -> None:
     data = rig.log.wait_count(EMCY, 1)[0]
     assert struct.unpack_from("<H", data)[0] == EmcyCode.POSITION_SENSOR
     assert data[3:5] == b"\x01\x09"
+
+
+def test_consumer_arming_and_reconfiguration_unit() -> None:
+    """HeartbeatConsumer alone: an armed producer times out unheard, a 0x1016 one does not;
+    unchanged producers keep their state across configure(), changed ones start afresh."""
+    lost: list[int] = []
+    back: list[int] = []
+    consumer = HeartbeatConsumer(lost.append, back.append)
+    consumer.configure([(0x30 << 16) | 100], armed=(MASTER, 200), now=10.0)
+    consumer.process(10.15)
+    assert lost == []
+    consumer.process(10.21)
+    assert lost == [MASTER] and consumer.timed_out(MASTER) and not consumer.timed_out(0x30)
+    consumer.configure([(0x30 << 16) | 100, (0x31 << 16) | 100], armed=(MASTER, 200), now=11.0)
+    assert consumer.timed_out(MASTER)  # unchanged: still lost, waiting for its heartbeat
+    consumer.on_heartbeat(0x700 + MASTER, b"\x05", 11.0)
+    assert back == [MASTER] and not consumer.any_timed_out
+    consumer.configure([], armed=(MASTER, 300), now=12.0)  # a new time: armed afresh
+    assert consumer.remote_state(MASTER) is None and consumer.last_heard(MASTER) == 12.0
+    assert not consumer.monitored(0x30)
+    consumer.on_heartbeat(0x700 + MASTER, b"\x05\x00", 12.1)  # DLC 2: not a heartbeat
+    consumer.process(12.31)
+    assert lost == [MASTER, MASTER]

@@ -8,7 +8,16 @@ import canopen
 import pytest
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
 
-from sva.profile import CHANNELS, OBJECTS, Cia301, Obj, SensorId
+from sva.profile import (
+    CHANNELS,
+    OBJECTS,
+    Cia301,
+    MasterLossReaction,
+    MasterState,
+    Obj,
+    SensorId,
+    Sva,
+)
 from sva.profile.objects import (
     CHANNEL_FIELDS,
     COMMUNICATION_INDICES,
@@ -109,3 +118,18 @@ def test_sensor_id_parses_names_and_numbers() -> None:
     assert SensorId.parse(2) is SensorId.TORQUE
     with pytest.raises(ValueError, match="unknown sensor 'speed'"):
         SensorId.parse("speed")
+
+
+def test_master_supervision_defaults_and_limits(od: canopen.ObjectDictionary) -> None:
+    """No master consumer unless configured (the demo and HIL run without a master heartbeat);
+    the documented default reaction; the limits cover exactly the reaction codes."""
+    def var(o: Obj) -> ODVariable:
+        return _var(od, o.index, o.subindex)
+
+    assert var(Sva.MASTER_NODE_ID).default == 0
+    assert var(Sva.MASTER_HEARTBEAT_MS).default == 0
+    reaction = var(Sva.MASTER_LOSS_REACTION)
+    assert reaction.default == MasterLossReaction.FAIL_SAFE
+    assert (reaction.min, reaction.max) == (min(MasterLossReaction), max(MasterLossReaction))
+    assert var(Sva.MASTER_NODE_ID).max == 127
+    assert var(Sva.MASTER_STATE).default == MasterState.NOT_MONITORED
