@@ -42,7 +42,7 @@ import can
 
 from sva.node.device import CanopenDevice
 from sva.node.od import default_eds_path
-from sva.profile import NmtState
+from sva.profile import NmtState, Sva
 
 NODE_ID = 5
 SDO_RX, SDO_TX, BOOT = 0x600 + NODE_ID, 0x580 + NODE_ID, 0x700 + NODE_ID
@@ -50,6 +50,10 @@ RPDO_COMM, RPDO_MAP = 0x1400, 0x1600
 TPDO_COMM, TPDO_MAP = 0x1800, 0x1A00
 #: What the EMCY producer writes by itself.
 EMCY_INDICES = (0x1001, 0x1003)
+#: Read-only status the device keeps by itself: the master supervision's state, losses and
+#: reaction (0x2500 sub 4-6), which a valid write of sub 1/2 or time passing changes.
+DEVICE_STATUS = frozenset((o.index, o.subindex) for o in (
+    Sva.MASTER_STATE, Sva.MASTER_LOSSES, Sva.MASTER_REACTION_COMMAND))
 SAVE, LOAD = 0x65766173, 0x64616F6C
 F32_SPECIAL = [float("nan"), float("inf"), float("-inf"), 0.0, -0.0, 1e30, -1e30, 45.0, 90.0,
                5.0, 0.05, 3.0e-39]
@@ -328,7 +332,7 @@ class Oracle:
             if after[key] != value:
                 self._violation(msg, key, before[key], after[key], f"expected {value.hex()}")
         for key in changed - set(expected):
-            if key[0] in EMCY_INDICES:
+            if key[0] in EMCY_INDICES or key in DEVICE_STATUS:
                 continue
             if any(key[0] in r for r in reset_ranges) and after[key] == self.defaults[key]:
                 continue
@@ -338,7 +342,7 @@ class Oracle:
         self._aborts(answers)
         after = self.device._store._data
         for key in (k for k, v in after.items() if before[k] != v):
-            if key[0] not in EMCY_INDICES:
+            if key[0] not in EMCY_INDICES and key not in DEVICE_STATUS:
                 self.report.violations.append(f"timers changed 0x{key[0]:04X}:{key[1]:02X}")
 
     def _violation(self, msg: can.Message, key: Key, old: bytes, new: bytes, why: str) -> None:
