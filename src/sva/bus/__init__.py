@@ -7,8 +7,8 @@
   :mod:`sva.bus.hub`); ``svahub`` runs one in the foreground.
 """
 
-from .hub import DEFAULT_HUB_CHANNEL, Hub, HubError, wait_for_hub
-from .remote import HubClientBus
+from .hub import DEFAULT_HUB_CHANNEL, Hub, HubError, HubStats, wait_for_hub
+from .remote import HubClientBus, ReconnectingHubBus
 from .spec import (
     DEFAULT_BITRATE,
     DEFAULT_BUS_SPEC,
@@ -23,6 +23,7 @@ from .spec import (
     parse_bus_spec,
     resolve_bus_spec,
 )
+from .wire import HubLimits
 
 __all__ = [
     "DEFAULT_BITRATE",
@@ -36,6 +37,9 @@ __all__ = [
     "Hub",
     "HubClientBus",
     "HubError",
+    "HubLimits",
+    "HubStats",
+    "ReconnectingHubBus",
     "hub_url",
     "is_loopback_host",
     "open_bus",

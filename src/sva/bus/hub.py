@@ -29,30 +29,44 @@ import contextlib
 import http.client
 import http.server
 import logging
+import math
 import mimetypes
 import os.path
+import queue
 import socket
 import socketserver
+import struct
 import threading
 import time
 import uuid
 from collections.abc import Mapping
+from dataclasses import dataclass, fields
 from types import TracebackType
-from typing import Any
+from typing import Any, TypeGuard
 from urllib.parse import urlsplit
 
 import can
 import can_remote.server
 from can.broadcastmanager import CyclicSendTaskABC
 from can.interfaces.virtual import VirtualBus
-from can_remote.protocol import RemoteError, RemoteProtocolBase
-from can_remote.websocket import WebSocket, WebsocketClosed, get_accept_key
+from can.interfaces.virtual import channels_lock as virtual_channels_lock
+from can_remote.protocol import RemoteProtocolBase
+from can_remote.websocket import WebsocketClosed, get_accept_key
 
 from .spec import DEFAULT_HUB_HOST, hub_url, is_loopback_host
+from .wire import (
+    BadMessage,
+    HubLimits,
+    LimitedWebSocket,
+    ProtocolViolation,
+    parse_binary_frame,
+    parse_json_event,
+    parse_json_frame,
+)
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["DEFAULT_HUB_CHANNEL", "Hub", "HubError", "wait_for_hub"]
+__all__ = ["DEFAULT_HUB_CHANNEL", "Hub", "HubError", "HubLimits", "HubStats", "wait_for_hub"]
 
 #: Name of the hub's bus, reported to clients in their ``channel_info``.
 DEFAULT_HUB_CHANNEL = "sva-hub"
@@ -119,6 +133,8 @@ class Hub:
         on a private virtual channel, so two hubs in one process never share frames.
     :param close_timeout: seconds :meth:`stop` lets clients answer the close handshake before
         it cuts their connections.
+    :param limits: the bounds enforced on clients (:class:`~sva.bus.wire.HubLimits`: message
+        size, queue per client, periodic tasks, clients); the defaults when ``None``.
     :raises ValueError: if ``host`` is not a loopback address or ``port`` is out of range.
     """
 
@@ -136,6 +152,7 @@ class Hub:
         channel: str = DEFAULT_HUB_CHANNEL,
         *,
         close_timeout: float = 1.0,
+        limits: HubLimits | None = None,
     ) -> None:
         if not is_loopback_host(host):
             raise ValueError(
@@ -148,6 +165,7 @@ class Hub:
         self.host = host.strip("[]")
         self.channel = channel
         self.close_timeout = close_timeout
+        self.limits = limits if limits is not None else HubLimits()
         self._requested_port = port
         self._virtual_channel = f"sva-hub:{channel}:{uuid.uuid4().hex}"
         self._lock = threading.Lock()
@@ -155,6 +173,7 @@ class Hub:
         self._thread: threading.Thread | None = None
         self._sessions: set[_HubSession] = set()
         self._accepting = False
+        self._stats = HubStats()
 
     # -- state ---------------------------------------------------------------------------
 
@@ -185,6 +204,12 @@ class Hub:
         """Number of connected clients."""
         with self._lock:
             return len(self._sessions)
+
+    @property
+    def stats(self) -> HubStats:
+        """A copy of the hub's counters."""
+        with self._lock:
+            return HubStats(**{f.name: getattr(self._stats, f.name) for f in fields(HubStats)})
 
     def __repr__(self) -> str:
         where = self.url if self.running else "stopped"
@@ -275,30 +300,53 @@ class Hub:
         """An in-process bus on the hub (a ``virtual`` bus on its private channel).
 
         For code running in the hub's own process; other processes connect to :attr:`url`.
+        Its receive queue is unbounded unless ``rx_queue_size`` is given (it is the caller's
+        to read); a full one loses the frames that do not fit, the clients are not affected.
         """
-        return VirtualBus(channel=self._virtual_channel, **kwargs)
+        kwargs.setdefault("rx_queue_size", 0)
+        return _HubBus(self, **kwargs)
 
     # -- used by the sessions --------------------------------------------------------------
 
-    def _register(self, session: _HubSession) -> bool:
+    def _register(self, session: _HubSession) -> str | None:
+        """Add a session; or the reason it is refused."""
         with self._lock:
             if not self._accepting:
-                return False
+                return "CAN hub stopping"
+            if len(self._sessions) >= self.limits.max_clients:
+                self._stats.refused_connections += 1
+                logger.warning(
+                    "CAN hub: refusing %s: %d clients connected already",
+                    session.peer,
+                    len(self._sessions),
+                )
+                return f"CAN hub full: {self.limits.max_clients} clients connected"
             self._sessions.add(session)
-            return True
+            self._stats.connections += 1
+            return None
 
     def _unregister(self, session: _HubSession) -> None:
         with self._lock:
             self._sessions.discard(session)
 
-    def _open_client_bus(self, options: Mapping[str, Any]) -> VirtualBus:
-        return VirtualBus(
-            channel=self._virtual_channel,
+    def _open_client_bus(self, options: Mapping[str, Any]) -> _HubBus:
+        return _HubBus(
+            self,
             receive_own_messages=bool(options.get("receive_own_messages", False)),
             can_filters=options.get("can_filters"),
-            rx_queue_size=0,
-            preserve_timestamps=False,
         )
+
+    def _queues_full(self, queues: list[queue.Queue[can.Message]]) -> None:
+        """Frames did not fit these queues: drop the clients they belong to."""
+        with self._lock:
+            slow = [s for s in self._sessions if any(s.rx_queue is q for q in queues)]
+            self._stats.slow_clients_dropped += sum(1 for s in slow if not s.dropped)
+        for session in slow:
+            session.drop_slow()
+
+    def _count(self, name: str) -> None:
+        with self._lock:
+            setattr(self._stats, name, getattr(self._stats, name) + 1)
 
     def _status_line(self) -> str:
         return f"sva CAN hub {self.channel!r}: {self.client_count} client(s)\n"
@@ -357,7 +405,7 @@ class _HubRequestHandler(can_remote.server.ClientRequestHandler):
         self.wfile.flush()
         self.close_connection = True
         self.request.settimeout(None)
-        websocket = WebSocket(None, protocol, sock=self.request)
+        websocket = LimitedWebSocket(self.request, protocol, self.server.hub.limits.max_message)
         _HubSession(self.server.hub, websocket, self.address_string()).run()
 
     def send_trace_webpage(self) -> None:
@@ -395,27 +443,99 @@ class _HubRequestHandler(can_remote.server.ClientRequestHandler):
         self.wfile.write(body)
 
 
-class _HubSession(RemoteProtocolBase):
-    """One client connection: its virtual bus, a sender thread and the reader (caller's thread).
+@dataclass
+class HubStats:
+    """Counters of a hub since it was created (read them with :attr:`Hub.stats`)."""
 
-    Every way out (client closes, client dies, protocol error, hub stops) goes through the
-    ``finally`` of :meth:`run`, which shuts the bus down and unregisters the session.
+    connections: int = 0
+    refused_connections: int = 0
+    frames_in: int = 0
+    bad_messages: int = 0
+    protocol_violations: int = 0
+    slow_clients_dropped: int = 0
+    unsendable_frames: int = 0
+    periodic_refused: int = 0
+
+
+class _HubBus(VirtualBus):
+    """A hub port: a ``virtual`` bus whose sends never block on, nor fail for, a full queue.
+
+    ``VirtualBus.send`` blocks without end on a full bounded queue (or, with a timeout, fails
+    the sender for someone else's queue), and deep-copies every frame. Here a full queue is
+    reported to the hub, which drops the client owning it; the frame still reaches the others.
     """
 
-    def __init__(self, hub: Hub, websocket: WebSocket, peer: str) -> None:
-        super().__init__(websocket)
+    def __init__(self, hub: Hub, **kwargs: Any) -> None:
+        kwargs.setdefault("rx_queue_size", hub.limits.queue_size)
+        super().__init__(channel=hub._virtual_channel, preserve_timestamps=False, **kwargs)
+        self._hub = hub
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        timestamp = time.time()
+        with virtual_channels_lock:  # shutdown() of another bus edits the list
+            queues = list(self.channel)
+        full = []
+        for bus_queue in queues:
+            if bus_queue is self.queue and not self.receive_own_messages:
+                continue
+            copy = can.Message(
+                timestamp=timestamp,
+                arbitration_id=msg.arbitration_id,
+                is_extended_id=msg.is_extended_id,
+                is_remote_frame=msg.is_remote_frame,
+                is_error_frame=msg.is_error_frame,
+                channel=self.channel_id,
+                dlc=msg.dlc,
+                data=bytearray(msg.data),
+                is_fd=msg.is_fd,
+                is_rx=bus_queue is not self.queue,
+                bitrate_switch=msg.bitrate_switch,
+                error_state_indicator=msg.error_state_indicator,
+            )
+            try:
+                bus_queue.put_nowait(copy)
+            except queue.Full:
+                full.append(bus_queue)
+        if full:
+            self._hub._queues_full(full)
+
+
+class _HubSession:
+    """One client connection: its hub bus, a sender thread and the reader (caller's thread).
+
+    Every way out (client closes, client dies, protocol error, slow client, hub stops) goes
+    through the ``finally`` of :meth:`run`, which shuts the bus down and unregisters the session.
+    """
+
+    def __init__(self, hub: Hub, websocket: LimitedWebSocket, peer: str) -> None:
+        self._protocol = RemoteProtocolBase(websocket)  # its send()/send_msg() encode for us
+        self._ws = websocket
         self.hub = hub
         self.peer = peer
         self.finished = threading.Event()
         self._stop = threading.Event()
-        self._bus: VirtualBus | None = None
+        self._bus: _HubBus | None = None
         self._tasks: dict[int, CyclicSendTaskABC] = {}
+        self._dropped_reason: str | None = None
+
+    @property
+    def rx_queue(self) -> queue.Queue[can.Message] | None:
+        """The queue of frames waiting for this client (``None`` before the bus request)."""
+        bus = self._bus
+        return bus.queue if bus is not None else None
+
+    @property
+    def dropped(self) -> bool:
+        """``True`` once the session was cut for not reading its frames."""
+        return self._dropped_reason is not None
 
     def run(self) -> None:
         sender: threading.Thread | None = None
         try:
-            if not self.hub._register(self):
-                self.close(1001, "CAN hub stopping")
+            refusal = self.hub._register(self)
+            if refusal:
+                self.close(1013 if "clients" in refusal else 1001, refusal)
                 return
             logger.info("CAN hub client %s connected", self.peer)
             try:
@@ -426,26 +546,34 @@ class _HubSession(RemoteProtocolBase):
                 sender.start()
                 self._forward_from_client(self._bus)
             except (WebsocketClosed, OSError) as exc:
-                logger.debug("CAN hub client %s: connection ended: %s", self.peer, exc)
+                if self._dropped_reason is None:
+                    logger.debug("CAN hub client %s: connection ended: %s", self.peer, exc)
+            except ProtocolViolation as exc:
+                self.hub._count("protocol_violations")
+                logger.warning("CAN hub client %s: %s", self.peer, exc.reason)
+                self.close(exc.code, exc.reason)
             except _SessionError as exc:
                 logger.warning("CAN hub client %s: %s", self.peer, exc)
                 self.close(1002, str(exc))
             except Exception as exc:
                 logger.exception("CAN hub client %s: unexpected error", self.peer)
-                self.close(1011, str(exc))
+                self.close(1011, str(exc)[:100])
         finally:
-            self._stop.set()
-            if sender is not None:
-                sender.join(self.hub.close_timeout + 1.0)
-            for task in self._tasks.values():
-                with contextlib.suppress(Exception):
-                    task.stop()
-            if self._bus is not None:
-                self._bus.shutdown()
-            self.close()
-            self.hub._unregister(self)
-            self.finished.set()
-            logger.info("CAN hub client %s disconnected", self.peer)
+            self._end(sender)
+
+    def _end(self, sender: threading.Thread | None) -> None:
+        self._stop.set()
+        for task in self._tasks.values():
+            with contextlib.suppress(Exception):
+                task.stop()
+        if sender is not None:
+            sender.join(self.hub.close_timeout + 1.0)
+        if self._bus is not None:
+            self._bus.shutdown()
+        self.close()
+        self.hub._unregister(self)
+        self.finished.set()
+        logger.info("CAN hub client %s disconnected", self.peer)
 
     def close(self, code: int | None = None, reason: str = "") -> None:
         """Send a close frame (if not sent yet) and half-close; never raises."""
@@ -458,24 +586,61 @@ class _HubSession(RemoteProtocolBase):
         with contextlib.suppress(OSError):
             self._ws.socket.shutdown(socket.SHUT_RDWR)
 
-    def _open_bus(self) -> VirtualBus:
+    def drop_slow(self) -> None:
+        """The client's queue is full: cut it (a close frame would queue behind the rest)."""
+        if self._dropped_reason is not None:
+            return
+        self._dropped_reason = "slow"
+        logger.warning(
+            "CAN hub client %s: %d frames queued and not read: disconnecting it",
+            self.peer,
+            self.hub.limits.queue_size,
+        )
+        self.abort()
+
+    def send_error(self, reason: object) -> None:
+        """Tell the client one of its messages was refused (python-can-remote error event)."""
+        self._protocol.send("error", str(reason)[:200])
+
+    def _read(self, timeout: float | None = None) -> can.Message | dict[str, Any] | None:
+        """The next frame or event from the client (``None`` on timeout).
+
+        :raises BadMessage: the message is refused, the connection goes on.
+        :raises ProtocolViolation, WebsocketClosed, OSError: the connection ends.
+        """
+        if not self._ws.wait(timeout):
+            return None
+        data = self._ws.read()
+        if isinstance(data, bytearray):
+            return parse_binary_frame(data)
+        event = parse_json_event(data)
+        if event["type"] == "message":
+            return parse_json_frame(event.get("payload"))
+        return event
+
+    def _open_bus(self) -> _HubBus:
         try:
-            event = self.recv(self.hub.BUS_REQUEST_TIMEOUT)
-        except ValueError as exc:
+            event = self._read(self.hub.BUS_REQUEST_TIMEOUT)
+        except BadMessage as exc:
             raise _SessionError(f"malformed bus request: {exc}") from exc
         if not isinstance(event, dict) or event.get("type") != "bus_request":
             raise _SessionError("client did not send a bus request")
-        config = event.get("payload", {}).get("config", {})
+        payload = event.get("payload", {})
+        config = payload.get("config", {}) if isinstance(payload, dict) else None
         if not isinstance(config, dict):
             raise _SessionError("bus request config is not an object")
         options = {key: config[key] for key in _CLIENT_OPTIONS if key in config}
         ignored = sorted(set(config) - set(options))
         if ignored:
             logger.debug("CAN hub client %s: ignoring bus options %s", self.peer, ignored)
+        if not isinstance(options.get("receive_own_messages", False), bool):
+            raise _SessionError("receive_own_messages must be true or false")
         _check_filters(options.get("can_filters"))
         bus = self.hub._open_client_bus(options)
         try:
-            self.send("bus_response", {"channel_info": f"sva CAN hub {self.hub.channel!r}"})
+            self._protocol.send(
+                "bus_response", {"channel_info": f"sva CAN hub {self.hub.channel!r}"}
+            )
         except BaseException:
             bus.shutdown()
             raise
@@ -488,60 +653,92 @@ class _HubSession(RemoteProtocolBase):
         try:
             while not self._stop.is_set():
                 msg = bus.recv(self.hub.POLL_PERIOD)
-                if msg is not None:
-                    self.send_msg(msg)
+                if msg is None:
+                    continue
+                try:
+                    self._protocol.send_msg(msg)
+                except (struct.error, ValueError, TypeError, OverflowError) as exc:
+                    # Only a frame from an in-process bus can get here (client frames are
+                    # checked): skip it rather than lose the client.
+                    self.hub._count("unsendable_frames")
+                    logger.warning("CAN hub: cannot encode frame %s: %s", msg, exc)
         except (OSError, can.CanError) as exc:
             logger.debug("CAN hub client %s: cannot send: %s", self.peer, exc)
         finally:
             if not self._stop.is_set():
                 self.abort()  # wake the reader: the client cannot be written to any more
 
-    def _forward_from_client(self, bus: VirtualBus) -> None:
+    def _forward_from_client(self, bus: _HubBus) -> None:
         """Reader: client -> hub bus, until the client closes or the connection is cut."""
         while not self._stop.is_set():
             try:
-                event = self.recv()
-            except RemoteError as exc:
-                logger.warning("CAN hub client %s reported an error: %s", self.peer, exc)
-                continue
-            except ValueError as exc:  # not JSON
-                raise _SessionError(f"malformed message: {exc}") from exc
-            if event is None:
+                event = self._read()
+            except BadMessage as exc:
+                self._refuse(exc)
                 continue
             if isinstance(event, can.Message):
-                try:
-                    bus.send(event)
-                except can.CanError as exc:
-                    self.send_error(exc)
-            elif isinstance(event, dict) and event.get("type") == "periodic_start":
-                self._periodic_start(bus, event.get("payload"))
-            elif isinstance(event, dict) and event.get("type") == "periodic_stop":
-                arbitration_id = event.get("payload")
-                task = (
-                    self._tasks.pop(arbitration_id, None)
-                    if isinstance(arbitration_id, int)
-                    else None
-                )
-                if task is None:
-                    self.send_error(f"no periodic task for {arbitration_id!r}")
-                else:
-                    task.stop()
-            else:
-                logger.debug("CAN hub client %s: ignoring event %r", self.peer, event)
+                self.hub._count("frames_in")
+                bus.send(event)
+            elif isinstance(event, dict):
+                self._on_event(bus, event)
 
-    def _periodic_start(self, bus: VirtualBus, payload: Any) -> None:
+    def _on_event(self, bus: _HubBus, event: dict[str, Any]) -> None:
+        kind, payload = event["type"], event.get("payload")
         try:
-            msg = can.Message(**payload["msg"])
-            period = float(payload["period"])
-            duration = payload.get("duration")
-        except (TypeError, KeyError, ValueError) as exc:
-            self.send_error(f"bad periodic_start: {exc}")
-            return
-        task = self._tasks.get(msg.arbitration_id)
-        if task is not None and hasattr(task, "modify_data"):
+            if kind == "periodic_start":
+                self._periodic_start(bus, payload)
+            elif kind == "periodic_stop":
+                self._periodic_stop(payload)
+            elif kind == "error":
+                logger.warning("CAN hub client %s reported an error: %.200s", self.peer, payload)
+            else:
+                raise BadMessage(f"unknown message type {kind!r:.40}")
+        except BadMessage as exc:
+            self._refuse(exc)
+
+    def _refuse(self, exc: BadMessage) -> None:
+        self.hub._count("bad_messages")
+        logger.debug("CAN hub client %s: refused a message: %s", self.peer, exc)
+        self.send_error(exc)
+
+    def _periodic_start(self, bus: _HubBus, payload: Any) -> None:
+        limits = self.hub.limits
+        if not isinstance(payload, dict):
+            raise BadMessage("periodic_start payload is not an object")
+        msg = parse_json_frame(payload.get("msg"))
+        period, duration = payload.get("period"), payload.get("duration")
+        if not _is_number(period) or not period >= limits.min_period or period > 3600:
+            self.hub._count("periodic_refused")
+            raise BadMessage(f"period must be {limits.min_period:g}..3600 s, got {period!r:.40}")
+        if duration is not None and not (_is_number(duration) and 0 < duration <= 1e9):
+            raise BadMessage(f"duration must be a positive number of seconds, got {duration!r:.40}")
+        key = msg.arbitration_id  # python-can-remote's periodic_stop names the identifier only
+        task = self._tasks.get(key)
+        if isinstance(task, can.ModifiableCyclicTaskABC) and not getattr(task, "stopped", False):
             task.modify_data(msg)
-        else:
-            self._tasks[msg.arbitration_id] = bus.send_periodic(msg, period, duration)
+            return
+        # Tasks whose duration ran out do not count against the limit.
+        for done in [k for k, t in self._tasks.items() if getattr(t, "stopped", False)]:
+            del self._tasks[done]
+        if len(self._tasks) >= limits.max_periodic:
+            self.hub._count("periodic_refused")
+            raise BadMessage(f"at most {limits.max_periodic} periodic tasks per client")
+        self._tasks[key] = bus.send_periodic(msg, float(period), duration, store_task=False)
+
+    def _periodic_stop(self, payload: Any) -> None:
+        task = self._tasks.pop(payload, None) if _is_int(payload) else None
+        if task is None:
+            raise BadMessage(f"no periodic task for {payload!r:.40}")
+        task.stop()
+
+
+def _is_number(value: object) -> TypeGuard[float]:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer of hundreds of digits
+        return False
 
 
 def _check_filters(filters: Any) -> None:
@@ -552,8 +749,12 @@ def _check_filters(filters: Any) -> None:
     for item in filters:
         if not (
             isinstance(item, dict)
-            and isinstance(item.get("can_id"), int)
-            and isinstance(item.get("can_mask"), int)
+            and _is_int(item.get("can_id"))
+            and _is_int(item.get("can_mask"))
             and isinstance(item.get("extended", False), bool)
         ):
-            raise _SessionError(f"bad CAN filter {item!r}")
+            raise _SessionError(f"bad CAN filter {item!r:.80}")
+
+
+def _is_int(value: object) -> TypeGuard[int]:
+    return isinstance(value, int) and not isinstance(value, bool)

@@ -19,6 +19,9 @@ python-can-remote 0.3.0:
   here they raise :class:`can.CanInitializationError` naming the URL.
 * Nagle's algorithm is switched off on the client socket (the server does so on its side), so
   back-to-back frames are not held back waiting for ACKs.
+
+:class:`ReconnectingHubBus` wraps it for long-running processes (``svanode``): when the hub
+goes away it reconnects with backoff instead of failing every call.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from can_remote.websocket import WebSocket, WebsocketClosed
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["HubClientBus"]
+__all__ = ["HubClientBus", "ReconnectingHubBus"]
 
 #: WebSocket sub-protocols offered to the server, preferred first (as python-can-remote).
 PROTOCOLS = ["can.binary+json.v1", "can.json.v1"]
@@ -166,3 +169,194 @@ def _close_quietly(sock: socket.socket | None) -> None:
     if sock is not None:
         with contextlib.suppress(OSError):
             sock.close()
+
+
+class ReconnectingHubBus(can.BusABC):
+    """A CAN hub bus that outlives the hub: it reconnects, with backoff, when the hub goes away.
+
+    The first connection is made at construction (a hub that is not there fails as for
+    :class:`HubClientBus`). When the connection is lost afterwards (the hub stopped, was killed
+    or cut this client), a background thread tries again after :attr:`BACKOFF_START` seconds,
+    doubling the wait up to :attr:`BACKOFF_MAX`, until a hub answers at the same URL. Meanwhile
+    :meth:`recv` waits quietly (no error per call: a python-can Notifier would log each one)
+    and frames sent are dropped and counted (:attr:`frames_dropped`), as on a CAN bus with no
+    one else on it. Each change of state is logged once: connection lost (WARNING),
+    reconnected (WARNING), given up (ERROR).
+
+    :param channel: hub URL, as for :class:`HubClientBus`.
+    :param reconnect_timeout: give up after this many seconds without a connection:
+        :attr:`gave_up` is set and :meth:`recv`/:meth:`send` raise
+        :class:`can.CanOperationError` from then on. ``None`` (default): keep trying.
+    :param can_filters: applied here and sent to every hub connected to.
+    :param config: further bus options for :class:`HubClientBus`.
+    """
+
+    #: Seconds before the first reconnection attempt, and the cap of the doubling waits.
+    BACKOFF_START = 0.1
+    BACKOFF_MAX = 5.0
+
+    def __init__(
+        self,
+        channel: str,
+        *,
+        reconnect_timeout: float | None = None,
+        can_filters: CanFilters | None = None,
+        **config: Any,
+    ) -> None:
+        if reconnect_timeout is not None and not reconnect_timeout >= 0:
+            raise ValueError(f"reconnect_timeout must be >= 0 s, got {reconnect_timeout!r}")
+        self.reconnect_timeout = reconnect_timeout
+        self._open = lambda: HubClientBus(channel, can_filters=can_filters, **config)
+        self._inner: HubClientBus | None = self._open()
+        self.url = self._inner.url
+        self.channel_info = self._inner.channel_info
+        self._cond = threading.Condition()
+        self._closing = False
+        self._lost: list[HubClientBus] = []  # connections to shut down (reconnect thread)
+        self._lost_at = 0.0
+        self.gave_up = threading.Event()
+        #: Frames sent while not connected, and reconnections made.
+        self.frames_dropped = 0
+        self.reconnects = 0
+        super().__init__(channel, can_filters=can_filters)
+        self._thread = threading.Thread(
+            target=self._reconnect_loop, name=f"sva-hub reconnect {self.url}", daemon=True
+        )
+        self._thread.start()
+
+    @property
+    def connected(self) -> bool:
+        """``True`` while a hub connection is up."""
+        return self._inner is not None
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        inner = self._current(timeout)
+        if inner is None:
+            return None, False
+        try:
+            return inner._recv_internal(timeout)
+        except can.CanOperationError as exc:
+            self._connection_lost(inner, exc)
+        except RemoteError as exc:  # the hub refused one of our messages; the link is fine
+            logger.warning("CAN hub %s: %s", self.url, exc)
+        return None, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        """Send ``msg``; dropped (and counted) while the hub connection is down."""
+        inner = self._current(0.0)
+        if inner is not None:
+            try:
+                inner.send(msg)
+                return
+            except can.CanOperationError as exc:
+                self._connection_lost(inner, exc)
+        with self._cond:
+            self.frames_dropped += 1
+
+    def shutdown(self) -> None:
+        """Stop reconnecting and close the connection; safe to call twice."""
+        if self._is_shutdown:
+            return
+        with self._cond:
+            self._closing = True
+            inner, self._inner = self._inner, None
+            self._cond.notify_all()
+        self._thread.join(HubClientBus.CLOSE_TIMEOUT + 1.0)
+        if inner is not None:
+            inner.shutdown()
+        can.BusABC.shutdown(self)
+
+    def _current(self, wait: float | None) -> HubClientBus | None:
+        """The live connection; without one, wait up to ``wait`` s for a reconnection."""
+        with self._cond:
+            if self._closing:
+                raise can.CanOperationError(f"bus to CAN hub {self.url} is shut down")
+            if self._inner is None and not self.gave_up.is_set() and wait != 0.0:
+                self._cond.wait(wait)
+            if self.gave_up.is_set():
+                raise can.CanOperationError(
+                    f"gave up reconnecting to CAN hub {self.url} after {self.reconnect_timeout:g} s"
+                )
+            return self._inner
+
+    def _connection_lost(self, inner: HubClientBus, exc: Exception) -> None:
+        with self._cond:
+            if self._inner is not inner or self._closing:
+                return  # another thread noticed first, or we are closing
+            self._inner = None
+            self._lost.append(inner)
+            self._lost_at = time.monotonic()
+            self._cond.notify_all()
+        limit = (
+            "until shut down"
+            if self.reconnect_timeout is None
+            else f"for up to {self.reconnect_timeout:g} s"
+        )
+        logger.warning(
+            "lost the connection to CAN hub %s (%s): reconnecting %s; frames sent meanwhile "
+            "are dropped",
+            self.url,
+            exc,
+            limit,
+        )
+
+    def _reconnect_loop(self) -> None:
+        while True:
+            with self._cond:
+                while self._inner is not None and not self._closing:
+                    self._cond.wait()
+                if self._closing:
+                    return
+                lost, self._lost = self._lost, []
+                lost_at = self._lost_at
+            for old in lost:
+                old.shutdown()
+            if not self._reconnect(lost_at):
+                return
+
+    def _reconnect(self, lost_at: float) -> bool:
+        """Try until connected (True), given up or closing (False)."""
+        delay = self.BACKOFF_START
+        attempts = 0
+        while True:
+            down = time.monotonic() - lost_at
+            if self.reconnect_timeout is not None and down >= self.reconnect_timeout:
+                self.gave_up.set()
+                with self._cond:
+                    self._cond.notify_all()
+                logger.error(
+                    "gave up reconnecting to CAN hub %s after %.1f s (%d attempts)",
+                    self.url,
+                    down,
+                    attempts,
+                )
+                return False
+            wait = delay
+            if self.reconnect_timeout is not None:
+                wait = min(wait, self.reconnect_timeout - down)
+            with self._cond:
+                if self._closing or self._cond.wait_for(lambda: self._closing, wait):
+                    return False
+            attempts += 1
+            try:
+                bus = self._open()
+            except can.CanInitializationError as exc:
+                logger.debug("CAN hub %s: attempt %d: %s", self.url, attempts, exc)
+                delay = min(delay * 2, self.BACKOFF_MAX)
+                continue
+            with self._cond:
+                if self._closing:
+                    bus.shutdown()
+                    return False
+                self._inner = bus
+                self.reconnects += 1
+                dropped = self.frames_dropped
+                self._cond.notify_all()
+            logger.warning(
+                "reconnected to CAN hub %s after %.1f s (%d attempts, %d frames dropped so far)",
+                self.url,
+                time.monotonic() - lost_at,
+                attempts,
+                dropped,
+            )
+            return True

@@ -35,7 +35,7 @@ from urllib.parse import urlsplit
 import can
 from can.typechecking import Channel
 
-from .remote import HubClientBus
+from .remote import HubClientBus, ReconnectingHubBus
 
 logger = logging.getLogger(__name__)
 
@@ -113,8 +113,19 @@ class BusSpec:
             return self
         return dataclasses.replace(self, bitrate=_check_bitrate(bitrate))
 
-    def open(self, *, receive_own_messages: bool = False, **kwargs: Any) -> can.BusABC:
+    def open(
+        self,
+        *,
+        receive_own_messages: bool = False,
+        reconnect: bool = False,
+        reconnect_timeout: float | None = None,
+        **kwargs: Any,
+    ) -> can.BusABC:
         """Open the bus. Extra keyword arguments go to the python-can interface.
+
+        With ``reconnect``, a hub bus is a :class:`~sva.bus.remote.ReconnectingHubBus`: it
+        reconnects when the hub goes away, and gives up after ``reconnect_timeout`` seconds
+        (``None``: never). Other buses ignore both.
 
         :raises can.CanInitializationError: if the bus cannot be opened (an ``OSError`` from
             the backend, e.g. a missing SocketCAN interface, is turned into this).
@@ -130,6 +141,10 @@ class BusSpec:
         try:
             if interface == "remote":
                 # Our subclass of python-can-remote's client; see sva.bus.remote for why.
+                if reconnect:
+                    return ReconnectingHubBus(
+                        channel, reconnect_timeout=reconnect_timeout, **bus_kwargs
+                    )
                 return HubClientBus(channel, **bus_kwargs)
             return can.Bus(channel=channel, interface=interface, ignore_config=True, **bus_kwargs)
         except OSError as exc:

@@ -20,7 +20,14 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from sva.bus import DEFAULT_HUB_CHANNEL, DEFAULT_HUB_HOST, DEFAULT_HUB_PORT, Hub, HubError
+from sva.bus import (
+    DEFAULT_HUB_CHANNEL,
+    DEFAULT_HUB_HOST,
+    DEFAULT_HUB_PORT,
+    Hub,
+    HubError,
+    HubLimits,
+)
 from sva.cli.common import add_logging_arguments, configure_logging
 
 logger = logging.getLogger(__name__)
@@ -53,8 +60,54 @@ def build_parser() -> argparse.ArgumentParser:
         default=DEFAULT_HUB_CHANNEL,
         help=f"name of the hub's bus, shown to clients (default {DEFAULT_HUB_CHANNEL})",
     )
+    _add_limit_arguments(parser)
     add_logging_arguments(parser)
     return parser
+
+
+def _add_limit_arguments(parser: argparse.ArgumentParser) -> None:
+    defaults = HubLimits()
+    group = parser.add_argument_group(
+        "limits",
+        "Bounds on what one client can make the hub do (a client over them is cut "
+        "off or its request refused; the other clients go on).",
+    )
+    group.add_argument(
+        "--max-message",
+        type=int,
+        metavar="BYTES",
+        default=defaults.max_message,
+        help=f"largest WebSocket message accepted (default {defaults.max_message}; at least 1024)",
+    )
+    group.add_argument(
+        "--queue-size",
+        type=int,
+        metavar="FRAMES",
+        default=defaults.queue_size,
+        help=f"frames queued for one client; a client that falls this far behind is "
+        f"disconnected (default {defaults.queue_size})",
+    )
+    group.add_argument(
+        "--max-periodic",
+        type=int,
+        metavar="N",
+        default=defaults.max_periodic,
+        help=f"periodic tasks one client may run on the hub (default {defaults.max_periodic})",
+    )
+    group.add_argument(
+        "--min-period",
+        type=float,
+        metavar="SECONDS",
+        default=defaults.min_period,
+        help=f"shortest period of a periodic task (default {defaults.min_period:g} s)",
+    )
+    group.add_argument(
+        "--max-clients",
+        type=int,
+        metavar="N",
+        default=defaults.max_clients,
+        help=f"clients served at once (default {defaults.max_clients})",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -62,7 +115,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     configure_logging(args, default_level=logging.INFO)
     try:
-        hub = Hub(args.host, args.port, args.channel)
+        limits = HubLimits(
+            max_message=args.max_message,
+            queue_size=args.queue_size,
+            max_periodic=args.max_periodic,
+            min_period=args.min_period,
+            max_clients=args.max_clients,
+        )
+        hub = Hub(args.host, args.port, args.channel, limits=limits)
     except ValueError as exc:
         parser.error(str(exc))
 
