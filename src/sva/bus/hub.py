@@ -33,6 +33,7 @@ import math
 import mimetypes
 import os.path
 import queue
+import select
 import socket
 import socketserver
 import struct
@@ -405,6 +406,10 @@ class _HubRequestHandler(can_remote.server.ClientRequestHandler):
         self.wfile.flush()
         self.close_connection = True
         self.request.settimeout(None)
+        with contextlib.suppress(OSError):
+            self.request.setsockopt(
+                socket.SOL_SOCKET, socket.SO_SNDBUF, self.server.hub.limits.send_buffer
+            )
         websocket = LimitedWebSocket(self.request, protocol, self.server.hub.limits.max_message)
         _HubSession(self.server.hub, websocket, self.address_string()).run()
 
@@ -535,6 +540,11 @@ class _HubSession:
         try:
             refusal = self.hub._register(self)
             if refusal:
+                # Only once the bus request is in: python-can-remote's client reads the
+                # hand-shake answer through a buffered reader that swallows anything sent
+                # right behind it, which would leave it with no reason for the close.
+                with contextlib.suppress(Exception):
+                    self._read(self.hub.BUS_REQUEST_TIMEOUT)
                 self.close(1013 if "clients" in refusal else 1001, refusal)
                 return
             logger.info("CAN hub client %s connected", self.peer)
@@ -571,6 +581,7 @@ class _HubSession:
         if self._bus is not None:
             self._bus.shutdown()
         self.close()
+        self._drain()
         self.hub._unregister(self)
         self.finished.set()
         logger.info("CAN hub client %s disconnected", self.peer)
@@ -579,6 +590,25 @@ class _HubSession:
         """Send a close frame (if not sent yet) and half-close; never raises."""
         with contextlib.suppress(OSError):
             self._ws.close(code, reason)
+
+    def _drain(self) -> None:
+        """Read (and drop) what the client still sends until it closes too, briefly.
+
+        Closing a socket with unread data makes the kernel send a reset, and a reset can
+        discard our close frame before the client reads it: the client would see a broken
+        connection instead of the reason. Bounded in time and bytes.
+        """
+        sock = self._ws.socket
+        deadline = time.monotonic() + min(self.hub.close_timeout, 0.5)
+        left = 1 << 20
+        with contextlib.suppress(OSError, ValueError):
+            while left > 0 and (wait := deadline - time.monotonic()) > 0:
+                if not select.select([sock], [], [], wait)[0]:
+                    return
+                chunk = sock.recv(min(left, 65536))
+                if not chunk:
+                    return
+                left -= len(chunk)
 
     def abort(self) -> None:
         """Cut the connection: wakes the reader and a sender blocked on a full socket."""

@@ -94,6 +94,9 @@ class HubLimits:
     :ivar max_periodic: periodic tasks (``periodic_start``) one client may run on the hub.
     :ivar min_period: shortest period of such a task, in seconds.
     :ivar max_clients: connections served at once; more are refused (close 1013).
+    :ivar send_buffer: kernel send buffer of each client socket, in bytes (``SO_SNDBUF``; Linux
+        doubles it). Bounded so that a client that stops reading fills its queue, and is
+        dropped, after this much rather than after the megabytes TCP autotuning allows.
     """
 
     max_message: int = 65536
@@ -101,9 +104,10 @@ class HubLimits:
     max_periodic: int = 16
     min_period: float = 0.01
     max_clients: int = 64
+    send_buffer: int = 65536
 
     def __post_init__(self) -> None:
-        for name in ("max_message", "queue_size", "max_periodic", "max_clients"):
+        for name in ("max_message", "queue_size", "max_periodic", "max_clients", "send_buffer"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -258,8 +262,7 @@ def parse_binary_frame(data: bytearray) -> can.Message:
     if flags & ~_KNOWN_FLAGS:
         raise BadMessage(f"unknown flags {flags:#04x} in a binary frame message")
     payload = data[1 + BINARY_MSG_STRUCT.size :]
-    if len(payload) > 64:
-        raise BadMessage(f"{len(payload)} data bytes is more than a CAN frame carries")
+    _check_data(payload, bool(flags & IS_REMOTE_FRAME))
     msg = can.Message(
         timestamp=_finite(timestamp),
         arbitration_id=arbitration_id,
@@ -296,6 +299,7 @@ def parse_json_frame(payload: object) -> can.Message:
         raise BadMessage("data must be a list of at most 64 bytes")
     if not all(_is_int(b) and 0 <= b <= 255 for b in data):
         raise BadMessage("data must hold integers 0..255")
+    _check_data(data, flags["is_remote_frame"])
     dlc = payload.get("dlc", 0 if flags["is_remote_frame"] else len(data))
     if not _is_int(dlc):
         raise BadMessage(f"dlc must be an integer, got {dlc!r:.40}")
@@ -321,6 +325,14 @@ def parse_json_event(text: str) -> dict[str, Any]:
     if not isinstance(event, dict) or not isinstance(event.get("type"), str):
         raise BadMessage("a JSON message must be an object with a string 'type'")
     return event
+
+
+def _check_data(data: bytearray | list[int], remote: bool) -> None:
+    # Before can.Message(), which silently drops the data of a remote frame.
+    if len(data) > 64:
+        raise BadMessage(f"{len(data)} data bytes is more than a CAN frame carries")
+    if remote and data:
+        raise BadMessage("remote frames carry no data")
 
 
 def _finite(value: float) -> float:

@@ -108,6 +108,13 @@ def _add_limit_arguments(parser: argparse.ArgumentParser) -> None:
         default=defaults.max_clients,
         help=f"clients served at once (default {defaults.max_clients})",
     )
+    group.add_argument(
+        "--send-buffer",
+        type=int,
+        metavar="BYTES",
+        default=defaults.send_buffer,
+        help=f"kernel send buffer per client socket (default {defaults.send_buffer})",
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -121,6 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_periodic=args.max_periodic,
             min_period=args.min_period,
             max_clients=args.max_clients,
+            send_buffer=args.send_buffer,
         )
         hub = Hub(args.host, args.port, args.channel, limits=limits)
     except ValueError as exc:

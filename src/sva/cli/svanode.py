@@ -56,8 +56,37 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--start-off", action="store_true",
                         help="start unpowered (S1) with the spring released, instead of closed "
                         "and preloaded (S4)")
+    _add_reconnect_argument(parser)
     add_logging_arguments(parser)
     return parser
+
+
+def _add_reconnect_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--reconnect-timeout", type=float, metavar="SECONDS",
+                        help="on a CAN hub bus: when the hub goes away, reconnect (with backoff) "
+                        "for up to SECONDS, then exit with status 1 (default: keep trying)")
+
+
+def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser,
+              stop: threading.Event) -> can.BusABC:
+    """The bus; a hub bus reconnects when the hub goes away, and giving up (after
+    --reconnect-timeout) stops svanode, as a signal would."""
+    if args.reconnect_timeout is not None and not args.reconnect_timeout >= 0:
+        parser.error("--reconnect-timeout must be >= 0")
+    bus = bus_from_args(args, parser, reconnect=True, reconnect_timeout=args.reconnect_timeout)
+    gave_up = getattr(bus, "gave_up", None)
+    if isinstance(gave_up, threading.Event):
+        def _watch_bus() -> None:
+            gave_up.wait()
+            stop.set()
+
+        threading.Thread(target=_watch_bus, name="sva-watch-bus", daemon=True).start()
+    return bus
+
+
+def _bus_gave_up(bus: can.BusABC) -> bool:
+    gave_up = getattr(bus, "gave_up", None)
+    return isinstance(gave_up, threading.Event) and gave_up.is_set()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -85,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         stop.set()
 
     try:
-        bus = bus_from_args(args, parser)
+        bus = _open_bus(args, parser, stop)
     except (can.CanError, OSError, ValueError) as exc:
         print(f"svanode: error: cannot open the bus: {exc}", file=sys.stderr)
         return 1
@@ -110,6 +139,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         stop.wait(args.duration)
         if node.failed.is_set():
             print(f"svanode: error: the actuator loop failed: {node.error!r}", file=sys.stderr)
+            status = 1
+        elif _bus_gave_up(bus):
+            print(f"svanode: error: lost the CAN hub and gave up reconnecting after "
+                  f"{args.reconnect_timeout:g} s", file=sys.stderr)
             status = 1
         node.stop()
         st = node.stats
