@@ -107,6 +107,8 @@ class RawClient:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         self.sock.settimeout(timeout)
         self.sock.connect(("127.0.0.1", port))
+        # Back-to-back small frames (a message, then a ping) must not wait for delayed ACKs.
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._buf = bytearray()
         request = (
             "GET / HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
@@ -190,6 +192,24 @@ class RawClient:
             if opcode == PONG:
                 continue
             return opcode, payload
+
+    def sync(self, token: bytes, timeout: float = 5.0) -> list[tuple[int, bytes]]:
+        """Ping with ``token`` and read until its pong: the hub has handled everything sent
+        before. Returns the data messages read meanwhile (error replies, frames)."""
+        self.sock.sendall(ws_frame(PING, token))
+        deadline = time.monotonic() + timeout
+        got = []
+        while True:
+            if not self._fill(2, deadline):
+                raise AssertionError(f"no pong from the hub within {timeout} s")
+            n = 2 + len(token)
+            is_pong = self._buf[0] & 0x0F == PONG and self._buf[1] & 0x7F == len(token)
+            if is_pong and self._fill(n, deadline) and self._buf[2:n] == token:
+                del self._buf[:n]
+                return got
+            message = self.recv_message(max(0.0, deadline - time.monotonic()))
+            if message is not None:
+                got.append(message)
 
     def recv_frames(self, timeout: float = 0.3) -> list[tuple[int, bytes]]:
         """Every data message arriving until ``timeout`` s pass without one."""

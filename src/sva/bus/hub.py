@@ -410,6 +410,8 @@ class _HubRequestHandler(can_remote.server.ClientRequestHandler):
             self.request.setsockopt(
                 socket.SOL_SOCKET, socket.SO_SNDBUF, self.server.hub.limits.send_buffer
             )
+            # Frames are tiny and latency matters (SDO round trips): no Nagle delay.
+            self.request.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         websocket = LimitedWebSocket(self.request, protocol, self.server.hub.limits.max_message)
         _HubSession(self.server.hub, websocket, self.address_string()).run()
 
