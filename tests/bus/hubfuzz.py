@@ -39,6 +39,7 @@ from .rawws import (
 )
 
 MARKER_ID = 0x7E0
+MARKER_SIGNATURE = b"MRK!"
 FD_LENGTHS = frozenset((*range(9), 12, 16, 20, 24, 32, 48, 64))
 #: Values a mutated field takes: edges of every field's range, wrong types, huge numbers.
 HOSTILE_VALUES: list[Any] = [
@@ -334,7 +335,16 @@ def run_fuzz(hub: Hub, seed: int, messages: int, *, marker_every: int = 200) -> 
 
 
 def _marker(n: int) -> can.Message:
-    return can.Message(arbitration_id=MARKER_ID, data=n.to_bytes(4, "big"), is_extended_id=False)
+    # The signature keeps a fuzz frame that happens to get the marker's identifier (a mutated
+    # byte) from counting as a marker.
+    data = MARKER_SIGNATURE + n.to_bytes(4, "big")
+    return can.Message(arbitration_id=MARKER_ID, data=data, is_extended_id=False)
+
+
+def _marker_number(f: tuple[int, bool, bool, int, bytes]) -> int | None:
+    if f[0] != MARKER_ID or f[1] or len(f[4]) != 8 or f[4][:4] != MARKER_SIGNATURE:
+        return None
+    return int.from_bytes(f[4][4:], "big")
 
 
 def _check_markers(observers: list[Observer], report: FuzzReport) -> None:
@@ -342,8 +352,8 @@ def _check_markers(observers: list[Observer], report: FuzzReport) -> None:
     for observer in observers:
         deadline = time.monotonic() + 10
         while True:
-            got = [int.from_bytes(f[4], "big") for f in list(observer.frames)
-                   if f[0] == MARKER_ID and not f[1]]
+            numbers = (_marker_number(f) for f in list(observer.frames))
+            got = [n for n in numbers if n is not None]
             if got == want or time.monotonic() > deadline or observer.closed:
                 break
             time.sleep(0.02)  # polling the observer thread's list, bounded by the deadline
