@@ -18,9 +18,17 @@ Why not ``can_remote.server.RemoteServer`` as it is: with python-can-remote 0.3.
 * a client that connects and never sends its bus request holds a handler thread forever,
   and ``HTTPServer`` does a reverse DNS look-up of the address it binds.
 
-So the hub keeps python-can-remote's HTTP handler (hand-shake, status page) and its protocol and
-WebSocket classes, and replaces the per-connection session (:class:`_HubSession`) and the parts
-above. Clients see no difference: stock ``can_remote.RemoteBus`` clients work too.
+* it turns any field values a client sends into a ``can.Message`` (an identifier of 2**32
+  then kills the sender thread of every binary-protocol receiver), allocates whatever length
+  a WebSocket frame header claims, and queues frames for a client that never reads without
+  bound; periodic tasks are unlimited in number and period.
+
+So the hub keeps python-can-remote's HTTP handler (hand-shake, status page) and its protocol
+encoding, and replaces the per-connection session (:class:`_HubSession`), the WebSocket reader
+and the message parsing (:mod:`sva.bus.wire`: every field checked, sizes bounded) and the
+fan-out (:class:`_HubBus`: bounded queues, a full one drops its client). The bounds are
+:class:`~sva.bus.wire.HubLimits`. Clients see no difference: stock ``can_remote.RemoteBus``
+clients work too.
 """
 
 from __future__ import annotations
