@@ -31,12 +31,32 @@ def test_compresses_before_moving_then_moves_at_pump_flow() -> None:
     for _ in range(100):
         tw.step(u, 3000 * RPM, 0.01)
     arm = tw.kin.arm(tw.x)
-    assert tw.speed * arm == pytest.approx(0.9 * tw.disp * 3000 * RPM / tw.area, rel=1e-6)
+    # (the running pressure carries the twin's viscous term too: 1e-5 more leakage)
+    assert tw.speed * arm == pytest.approx(0.9 * tw.disp * 3000 * RPM / tw.area, rel=1e-4)
     assert tw.outputs().torque == pytest.approx(150 + 30 + tw.viscous * tw.speed)
     assert tw.dp * tw.area * arm == pytest.approx(180.0, rel=0.01)
     before = tw.x
     tw.step(PlantInput(blocking_open=False), 3000 * RPM, 0.01)
     assert tw.x == before  # blocked
+
+
+def test_leakage_follows_the_pressure_across_the_pump() -> None:
+    tw = DigitalTwin(PlantParams(), TwinParams(eta_open_init=0.9, eta_close_init=0.9,
+                                               coulomb_init=150.0, process_torque_init=30.0))
+    tw.anchor(45.0)
+    w = 3000 * RPM
+    run_open = (150.0 + 30.0) / (tw.area * tw.arm_ref)  # Pa, what opening needs
+    tw.p_a, tw.p_b = run_open, 0.0
+    assert tw.leak_ratio(w) == pytest.approx(1.0)  # steady running: eta as estimated
+    tw.p_a, tw.p_b = 0.5 * run_open, 0.0
+    assert tw.leak_ratio(w) == pytest.approx(0.5)  # still compressing: less leakage
+    # a close starting from the pressure that held the valve open: the leak helps it
+    ratio = tw.leak_ratio(-w)
+    assert ratio < 0.0
+    assert -tw.pump_flow(-w, ratio) > 0.9 * tw.disp * w
+    # on a seat the running pressure is higher, and so is the leakage
+    tw.p_a, tw.p_b = 1.5 * run_open, 0.0
+    assert tw.pump_flow(w, tw.leak_ratio(w)) < tw.pump_flow(w)
 
 
 def test_esd_spring_closes_the_twin() -> None:

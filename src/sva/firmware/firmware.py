@@ -274,10 +274,10 @@ class Firmware:
         twin = self.twin
         if state == S.S10_OPENING:
             self.est_open.sample(t, self._piston(r.position), r.motor_speed, dt, pos_ok,
-                                 twin.absorbed)
+                                 twin.absorbed, twin.leak_time)
         elif state == S.S9_CLOSING:
             self.est_close.sample(t, self._piston(r.position), r.motor_speed, dt, pos_ok,
-                                  twin.absorbed)
+                                  twin.absorbed, twin.leak_time)
         # Frozen = estimation suspended because its sensor is not healthy (0x2200 sub 9).
         # (at rest: frozen while a detector objects, not while the rest reference is built)
         pos_usable = pos_ok if state in STROKE_STATES else self.channels["position"].ok_now
@@ -441,7 +441,7 @@ class Firmware:
         reading = r.position if r is not None else self.feedback()
         pos_ch = self.channels["position"]
         est.finish(self.t, self._piston(reading), self.trust.position_usable(),
-                   self.twin.absorbed)
+                   self.twin.absorbed, self.twin.leak_time)
         self._push_parameters()
         self.wear.end_stroke("open" if state == S.S10_OPENING else "close", est.eta, est.steps,
                              self.est_friction.coulomb)

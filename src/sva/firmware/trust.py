@@ -148,11 +148,12 @@ class Trust:
     def twin_rate_sigma(self, r: Readings, twin_deg: float, torque_gap: float,
                         torque_sigma: float, at_rest: bool) -> float:
         """Std (deg/s) of the twin's rate error now, or inf where its rate is not to be
-        compared with the sensor's: at rest, at a start of motion or a slow approach, near the
-        seats (the plant's leakage grows with the seat friction's pressure, the twin's lumped
-        leakage does not), before its efficiency for this direction has learned a whole stroke,
-        and whenever the measured pressures say the load is not what the twin models (a jam
-        slowing the valve is not a sensor drifting)."""
+        compared with the sensor's: at rest, at a start of motion (compression and breakaway
+        are timed to a period or two), at the slowest speeds, near the ends of travel (where
+        the valve runs onto its seat and stop: a few hundredths of a degree of timing there
+        are a large rate error at the approach speed), before its efficiency for this
+        direction has learned a whole stroke, and whenever the measured pressures say the load
+        is not what the twin models (a jam slowing the valve is not a sensor drifting)."""
         e = self.config.estimator
         speed = math.degrees(self.twin.speed)
         if at_rest or speed == 0.0 or r.t - self.last_stroke_start < e.settle_time \

@@ -50,7 +50,10 @@ class StrokeRecord:
     sensor_end: float = 0.0
     feedback_end: float = 0.0
     feedback_source: str = "sensor"
-    eta_true_rated: float = 0.0  # 1 - true leaked volume / (D * omega_ref * T): the parameter
+    # The parameter the twin estimates: 1 - leaked volume / (D * omega_ref * T) over the part
+    # of the stroke the plant ran steadily (between steady_min_deg and steady_max_deg), or
+    # over the whole stroke if it never did.
+    eta_true_rated: float = 0.0
     eta_true_stroke: float = 0.0  # A*|dx| / (D*|integral omega|)
     eta_estimate: float = 0.0
     eta_variance: float = 0.0
@@ -59,6 +62,7 @@ class StrokeRecord:
     x0: float = 0.0
     disp0: float = 0.0
     leak0: float = 0.0
+    steady: tuple[float, float, float, float] | None = None  # t0, leaked0, t1, leaked1
 
 
 class Actuator:
@@ -74,6 +78,8 @@ class Actuator:
         self.strokes: list[StrokeRecord] = []
         self._stroke: StrokeRecord | None = None
         self._events: list[RedundancyEvent] = []  # of firmware instances before a reset
+        self._steady_lo = cfg.estimator.steady_min_deg
+        self._steady_hi = cfg.estimator.steady_max_deg
         self.firmware = self._boot_firmware()
 
     def _boot_firmware(self) -> Firmware:
@@ -96,8 +102,13 @@ class Actuator:
         fw = self.firmware
         readings = self.world.exchange(fw.drive, self.dt)
         _, self.status = fw.step(readings, self.dt)
-        self.truth = self.world.truth()
-        return Sample(self.status, self.truth)
+        truth = self.truth = self.world.truth()
+        rec = self._stroke
+        if rec is not None and self._steady_lo <= truth.position <= self._steady_hi:
+            s = rec.steady
+            rec.steady = (truth.t, truth.leaked) * 2 if s is None else \
+                (s[0], s[1], truth.t, truth.leaked)
+        return Sample(self.status, truth)
 
     @property
     def sample(self) -> Sample:
@@ -164,8 +175,11 @@ class Actuator:
         rec.feedback_end = event.feedback_end
         rec.feedback_source = event.feedback_source.name.lower()
         if displaced > 0.0 and duration > 0.0:
-            ref = m.disp * self.firmware.twin.omega_ref * duration
-            rec.eta_true_rated = 1.0 - (p.leaked - rec.leak0) / ref
+            leaked, span = p.leaked - rec.leak0, duration
+            if rec.steady is not None and rec.steady[2] > rec.steady[0]:
+                t0, leak0, t1, leak1 = rec.steady
+                leaked, span = leak1 - leak0, t1 - t0
+            rec.eta_true_rated = 1.0 - leaked / (m.disp * self.firmware.twin.omega_ref * span)
             rec.eta_true_stroke = m.area * dx / displaced
         rec.eta_estimate = event.eta_estimate
         rec.eta_variance = event.eta_variance

@@ -178,6 +178,7 @@ class EfficiencyEstimator:
         self._x0 = 0.0
         self._swept = 0.0  # integral of |omega| dt
         self._a0 = 0.0
+        self._l0 = 0.0
 
     @property
     def eta(self) -> float:
@@ -189,22 +190,26 @@ class EfficiencyEstimator:
 
     def observation(self, dx: float, swept: float, duration: float,
                     absorbed: float = 0.0) -> tuple[float, float]:
-        """(eta_obs, R) for a window: piston travel dx (m), integral |omega| (rad), T (s),
-        and the volume (m^3) the twin absorbed in compression."""
-        ref = self.disp * self.omega_ref * duration
+        """(eta_obs, R) for a window: piston travel dx (m), integral |omega| (rad), the time
+        (s) the pump leaked as in steady running (the twin's ``leak_time`` over the window; the
+        window's length where the leakage did not change), and the volume (m^3) the twin
+        absorbed in compression."""
+        ref = self.disp * self.omega_ref * max(duration, 1e-6)
         z = 1.0 - (self.disp * swept - self.area * abs(dx) - absorbed) / ref
         r = max((self.area * self.sigma_dx / ref) ** 2, self.r_floor)
         return z, r
 
-    def begin(self, t: float, x: float, absorbed: float = 0.0) -> None:
+    def begin(self, t: float, x: float, absorbed: float = 0.0, leak_time: float | None = None
+              ) -> None:
         self._active = True
         self._t0, self._x0, self._swept, self._a0 = t, x, 0.0, absorbed
+        self._l0 = t if leak_time is None else leak_time
 
     def abort(self) -> None:
         self._active = False
 
     def sample(self, t: float, x: float, omega: float, dt: float, healthy: bool,
-               absorbed: float = 0.0) -> None:
+               absorbed: float = 0.0, leak_time: float | None = None) -> None:
         """Called every control period while in the causal state (S10 for open, S9 for close).
 
         ``absorbed`` is the twin's cumulative compression volume (m^3)."""
@@ -214,12 +219,12 @@ class EfficiencyEstimator:
             return
         self.filter.frozen = False
         if not self._active:
-            self.begin(t, x, absorbed)
+            self.begin(t, x, absorbed, leak_time)
             return
         self._swept += abs(omega) * dt
         if t - self._t0 >= self.window - 1e-9:
-            self._close(t, x, absorbed)
-            self.begin(t, x, absorbed)
+            self._close(t, x, absorbed, leak_time)
+            self.begin(t, x, absorbed, leak_time)
 
     def rollback(self, after: float) -> int:
         """Undo the updates after ``after`` and drop the window being collected."""
@@ -233,21 +238,22 @@ class EfficiencyEstimator:
         (within the first stroke the estimate still moves by several per cent)."""
         return self.strokes > 0 and not self.step_active and self.pending_step is None
 
-    def finish(self, t: float, x: float, healthy: bool, absorbed: float = 0.0) -> None:
+    def finish(self, t: float, x: float, healthy: bool, absorbed: float = 0.0,
+               leak_time: float | None = None) -> None:
         """The stroke ended at (t, x): use the tail window if long enough."""
         if healthy:
             self.strokes += 1
         if self._active and healthy and t - self._t0 >= self.min_window:
-            self._close(t, x, absorbed)
+            self._close(t, x, absorbed, leak_time)
         self._active = False
         # A step stays flagged for the rest of its stroke and the whole next one (re-converging).
         if self.step_active and not self._step_in_stroke:
             self.step_active = False
         self._step_in_stroke = False
 
-    def _close(self, t: float, x: float, absorbed: float) -> None:
-        duration = t - self._t0
-        z, r = self.observation(x - self._x0, self._swept, duration, absorbed - self._a0)
+    def _close(self, t: float, x: float, absorbed: float, leak_time: float | None) -> None:
+        leaked_for = (t if leak_time is None else leak_time) - self._l0
+        z, r = self.observation(x - self._x0, self._swept, leaked_for, absorbed - self._a0)
         h = np.array([1.0])
         if self.pending_step is not None:
             self._deferred.append((t, z, r))

@@ -9,10 +9,13 @@ with scalar blocks, written out rather than as matrices because they are 1x1 or 
 100 times a second:
 
 * motor: output = the drive's measured speed (always available); no state;
-* pump: y = Gamma(eta) u, u = [omega], the delivered flow with a lumped leakage
-  ``Q = D*omega - sign(omega) * D*omega_ref*(1 - eta)``: ``eta`` is the volumetric efficiency at
-  the reference speed, estimated separately for opening and closing; the leakage flow does not
-  scale with speed, which is why the efficiency "rises with speed";
+* pump: y = Gamma(eta) u, u = [omega], the delivered flow with a laminar leakage
+  ``Q = D*omega - sign(omega) * D*omega_ref*(1 - eta) * dp / dp_run``: ``eta`` is the
+  volumetric efficiency at the reference speed in steady running at mid-travel, estimated
+  separately for opening and closing; ``dp / dp_run`` is the twin's pressure difference over
+  the one that running load needs (:meth:`DigitalTwin.leak_ratio`), so the leakage grows on a
+  seat and helps a start from a pressure held the other way, as in the plant. The leakage
+  flow does not scale with speed, which is why the efficiency "rises with speed";
 * cylinder: states p_A, p_B (gauge, relative to the compensator) and x.  While p_A - p_B is
   short of what the load needs to move (the load module's torque / (A * arm)), the pump's flow
   compresses the delivery chamber and decompresses the suction chamber,
@@ -60,6 +63,7 @@ class DigitalTwin:
         self.kin = Kinematics.from_params(plant.kinematics, plant.cylinder)
         self.area = plant.cylinder.area
         self.stroke = plant.cylinder.stroke
+        self.arm_ref = self.kin.arm(0.5 * self.stroke)  # the efficiencies' reference: mid-travel
         self.disp = plant.pump.displacement
         self.omega_ref = twin.speed_ref_rpm * RPM
         load = plant.load  # design values: the friction laws' shape, not their levels
@@ -93,6 +97,9 @@ class DigitalTwin:
         self.p_b = 0.0
         self.spring = fs.spring_stroke
         self.absorbed = 0.0  # m^3 of pump flow that went into compressing oil (cumulative)
+        # s, the integral of the leak ratio while pumping (cumulative): the time the pump
+        # leaked as much as in steady running; what an efficiency window is measured over.
+        self.leak_time = 0.0
         self.path_deg = 0.0  # cumulative modelled motion (deg), not moved by anchoring
         self.speed = 0.0
         self.flow = 0.0
@@ -100,12 +107,30 @@ class DigitalTwin:
         self.anchored = False
 
     # ---- modules -------------------------------------------------------------------------
-    def pump_flow(self, omega: float) -> float:
-        """Pump module: delivered flow for motor speed ``omega`` (rad/s)."""
+    def leak_ratio(self, omega: float) -> float:
+        """The pump's leakage now relative to its leakage in steady running at this angle.
+
+        The leakage is a laminar flow through the pump's clearances, driven by the pressure
+        difference across it (the plant's ``g * (p_A - p_B)``); ``eta`` is the efficiency in
+        steady running at mid-travel, where that difference is what the load away from the
+        seats needs (``arm_ref``: the torque arm there).
+        Elsewhere it scales with the twin's own pressure difference: more on a seat (the seat
+        friction's pressure), less while the oil is still being compressed at a start, and
+        negative (the leak helps) while the delivery side is still the low one, as when a
+        close starts from the pressure that held the valve open."""
+        sign = 1.0 if omega > 0.0 else -1.0
+        run = sign * (self.coulomb * sign + self.process_torque) / (self.area * self.arm_ref)
+        if run <= 0.0:  # the process torque drives this way: no running pressure to scale by
+            return 1.0
+        return sign * (self.p_a - self.p_b) / run
+
+    def pump_flow(self, omega: float, ratio: float = 1.0) -> float:
+        """Pump module: delivered flow for motor speed ``omega`` (rad/s), with the leakage
+        at ``ratio`` times its steady-running level (:meth:`leak_ratio`)."""
         if omega == 0.0:
             return 0.0
         eta = self.eta_open if omega > 0.0 else self.eta_close
-        leak = self.disp * self.omega_ref * (1.0 - eta)
+        leak = self.disp * self.omega_ref * (1.0 - eta) * ratio
         mag = self.disp * abs(omega) - leak
         if mag <= 0.0:
             return 0.0
@@ -159,7 +184,9 @@ class DigitalTwin:
         released = not u.solenoid_energised or not u.powered
         flow = 0.0
         if u.blocking_open and not u.preload:
-            flow = self.pump_flow(omega_meas)
+            ratio = self.leak_ratio(omega_meas) if omega_meas != 0.0 else 0.0
+            flow = self.pump_flow(omega_meas, ratio)
+            self.leak_time += dt * ratio
         elif u.preload and not released:
             q = self.pump_flow(abs(omega_meas))
             self.spring = min(self.spring_stroke, self.spring + dt * q / self.spring_area)
