@@ -366,6 +366,11 @@ class EstimatorParams:
     eta_var_init: float = 0.01  # (fraction)^2
     eta_q: float = 1.0e-9  # random-walk variance per window
     eta_r_floor: float = 1.0e-6  # lower bound of the observation variance
+    # Extra std (efficiency, absolute) of a window that reaches into a seat zone: the leakage
+    # there follows the seat friction's pressure, known to the twin only as well as its seat
+    # estimate (such windows sat a few tenths of a point low). It keeps them useful to a
+    # filter still converging and nearly weightless to one that has.
+    eta_seat_window_sigma: float = 0.003
     friction_var_init: float = 2500.0  # Nm^2
     friction_q: float = 0.01  # Nm^2 per window
     friction_r_floor: float = 0.25  # Nm^2
@@ -394,6 +399,7 @@ class EstimatorParams:
         _positive(self, "eta_step_sigmas")
         if self.eta_step_windows < 1 or self.trend_strokes < 3:
             raise ValueError("eta_step_windows must be >= 1 and trend_strokes >= 3")
+        _non_negative(self, "eta_seat_window_sigma")
         _positive(self, "window", "min_window", "eta_var_init", "eta_r_floor",
                   "friction_var_init", "friction_r_floor")
         _non_negative(self, "eta_q", "friction_q", "min_speed_rpm", "settle_time")

@@ -122,12 +122,13 @@ def build_estimators(cfg: ActuatorConfig, twin: DigitalTwin
     e = cfg.estimator
     pos = cfg.sensors.position
     sigma_dx = displacement_sigma(pos.noise_std, pos.quantum, twin.kin.arm(0.05))
-    # The step test looks at windows away from the seats only (EfficiencyEstimator).
+    # Away from the seats (EfficiencyEstimator: the step test and the full window weight).
     zone = (twin.kin.position(math.radians(e.steady_min_deg)),
             twin.kin.position(math.radians(e.steady_max_deg)))
     common: dict[str, Any] = dict(
         window=e.window, min_window=e.min_window, disp=twin.disp, area=twin.area,
-        omega_ref=twin.omega_ref, sigma_dx=sigma_dx, gate=e.innovation_gate, step_zone=zone)
+        omega_ref=twin.omega_ref, sigma_dx=sigma_dx, gate=e.innovation_gate, zone=zone,
+        seat_window_var=e.eta_seat_window_sigma ** 2)
     q = max(e.eta_q, wear_process_noise(e.eta_wear_per_stroke, e.window,
                                         nominal_stroke_time(cfg, twin)))
     est_open = EfficiencyEstimator(cfg.twin.eta_open_init, e.eta_var_init, q, e.eta_r_floor,

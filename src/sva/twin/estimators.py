@@ -144,15 +144,16 @@ class EfficiencyEstimator:
     def __init__(self, eta0: float, var0: float, q: float, r_floor: float, *, window: float,
                  min_window: float, disp: float, area: float, omega_ref: float,
                  sigma_dx: float, gate: float = 25.0, step_test: StepTest | None = None,
-                 step_zone: tuple[float, float] = (-math.inf, math.inf),
-                 name: str = "eta") -> None:
-        """``step_test`` sees only windows that start and end inside ``step_zone`` (piston
-        positions, m): away from the seats, where the plant's leakage grows with the seat
-        friction's pressure and the twin's lumped leakage does not (those windows sit several
-        sigma low every stroke, and still feed the filter: the tiling needs them)."""
+                 zone: tuple[float, float] = (-math.inf, math.inf),
+                 name: str = "eta", seat_window_var: float = 0.0) -> None:
+        """Windows that start and end inside ``zone`` (piston positions, m), away from the
+        seats, feed the filter with their measurement variance and the ``step_test``; the others
+        with ``seat_window_var`` more (on a seat the leakage follows the seat friction's
+        pressure, which the twin knows only as well as its seat estimate)."""
         self.filter = RandomWalkKF(np.array([eta0]), np.array([[var0]]), np.array([[q]]), gate)
         self.step_test = step_test
-        self.step_zone = step_zone
+        self.zone = zone
+        self.seat_window_var = seat_window_var
         self.name = name
         self.steps = 0  # steps (sudden changes) detected
         self.last_step = 0.0  # the innovation that confirmed the last one
@@ -259,8 +260,11 @@ class EfficiencyEstimator:
             self._deferred.append((t, z, r))
             return
         self._window_starts = [*self._window_starts[-7:], self._t0]
-        lo, hi = self.step_zone
-        if self.step_test is not None and lo <= self._x0 <= hi and lo <= x <= hi:
+        lo, hi = self.zone
+        in_zone = lo <= self._x0 <= hi and lo <= x <= hi
+        if not in_zone:
+            r += self.seat_window_var
+        if self.step_test is not None and in_zone:
             y, s = self.filter.innovation(z, h, r)
             if self.step_test.check(y, s):
                 self.steps += 1
