@@ -144,15 +144,16 @@ class EfficiencyEstimator:
     def __init__(self, eta0: float, var0: float, q: float, r_floor: float, *, window: float,
                  min_window: float, disp: float, area: float, omega_ref: float,
                  sigma_dx: float, gate: float = 25.0, step_test: StepTest | None = None,
-                 step_zone: tuple[float, float] = (-math.inf, math.inf),
-                 name: str = "eta") -> None:
-        """``step_test`` sees only windows that start and end inside ``step_zone`` (piston
-        positions, m): away from the seats, where the plant's leakage grows with the seat
-        friction's pressure and the twin's lumped leakage does not (those windows sit several
-        sigma low every stroke, and still feed the filter: the tiling needs them)."""
+                 zone: tuple[float, float] = (-math.inf, math.inf),
+                 name: str = "eta", seat_window_var: float = 0.0) -> None:
+        """Windows that start and end inside ``zone`` (piston positions, m), away from the
+        seats, feed the filter with their measurement variance and the ``step_test``; the others
+        with ``seat_window_var`` more (on a seat the leakage follows the seat friction's
+        pressure, which the twin knows only as well as its seat estimate)."""
         self.filter = RandomWalkKF(np.array([eta0]), np.array([[var0]]), np.array([[q]]), gate)
         self.step_test = step_test
-        self.step_zone = step_zone
+        self.zone = zone
+        self.seat_window_var = seat_window_var
         self.name = name
         self.steps = 0  # steps (sudden changes) detected
         self.last_step = 0.0  # the innovation that confirmed the last one
@@ -178,6 +179,7 @@ class EfficiencyEstimator:
         self._x0 = 0.0
         self._swept = 0.0  # integral of |omega| dt
         self._a0 = 0.0
+        self._l0 = 0.0
 
     @property
     def eta(self) -> float:
@@ -189,22 +191,26 @@ class EfficiencyEstimator:
 
     def observation(self, dx: float, swept: float, duration: float,
                     absorbed: float = 0.0) -> tuple[float, float]:
-        """(eta_obs, R) for a window: piston travel dx (m), integral |omega| (rad), T (s),
-        and the volume (m^3) the twin absorbed in compression."""
-        ref = self.disp * self.omega_ref * duration
+        """(eta_obs, R) for a window: piston travel dx (m), integral |omega| (rad), the time
+        (s) the pump leaked as in steady running (the twin's ``leak_time`` over the window; the
+        window's length where the leakage did not change), and the volume (m^3) the twin
+        absorbed in compression."""
+        ref = self.disp * self.omega_ref * max(duration, 1e-6)
         z = 1.0 - (self.disp * swept - self.area * abs(dx) - absorbed) / ref
         r = max((self.area * self.sigma_dx / ref) ** 2, self.r_floor)
         return z, r
 
-    def begin(self, t: float, x: float, absorbed: float = 0.0) -> None:
+    def begin(self, t: float, x: float, absorbed: float = 0.0, leak_time: float | None = None
+              ) -> None:
         self._active = True
         self._t0, self._x0, self._swept, self._a0 = t, x, 0.0, absorbed
+        self._l0 = t if leak_time is None else leak_time
 
     def abort(self) -> None:
         self._active = False
 
     def sample(self, t: float, x: float, omega: float, dt: float, healthy: bool,
-               absorbed: float = 0.0) -> None:
+               absorbed: float = 0.0, leak_time: float | None = None) -> None:
         """Called every control period while in the causal state (S10 for open, S9 for close).
 
         ``absorbed`` is the twin's cumulative compression volume (m^3)."""
@@ -214,12 +220,12 @@ class EfficiencyEstimator:
             return
         self.filter.frozen = False
         if not self._active:
-            self.begin(t, x, absorbed)
+            self.begin(t, x, absorbed, leak_time)
             return
         self._swept += abs(omega) * dt
         if t - self._t0 >= self.window - 1e-9:
-            self._close(t, x, absorbed)
-            self.begin(t, x, absorbed)
+            self._close(t, x, absorbed, leak_time)
+            self.begin(t, x, absorbed, leak_time)
 
     def rollback(self, after: float) -> int:
         """Undo the updates after ``after`` and drop the window being collected."""
@@ -233,28 +239,32 @@ class EfficiencyEstimator:
         (within the first stroke the estimate still moves by several per cent)."""
         return self.strokes > 0 and not self.step_active and self.pending_step is None
 
-    def finish(self, t: float, x: float, healthy: bool, absorbed: float = 0.0) -> None:
+    def finish(self, t: float, x: float, healthy: bool, absorbed: float = 0.0,
+               leak_time: float | None = None) -> None:
         """The stroke ended at (t, x): use the tail window if long enough."""
         if healthy:
             self.strokes += 1
         if self._active and healthy and t - self._t0 >= self.min_window:
-            self._close(t, x, absorbed)
+            self._close(t, x, absorbed, leak_time)
         self._active = False
         # A step stays flagged for the rest of its stroke and the whole next one (re-converging).
         if self.step_active and not self._step_in_stroke:
             self.step_active = False
         self._step_in_stroke = False
 
-    def _close(self, t: float, x: float, absorbed: float) -> None:
-        duration = t - self._t0
-        z, r = self.observation(x - self._x0, self._swept, duration, absorbed - self._a0)
+    def _close(self, t: float, x: float, absorbed: float, leak_time: float | None) -> None:
+        leaked_for = (t if leak_time is None else leak_time) - self._l0
+        z, r = self.observation(x - self._x0, self._swept, leaked_for, absorbed - self._a0)
         h = np.array([1.0])
         if self.pending_step is not None:
             self._deferred.append((t, z, r))
             return
         self._window_starts = [*self._window_starts[-7:], self._t0]
-        lo, hi = self.step_zone
-        if self.step_test is not None and lo <= self._x0 <= hi and lo <= x <= hi:
+        lo, hi = self.zone
+        in_zone = lo <= self._x0 <= hi and lo <= x <= hi
+        if not in_zone:
+            r += self.seat_window_var
+        if self.step_test is not None and in_zone:
             y, s = self.filter.innovation(z, h, r)
             if self.step_test.check(y, s):
                 self.steps += 1
