@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import pytest
@@ -88,15 +89,19 @@ def test_cli_sweep_prints_the_table(sweep_file: Path, tmp_path: Path,
     assert "all 4 runs already in" in capsys.readouterr().err
 
 
+def test_dask_backend_gives_the_process_backends_results(sweep_file: Path,
+                                                          tmp_path: Path) -> None:
+    pytest.importorskip("distributed")
+    sweep = load_sweep(sweep_file)
+    run_sweep(sweep, tmp_path / "p.jsonl", max_workers=2)
+    run_sweep(sweep, tmp_path / "d.jsonl", max_workers=2, backend="dask")
+    assert lines(tmp_path / "d.jsonl") == lines(tmp_path / "p.jsonl")
+
+
 def test_dask_backend_without_dask_is_a_clear_error(sweep_file: Path, tmp_path: Path,
-                                                     capsys: pytest.CaptureFixture[str]
-                                                     ) -> None:
-    try:
-        import distributed  # noqa: F401
-    except ImportError:
-        pass
-    else:
-        pytest.skip("dask.distributed is installed here")
+                                                     capsys: pytest.CaptureFixture[str],
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed
     assert main(["sweep", str(sweep_file), "--out", str(tmp_path / "d"), "--backend", "dask",
                  "--no-plot"]) == 2
     assert "the dask backend needs dask.distributed" in capsys.readouterr().err

@@ -287,7 +287,15 @@ def _executor(backend: str, workers: int) -> Iterator[cf.Executor]:
         raise ConfigError("the dask backend needs dask.distributed, which is not installed "
                           "(pip install 'dask[distributed]'), or use --backend process"
                           ) from None
-    with Client(n_workers=workers, threads_per_worker=1) as client:
+    address = os.environ.get("SVA_DASK_SCHEDULER")
+    if address:  # a cluster's scheduler (its workers need sva-twin installed)
+        with Client(address) as client:
+            yield client.get_executor()
+        return
+    # A local cluster: scheduler and workers on loopback, no dashboard (it would listen on
+    # every interface).
+    with Client(n_workers=workers, threads_per_worker=1, host="127.0.0.1",
+                dashboard_address=None) as client:
         yield client.get_executor()
 
 
