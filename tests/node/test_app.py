@@ -287,3 +287,46 @@ def test_corrupt_saved_settings_are_ignored_and_the_node_starts(
         assert not node.device.is_saved(0x2301, 2)
     finally:
         node.stop()
+
+
+def test_saved_settings_the_firmware_refuses_are_ignored_as_a_whole(
+    bus: can.BusABC, tmp_path, caplog: pytest.LogCaptureFixture,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The replay of the parameter file runs the application's veto (as an SDO write would):
+    a saved setting the firmware refuses makes the file ignored, with one error line, and the
+    firmware keeps none of the file's settings (not even those replayed before it)."""
+    import json
+    import struct
+
+    from sva.firmware import Firmware
+
+    update = Firmware.update_settings
+
+    def refusing(self: Firmware, **changes: float) -> None:
+        if changes.get("stroke_timeout") == 77:  # within the EDS limits (5..600 s)
+            raise ValueError("stroke_timeout 77 s refused by this firmware")
+        update(self, **changes)
+
+    monkeypatch.setattr(Firmware, "update_settings", refusing)
+    params = tmp_path / "parameters.json"
+    params.write_text(json.dumps({"format": "sva-node-parameters", "version": 1, "parameters": {
+        "2300:01": struct.pack("<H", 1500).hex(),  # valid, replayed first
+        "2300:03": struct.pack("<H", 77).hex(),
+    }}, indent=1))
+    with caplog.at_level("WARNING", logger="sva.node"):
+        node = make(bus, parameter_file=params)
+    errors = [r.getMessage() for r in caplog.records if r.levelname == "ERROR"]
+    assert len(errors) == 1 and '"2300:03"' in errors[0] and "0x06090030" in errors[0], errors
+    c = node.firmware.config.controller
+    assert c.max_speed_rpm == 3000.0 and c.stroke_timeout == 60.0
+    assert value(node, Sva.MAX_SPEED_RPM) == 3000 and value(node, Sva.STROKE_TIMEOUT_S) == 60
+    assert not node.device.is_saved(*Sva.STROKE_TIMEOUT_S.key)
+    assert not node.device.is_saved(*Sva.MAX_SPEED_RPM.key)
+    # A file the firmware accepts reaches it.
+    params.write_text(params.read_text().replace(struct.pack("<H", 77).hex(),
+                                                 struct.pack("<H", 90).hex()))
+    node = make(bus, parameter_file=params)
+    c = node.firmware.config.controller
+    assert c.max_speed_rpm == 1500.0 and c.stroke_timeout == 90.0
+    assert node.device.is_saved(*Sva.STROKE_TIMEOUT_S.key)

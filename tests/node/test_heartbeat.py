@@ -88,7 +88,7 @@ def test_consumer_timeout_raises_emcy_and_goes_pre_op(rig: Rig) -> None:
     emcy = 0x80 + NODE_ID
     rig.tick(1.0)  # no heartbeat from the remote yet: monitoring not started
     rig.send(0x700 + remote, b"\x05")
-    wait_until(lambda: rig.device._consumer.remote_state(remote) == 5)
+    wait_until(lambda: rig.device.heartbeat_consumer.remote_state(remote) == 5)
     assert rig.log.frames(emcy) == []
     rig.tick(0.1)
     rig.tick(0.15)  # 250 ms > 200 ms since the heartbeat
@@ -108,7 +108,7 @@ def test_consumer_behaviour_stopped(rig: Rig) -> None:
     assert rig.download(0x1029, 1, b"\x02") is None
     assert rig.write_u32(0x1016, 2, (remote << 16) | 100) is None
     rig.send(0x700 + remote, b"\x7f")
-    wait_until(lambda: rig.device._consumer.remote_state(remote) == 0x7F)
+    wait_until(lambda: rig.device.heartbeat_consumer.remote_state(remote) == 0x7F)
     rig.tick(0.2)
     wait_until(lambda: rig.device.nmt_state == NmtState.STOPPED)
 

@@ -71,7 +71,7 @@ def step(node: ActuatorNode, clock: FakeClock) -> None:
 def heartbeat(master: can.BusABC, node: ActuatorNode, clock: FakeClock) -> None:
     """One master heartbeat, received (the fake clock stands still meanwhile)."""
     master.send(can.Message(arbitration_id=0x700 + MASTER, data=[0x05], is_extended_id=False))
-    consumer = node.device._consumer
+    consumer = node.device.heartbeat_consumer
     wait_until(lambda: consumer.remote_state(MASTER) == 0x05
                and consumer.last_heard(MASTER) == clock())
 

@@ -35,7 +35,7 @@ def master_heartbeat(rig: Rig, state: int = 0x05) -> None:
     """The master's heartbeat, received (the device stamps it with its fake clock, which
     stands still meanwhile)."""
     rig.send(0x700 + MASTER, bytes([state]))
-    consumer = rig.device._consumer
+    consumer = rig.device.heartbeat_consumer
     wait_until(lambda: consumer.last_heard(MASTER) == rig.clock()
                and consumer.remote_state(MASTER) == state)
 
@@ -118,6 +118,32 @@ def test_master_lost_and_back_while_running(rig: Rig) -> None:
     master_heartbeat(rig)
     assert rig.log.wait_count(EMCY, 2)[1] == bytes(8)
     assert emcy_codes(rig) == [EmcyCode.HEARTBEAT, EmcyCode.ERROR_RESET]
+
+
+def test_master_loss_listeners_hear_each_loss_once(rig: Rig) -> None:
+    """The public listener (what the application reacts to): once per loss, after 0x2500
+    shows it; a listener that fails costs neither the other listeners nor the EMCY."""
+    heard: list[tuple[int, int, int]] = []
+
+    def failing(node_id: int) -> None:
+        raise RuntimeError("listener bug")
+
+    rig.device.add_master_loss_listener(failing)
+    rig.device.add_master_loss_listener(lambda node_id: heard.append(
+        (node_id, obj(rig, Sva.MASTER_STATE), obj(rig, Sva.MASTER_LOSSES))))
+    configure_master(rig)
+    master_heartbeat(rig)
+    rig.tick(0.3)
+    assert heard == []
+    rig.tick(0.3)
+    assert heard == [(MASTER, MasterState.LOST, 1)]
+    assert rig.log.wait_count(EMCY, 1)[0][3] == MASTER
+    for _ in range(5):  # still lost: no second call
+        rig.tick(0.3)
+    master_heartbeat(rig)
+    rig.tick(0.3)
+    rig.tick(0.3)
+    assert heard == [(MASTER, MasterState.LOST, 1), (MASTER, MasterState.LOST, 2)]
 
 
 def test_another_consumer_write_keeps_the_master_lost(rig: Rig) -> None:

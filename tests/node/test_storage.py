@@ -128,6 +128,8 @@ BAD_FILES = [
     pytest.param({"1A00:00": "01", "1A00:01": _cob(0x10170010)}, "1A00:01",
                  id="TPDO1 maps a non-mappable object"),
     pytest.param({"1A00:00": "09"}, "1A00:00", id="mapping count above the entries"),
+    pytest.param({"2500:01": f"{NODE_ID:02x}", "2500:02": "e803"}, "2500:01",
+                 id="the node as its own master"),
 ]
 
 
@@ -177,6 +179,36 @@ def test_a_malformed_parameter_file_gives_one_error_and_the_defaults(
     assert len(errors) == 1 and str(path) in errors[0], errors
     assert len(errors[0]) < 300  # one line, not a dump of the file
     assert all_raw(device) == defaults
+
+
+def test_the_application_veto_judges_the_saved_values(
+    bus_factory: Callable[[], can.BusABC], tmp_path: Path, caplog: pytest.LogCaptureFixture,
+) -> None:
+    """A value the application refuses over SDO is refused in the file too (all of it)."""
+    path = tmp_path / "params.json"
+    refused = 0x2301, 2, 4321
+    vetoed: list[tuple[int, int, object]] = []
+
+    def veto(index: int, subindex: int, value: object) -> int | None:
+        vetoed.append((index, subindex, value))
+        return 0x08000022 if (index, subindex, value) == refused else None
+
+    write_document(path, {"2300:01": u16(1500).hex(), "2301:02": struct.pack("<L", 4321).hex()})
+    with caplog.at_level(logging.WARNING, logger="sva.node"):
+        device = CanopenDevice(bus_factory(), NODE_ID, EDS, parameter_file=path,
+                               write_veto=veto)
+    errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1 and '"2301:02"' in errors[0] and "0x08000022" in errors[0], errors
+    assert vetoed == [(0x2300, 1, 1500), refused]  # in the replay order, as SDO writes
+    assert device._storage.saved == {}
+    assert device.get_value(0x2300, 1) == device.entry(0x2300, 1).decode(
+        device.entry(0x2300, 1).default_bytes())  # the valid value went back to its default
+    # The same veto accepting it: the file loads.
+    vetoed.clear()
+    refused = 0, 0, 0
+    device = CanopenDevice(bus_factory(), NODE_ID, EDS, parameter_file=path, write_veto=veto)
+    assert device.get_value(0x2301, 2) == 4321 and device.is_saved(0x2301, 2)
+    assert len(vetoed) == 2
 
 
 def test_a_file_with_invalid_utf8_is_ignored(bus_factory: Callable[[], can.BusABC],

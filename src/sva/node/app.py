@@ -112,24 +112,31 @@ class ActuatorNode:
         self.publish_period = publish_period
         self._clock = clock
         self._lock = threading.RLock()
+        self._after_commit: tuple[Command, float] | None = None
+        self._generation = 0  # bumped by every remote write that changes the firmware
+        # The device replays the saved parameters through the veto, which applies the saved
+        # settings to this firmware one by one, as a master's SDO writes would. A refused
+        # file is ignored as a whole, so the firmware the node runs starts afresh below and
+        # _initialise_objects gives it the saved set that was accepted.
+        self.firmware = Firmware(self.config)
+        self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
+                                    parameter_file=parameter_file, write_veto=self._veto)
         self.firmware = Firmware(self.config)
         self.status: Status = self.firmware.boot(io.read())
         self.stats = LoopStats(period_us=round(self.firmware.dt * 1e6))
-        self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
-                                    parameter_file=parameter_file)
         self._writer = StatusWriter(self._set, self._publish_channel, self.device.raise_error,
                                     self.device.clear_error)
-        self._after_commit: tuple[Command, float] | None = None
-        self.device.set_write_veto(self._veto)
         self.device.add_batch_write_listener(self._on_rpdo_written)
         self.device.add_reset_hook(self._on_reset_node)
-        self._generation = 0  # bumped by every remote write that changes the firmware
+        # Set by the device's master consumer (0x2500) when the master is lost; the next
+        # period reacts, from the loop, like a command from the bus.
+        self._master_lost = threading.Event()
+        self.device.add_master_loss_listener(lambda _node_id: self._master_lost.set())
         self._thread: threading.Thread | None = None
         self._next_publish = -math.inf
         self._stop = threading.Event()
         self.failed = threading.Event()  # set when the application loop died (see error)
         self.error: BaseException | None = None
-        self._master_losses = 0  # 0x2500 sub 5 as the application last reacted to it
         self._initialise_objects()
 
     # ---- life cycle ----------------------------------------------------------------------
@@ -203,9 +210,8 @@ class ActuatorNode:
         """
         t0 = self._clock() if now is None else now
         try:
-            losses = int(self._get(Sva.MASTER_LOSSES))
-            if losses != self._master_losses:  # the device's master consumer timed out
-                self._master_losses = losses
+            if self._master_lost.is_set():  # the device's master consumer timed out
+                self._master_lost.clear()
                 self._react_to_master_loss()
             with self._lock:
                 fw = self.firmware
@@ -273,7 +279,7 @@ class ActuatorNode:
                     self._set(setting.obj, value)
         self._set(Sva.TARGET, self.firmware.target)
         self._set(Sva.TEST_MODE, 0)
-        self._master_losses = int(self._get(Sva.MASTER_LOSSES))
+        self._master_lost.clear()  # a loss before a reset node is not reacted to after it
 
     def _sensor_flags(self, s: Status) -> tuple[int, int]:
         """The firmware's flags, plus INJECTED where the I/O says a fault is injected."""

@@ -18,7 +18,6 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from os import PathLike
-from types import TracebackType
 
 import can
 import canopen
@@ -26,7 +25,7 @@ import canopen
 from sva.node.dispatch import FrameDispatcher
 from sva.node.emcy import ActiveError, EmcyProducer
 from sva.node.errors import NodeError, SdoAbort
-from sva.node.heartbeat import HeartbeatProducer
+from sva.node.heartbeat import HeartbeatConsumer, HeartbeatProducer
 from sva.node.nmt import NmtSlave, StateListener
 from sva.node.objects import ObjectStore, Origin, WriteVeto
 from sva.node.od import DeviceDictionary, Entry, Value, load_object_dictionary
@@ -87,6 +86,8 @@ class CanopenDevice:
         "save" is refused with 0x08000020 (nothing would survive a restart).
     :param sdo_timeout: seconds after which the SDO server aborts a segmented transfer whose
         client went silent (0x05040000), measured on ``clock``.
+    :param write_veto: the application's veto (:meth:`set_write_veto`), given here so that the
+        replay of the saved parameters in the constructor runs it too.
     :param use_notifier: if False, no Notifier is started: feed received frames to
         :attr:`listener` yourself (e.g. from a redundancy layer).
     """
@@ -101,6 +102,7 @@ class CanopenDevice:
         parameter_file: str | PathLike[str] | None = None,
         use_notifier: bool = True,
         sdo_timeout: float = DEFAULT_SDO_TIMEOUT,
+        write_veto: WriteVeto | None = None,
     ) -> None:
         if not 1 <= node_id <= 127:
             raise ValueError(f"node-ID must be 1..127, not {node_id}")
@@ -141,7 +143,6 @@ class CanopenDevice:
             subscribe=self._dispatcher.subscribe,
             unsubscribe=self._dispatcher.unsubscribe,
         )
-        self._consumer = self._supervision.consumer  # the remote states, for diagnostics
         self._sync = SyncConsumer(self._on_sync, clock)
         self._pdo = PdoService(
             self._store,
@@ -156,7 +157,9 @@ class CanopenDevice:
         self._store.add_check(
             (Cia301.SYNC_COB_ID.index,), lambda entry, value: check_cob_id(int(value))
         )
-        # Every check is registered now: the saved values pass them as SDO writes would.
+        self._store.set_veto(write_veto)
+        # Every check is registered now, the application's veto included: the saved values
+        # pass them as SDO writes would.
         # (Before the observer, which would reconfigure services the start configures anyway.)
         self._storage.load()
         self._store.reload(ALL_INDICES, self._storage.saved)  # power-on values
@@ -198,12 +201,7 @@ class CanopenDevice:
         self.start()
         return self
 
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.stop()
 
     @property
@@ -325,12 +323,8 @@ class CanopenDevice:
             return int(status)
 
     # -- errors --------------------------------------------------------------------------
-    def raise_error(
-        self,
-        code: int,
-        register_bits: int = ErrorRegister.GENERIC,
-        manufacturer_bytes: bytes = b"",
-    ) -> bool:
+    def raise_error(self, code: int, register_bits: int = ErrorRegister.GENERIC,
+                    manufacturer_bytes: bytes = b"") -> bool:
         """Make an EMCY error active (frame, 0x1001, 0x1003); False if already active."""
         with self._lock:
             return self._emcy.raise_error(
@@ -350,7 +344,8 @@ class CanopenDevice:
     # -- application hooks ---------------------------------------------------------------
     def set_write_veto(self, veto: WriteVeto | None) -> None:
         """``veto(index, subindex, value)`` returns an abort code (e.g. 0x08000022) to refuse
-        a remote write (SDO or RPDO), or None to accept it. It runs after all other checks."""
+        a remote write (SDO or RPDO), or None to accept it. It runs after all other checks
+        (not on the saved parameters, replayed in the constructor: see ``write_veto``)."""
         with self._lock:
             self._store.set_veto(veto)
 
@@ -376,6 +371,17 @@ class CanopenDevice:
         with self._lock:
             self._reset_hooks.append(hook)
 
+    def add_master_loss_listener(self, listener: Callable[[int], None]) -> None:
+        """``listener(master_node_id)`` when the master consumer of 0x2500 times out (0x2500
+        sub 4-5 show it already), in :meth:`process`, with the device lock held."""
+        with self._lock:
+            self._supervision.add_loss_listener(listener)
+
+    @property
+    def heartbeat_consumer(self) -> HeartbeatConsumer:
+        """The heartbeat consumer (0x1016, 0x2500), to read remote states for diagnostics."""
+        return self._supervision.consumer
+
     def add_state_listener(self, listener: StateListener) -> None:
         """``listener(old, new)`` on every NMT state change."""
         with self._lock:
@@ -394,10 +400,7 @@ class CanopenDevice:
         return self._nmt.state in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
 
     def _emcy_allowed(self) -> bool:
-        return self._running and self._nmt.state in (
-            NmtState.PRE_OPERATIONAL,
-            NmtState.OPERATIONAL,
-        )
+        return self._running and self._sdo_served()  # the same states: PRE-OP., OPERATIONAL
 
     def _configure_services(self, now: float) -> None:
         self._heartbeat.configure(int(self._store.value(Cia301.HEARTBEAT_PRODUCER.index)), now)

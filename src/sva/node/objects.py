@@ -122,9 +122,13 @@ class ObjectStore:
 
     # -- writing -------------------------------------------------------------------------
     def validate(
-        self, index: int, subindex: int, data: bytes, origin: Origin
+        self, index: int, subindex: int, data: bytes, origin: Origin, *, veto: bool | None = None
     ) -> tuple[Entry, Value]:
-        """Run every check of a remote write; return the decoded value or raise SdoAbort."""
+        """Run every check of a remote write; return the decoded value or raise SdoAbort.
+
+        ``veto``: whether the application veto runs too (default: for a remote ``origin``);
+        the replay of the saved parameters asks for it, being trusted no more than the bus.
+        """
         entry = self.dictionary.entry(index, subindex)
         if not entry.writable:
             raise SdoAbort(AbortCode.WRITE_READ_ONLY, entry.name)
@@ -136,7 +140,9 @@ class ObjectStore:
             code = check(entry, value)
             if code is not None:
                 raise SdoAbort(code, f"{entry.name} = {value!r}")
-        if self._veto is not None and origin.remote:
+        if veto is None:
+            veto = origin.remote
+        if self._veto is not None and veto:
             code = self._veto(index, subindex, value)
             if code is not None:
                 raise SdoAbort(code, f"{entry.name} = {value!r} vetoed by the application")

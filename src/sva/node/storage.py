@@ -21,7 +21,8 @@ behind are removed at start-up. One parameter file belongs to one node process.
 A file read back is trusted no more than the bus: it must be well-formed (format, version,
 keys ``"IIII:SS"``, values hex text, no key twice, at most :data:`MAX_FILE_BYTES`) and every
 value must pass the checks an SDO download of it would (existence, access, length, limits,
-the protocol checks of the services, state-dependent PDO rules included). The values are
+the protocol checks of the services, state-dependent PDO rules included, and the
+application's veto). The values are
 replayed in the order a master configures a PDO (invalidate the COB-ID, clear and fill the
 mapping, set the mapping count, then the other parameters, the COB-ID last). If anything is
 wrong the whole file is ignored, with one error line naming the key (and its line), and the
@@ -114,7 +115,8 @@ def _temp_token() -> str:
 class ParameterStorage:
     """The saved parameter set and the handlers of 0x1010 / 0x1011.
 
-    Call :meth:`load` once every service registered its write checks with the store.
+    Call :meth:`load` once every service registered its write checks with the store and the
+    application veto is set: the replay runs them all.
     """
 
     def __init__(self, store: ObjectStore, path: str | PathLike[str] | None = None) -> None:
@@ -255,7 +257,7 @@ class ParameterStorage:
                 raise ParameterFileError(_where(text, _key_text(key), str(exc))) from exc
         for key, data in _replay_order(self._store, saved):
             try:
-                entry, value = self._store.validate(*key, data, Origin.DEVICE)
+                entry, value = self._store.validate(*key, data, Origin.DEVICE, veto=True)
             except SdoAbort as exc:
                 raise ParameterFileError(_where(text, _key_text(key), str(exc))) from exc
             self._store.commit(entry, value, Origin.DEVICE)

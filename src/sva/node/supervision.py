@@ -9,8 +9,9 @@ clears when every monitored producer is back.
 Besides the producers of 0x1016 it watches the master configured in 0x2500 (sub 1 node-ID,
 sub 2 time): that consumer is armed from power-on (and from reset communication or a new
 configuration), not from the master's first heartbeat, so a master that never appears counts
-as lost after its time. The master's state and its losses are published in 0x2500 subs 4-5;
-the application reads them and applies its reaction (0x2500 sub 3, see
+as lost after its time. The master's state and its losses are published in 0x2500 subs 4-5,
+and a loss is told to the listeners of :meth:`HeartbeatSupervision.add_loss_listener`: the
+application applies its reaction (0x2500 sub 3, see
 :mod:`sva.node.app` and docs/master-supervision.md). The EMCY of a master loss carries, in its
 second manufacturer byte, 0x80 + the configured reaction.
 """
@@ -67,6 +68,7 @@ class HeartbeatSupervision:
         self._subscribe = subscribe
         self._unsubscribe = unsubscribe
         self._master = 0  # node-ID of the armed master consumer, 0 = none
+        self._loss_listeners: list[Callable[[int], None]] = []
         self.consumer = HeartbeatConsumer(self._on_timeout, self._on_back)
         store.add_check((Cia301.HEARTBEAT_CONSUMER,), self._check_entry)
         store.add_check((Sva.MASTER_NODE_ID.index,), self._check_master)
@@ -79,6 +81,11 @@ class HeartbeatSupervision:
     def master_node_id(self) -> int:
         """The master being watched (0 = no master consumer configured)."""
         return self._master
+
+    def add_loss_listener(self, listener: Callable[[int], None]) -> None:
+        """``listener(master_node_id)`` each time the master consumer times out (after 0x2500
+        sub 4-5 show it), on the thread that runs :meth:`process`."""
+        self._loss_listeners.append(listener)
 
     def forget(self) -> None:
         """Stop monitoring without touching subscriptions (the dispatcher was cleared)."""
@@ -152,6 +159,11 @@ class HeartbeatSupervision:
             self._store.set(*Sva.MASTER_LOSSES.key, (losses + 1) & 0xFFFF, Origin.DEVICE)
             self._publish_master_state()
             logger.warning("Master (node %d) lost: reaction %d", node_id, reaction)
+            for listener in list(self._loss_listeners):
+                try:
+                    listener(node_id)
+                except Exception:  # the EMCY and 0x1029 below must follow all the same
+                    logger.exception("Master loss listener failed")
         self._emcy.raise_error(EmcyCode.HEARTBEAT, ErrorRegister.COMMUNICATION, detail, now=now)
         behaviour_obj = Cia301.ERROR_BEHAVIOUR
         behaviour = int(self._store.value(behaviour_obj.index, behaviour_obj.subindex))
