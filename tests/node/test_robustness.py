@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import logging
 import random
 import struct
 import threading
 
+import can
+import pytest
+
 from canutil import random_frame
+from sva.node.dispatch import FrameDispatcher
 from sva.profile import NmtState
 
 from .conftest import NODE_ID, Rig, wait_until
@@ -70,3 +75,22 @@ def test_restart_after_stop(rig: Rig) -> None:
     rig.send(0x200 + NODE_ID, bytes([2]) + struct.pack("<f", 10.0))
     wait_until(lambda: rig.device.get_value(0x2000) == 2)
     assert rig.upload(0x2001) == struct.pack("<f", 10.0)
+
+
+def test_a_dead_bus_logs_once_per_state_change(caplog: pytest.LogCaptureFixture) -> None:
+    """A bus that gave up raises on every receive (the Notifier calls on_error each time):
+    one ERROR when receiving starts failing, one INFO when a frame comes in again."""
+    dispatcher = FrameDispatcher(threading.RLock(), lambda: False)
+    frame = can.Message(arbitration_id=0x701, data=[5], is_extended_id=False)
+    with caplog.at_level(logging.DEBUG, logger="sva.node.dispatch"):
+        for _ in range(200):
+            dispatcher.on_error(can.CanOperationError("hub gave up"))
+        dispatcher.on_message_received(frame)
+        dispatcher.on_message_received(frame)
+        for _ in range(3):
+            dispatcher.on_error(can.CanOperationError("hub gone again"))
+    lines = [(r.levelno, r.getMessage()) for r in caplog.records if r.levelno > logging.DEBUG]
+    assert [level for level, _ in lines] == [logging.ERROR, logging.INFO, logging.ERROR]
+    assert "hub gave up" in lines[0][1] and "200 receive errors" in lines[1][1]
+    assert "hub gone again" in lines[2][1]
+    assert dispatcher.bus_errors == 203

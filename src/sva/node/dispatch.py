@@ -42,6 +42,8 @@ class FrameDispatcher(can.Listener):
         self.frames_ignored = 0
         self.handler_errors = 0
         self.bus_errors = 0
+        self._failing = False  # the last receive failed, no frame since
+        self._errors_since_ok = 0
 
     def subscribe(self, can_id: int, handler: Handler) -> None:
         with self._subscriptions:
@@ -70,6 +72,9 @@ class FrameDispatcher(can.Listener):
                 self.frames_ignored += 1
             return
         with self._lock:
+            if self._failing:
+                logger.info("Bus receiving again after %d receive errors", self._errors_since_ok)
+                self._failing, self._errors_since_ok = False, 0
             if not self._is_running():
                 return
             self.frames_received += 1
@@ -84,9 +89,18 @@ class FrameDispatcher(can.Listener):
                     )
 
     def on_error(self, exc: Exception) -> None:
+        # A dead bus raises on every receive: one ERROR line when receiving starts failing,
+        # one INFO line when a frame comes in again, the errors between only counted.
         with self._lock:
             self.bus_errors += 1
             running = self._is_running()
-        logger.error("Bus receive error: %s", exc)
+            first = not self._failing
+            self._failing = True
+            self._errors_since_ok += 1
+        if first:
+            logger.error("Bus receive error: %s (further errors are counted, not logged, "
+                         "until a frame is received again)", exc)
+        else:
+            logger.debug("Bus receive error: %s", exc)
         if running:
             time.sleep(BUS_ERROR_BACKOFF)  # throttling the Notifier thread, not synchronising
