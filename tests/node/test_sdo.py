@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 import struct
 
@@ -174,7 +175,9 @@ def test_sdo_dropped_in_stopped(rig: Rig) -> None:
     assert rig.device.stats.sdo_dropped == 2
 
 
-def test_malformed_requests_get_defined_answers(rig: Rig) -> None:
+def test_malformed_requests_get_defined_answers(rig: Rig,
+                                               caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.INFO)
     rig.send(SDO_RX, bytes([0x00, 1, 2, 3, 4, 5, 6, 7]))  # segment, no transfer open
     rig.send(SDO_RX, bytes([0x60, 0, 0, 0, 0, 0, 0, 0]))  # upload segment, no transfer
     rig.send(SDO_RX, bytes([0xC0, 0x00, 0x10, 0x00, 0, 0, 0, 0]))  # block download
@@ -186,6 +189,9 @@ def test_malformed_requests_get_defined_answers(rig: Rig) -> None:
         assert frame[0] == 0x80
         assert struct.unpack_from("<L", frame, 4)[0] == 0x05040001
     assert rig.upload(0x1000) == u32(0x1BB)
+    # A request the node refuses with an abort frame is the client's doing: no ERROR line
+    # (canopen logs one for each block download request).
+    assert [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR] == []
 
 
 def test_store_and_restore_signatures(saving_rig: Rig) -> None:

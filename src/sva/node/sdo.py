@@ -201,6 +201,16 @@ class DeviceSdoServer(SdoServer):
         self._subindex = subindex
         raise SdoAbort(AbortCode.INVALID_COMMAND, "block upload not supported")
 
+    def block_download(self, data: bytearray) -> None:
+        # The same answer as canopen's (0x05040001), without its ERROR line per request: a
+        # client trying a block transfer is no fault of this node, and a hostile one could
+        # fill the log with it. The abort frame tells the client; debug for the curious.
+        _command, index, subindex = SDO_STRUCT.unpack_from(data)
+        self._index = index
+        self._subindex = subindex
+        logger.debug("Block download of 0x%04X:%02X refused (not supported)", index, subindex)
+        raise SdoAbort(AbortCode.INVALID_COMMAND, "block download not supported")
+
 
 def _check_announced_size(size: int | None, announced: int) -> None:
     """The size a segmented download announces, against the object's (None: a string)."""
