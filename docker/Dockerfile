@@ -21,7 +21,14 @@ COPY pyproject.toml README.md ./
 COPY src ./src
 COPY eds ./eds
 RUN pip install . \
-    && useradd --system --no-create-home --uid 10001 sva
+    && useradd --system --no-create-home --uid 10001 sva \
+    && install -d -o sva -g sva -m 0700 /var/lib/sva
+
+# svanode's parameter files (0x1010 "save"): node-0xNN.json in SVA_STATE_DIR. The user has
+# no home, so without it a save would be refused (0x08000020). A volume keeps them across
+# containers; a new named volume takes the directory's owner (sva) from the image.
+ENV SVA_STATE_DIR=/var/lib/sva
+VOLUME ["/var/lib/sva"]
 
 # The object dictionary of every tool in the image (sva.node.od.default_eds_path). The
 # installed package finds its own copy without it; SVA_EDS keeps /app/eds/sva.eds the one

@@ -39,6 +39,8 @@ services:
       hub:
         condition: service_healthy
     command: ["--bus", "ws://127.0.0.1:54701/", "--node-id", "0x20", "--test-mode"]
+    volumes:
+      - node-state:/var/lib/sva  # SVA_STATE_DIR: the parameters saved with 0x1010
     restart: on-failure
 
   master:
@@ -60,6 +62,8 @@ services:
     profiles: ["vcan"]
     network_mode: host
     command: ["--bus", "vcan0", "--node-id", "0x20", "--test-mode"]
+    volumes:
+      - node-vcan-state:/var/lib/sva
     restart: on-failure
 
   master-vcan:
@@ -72,3 +76,8 @@ services:
     entrypoint: ["svamaster"]
     command: ["--bus", "vcan0", "--node-id", "0x20", "monitor"]
     restart: on-failure
+
+# One parameter file belongs to one node process: a volume per node service.
+volumes:
+  node-state:
+  node-vcan-state:

@@ -150,3 +150,36 @@ def test_compose_builds_the_image_from_the_repository(compose: dict[str, Any]) -
         ), name
         assert service["image"] == "sva-twin:latest"
         assert service["init"] is True  # signals reach the tool, which exits 0 on SIGTERM
+
+
+def _env() -> dict[str, str]:
+    env: dict[str, str] = {}
+    for args in _instructions("ENV"):
+        for word in args.split():
+            key, _, value = word.partition("=")
+            env[key] = value
+    return env
+
+
+def test_svanode_saves_into_a_state_volume_the_user_owns(compose: dict[str, Any]) -> None:
+    """The user has no home: without SVA_STATE_DIR every 0x1010 save would be refused."""
+    from sva.cli.svanode import parameter_file
+    from sva.node.storage import STATE_DIR_ENV, default_parameter_file
+
+    state = _env()[STATE_DIR_ENV]
+    assert state.startswith("/") and json.loads(_instructions("VOLUME")[0]) == [state]
+    useradd = next(run for run in _instructions("RUN") if "useradd" in run)
+    assert "--no-create-home" in useradd  # hence the state directory
+    assert re.search(rf"install -d -o sva -g sva -m 0700 {re.escape(state)}(\s|$)", useradd)
+    assert _instructions("USER") == ["sva"]
+    volumes = set(compose.get("volumes") or {})
+    mounted = []
+    for name in ("node", "node-vcan"):
+        service = compose["services"][name]
+        args = _parse("svanode", service["command"])
+        assert args.node_id == 0x20 and parameter_file(args) is not None  # saving is on
+        assert default_parameter_file(args.node_id, {STATE_DIR_ENV: state}) == \
+            Path(state) / "node-0x20.json"
+        (mount,) = [v for v in service["volumes"] if v.split(":")[1] == state]
+        mounted.append(mount.split(":")[0])
+    assert len(set(mounted)) == 2 and set(mounted) <= volumes  # one volume per node process
