@@ -319,6 +319,13 @@ class Oracle:
         served = state in (NmtState.PRE_OPERATIONAL, NmtState.OPERATIONAL)
         if plain and served and msg.arbitration_id == SDO_RX and len(data) == 8:
             expected.update(self._sdo(data, answers))
+            # As the device: any acknowledged write of an RPDO's parameters reloads that RPDO
+            # and drops the frame it buffered for the next SYNC (changed or not).
+            for n in {key[0] - RPDO_COMM for key in expected if key[0] - RPDO_COMM in range(4)} \
+                    | {key[0] - RPDO_MAP for key in expected if key[0] - RPDO_MAP in range(4)}:
+                self.sync_frames.pop(n, None)
+        if (state == NmtState.OPERATIONAL) != (self.device.nmt_state == NmtState.OPERATIONAL):
+            self.sync_frames.clear()  # entering or leaving OPERATIONAL drops buffered RPDOs
         self._aborts(answers)
         if any(a.arbitration_id == BOOT and bytes(a.data) == b"\x00" for a in answers):
             self.report.resets += 1
@@ -399,7 +406,8 @@ class Oracle:
         # As the device: one RPDO per CAN-ID, the highest-numbered of those sharing one.
         owner = {_u32(before[(RPDO_COMM + n, 1)]) & 0x7FF: n for n in range(4)
                  if not _u32(before[(RPDO_COMM + n, 1)]) & 0x80000000}
-        for n in sorted(set(owner.values())):
+        valid = [n for n in range(4) if not _u32(before[(RPDO_COMM + n, 1)]) & 0x80000000]
+        for n in valid:
             slices = _slices(before, n, data)
             synchronous = before[(RPDO_COMM + n, 2)][0] <= 240
             if owner.get(cob) == n and slices is not None:
@@ -407,6 +415,8 @@ class Oracle:
                     self.sync_frames[n] = data
                 else:
                     expected.update(self._applied(slices, changed))
+            # A SYNC applies what every valid synchronous RPDO buffered, including one that
+            # has since lost its CAN-ID to a higher-numbered RPDO (the frame was its own).
             if cob == sync_cob and len(data) <= 1 and synchronous and n in self.sync_frames:
                 frame = self.sync_frames.pop(n)
                 slices = _slices(before, n, frame)
