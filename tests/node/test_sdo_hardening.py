@@ -270,3 +270,23 @@ def test_a_new_request_after_a_stale_transfer_gets_its_own_answer(rig: Rig) -> N
     assert rig.upload(0x2001) == r32(30.0)
     assert [abort_code(f) for f in rig.log.data(SDO_TX, mark)] == [None, None]
     assert rig.device.stats.sdo_timeouts == 1
+
+
+# -- one CAN-ID, one service: no PDO on the SYNC COB-ID (a history-dependent RPDO/SYNC order) --
+def test_a_pdo_on_the_sync_cob_id_is_refused(rig: Rig) -> None:
+    before = all_raw(rig)
+    for comm in (0x1400, 0x1800):
+        assert rig.write_u32(comm, 1, 0x80000000 | 0x080) is None  # invalid: not used
+        assert rig.write_u32(comm, 1, 0x080) == 0x06040043
+        assert rig.upload(comm, 1) == u32(0x80000000 | 0x080)
+    assert {k: v for k, v in all_raw(rig).items() if k[0] not in (0x1400, 0x1800)} == \
+        {k: v for k, v in before.items() if k[0] not in (0x1400, 0x1800)}
+
+
+def test_sync_cannot_move_onto_a_valid_pdo(rig: Rig) -> None:
+    rpdo1 = int.from_bytes(rig.upload(0x1400, 1), "little")
+    assert not rpdo1 & 0x80000000  # RPDO1 is valid by default
+    assert rig.write_u32(0x1005, 0, rpdo1 & 0x7FF) == 0x06040043
+    assert rig.upload(0x1005) == u32(0x080) and rig.device._sync.cob_id == 0x080
+    assert rig.write_u32(0x1400, 1, 0x80000000 | rpdo1) is None  # RPDO1 off: now it may
+    assert rig.write_u32(0x1005, 0, rpdo1 & 0x7FF) is None

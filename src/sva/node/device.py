@@ -24,7 +24,7 @@ import canopen
 
 from sva.node.dispatch import FrameDispatcher
 from sva.node.emcy import ActiveError, EmcyProducer
-from sva.node.errors import NodeError, SdoAbort
+from sva.node.errors import AbortCode, NodeError, SdoAbort
 from sva.node.heartbeat import HeartbeatConsumer, HeartbeatProducer
 from sva.node.nmt import NmtSlave, StateListener
 from sva.node.objects import ObjectStore, Origin, WriteVeto
@@ -154,9 +154,7 @@ class CanopenDevice:
             subscribe=lambda can_id: self._dispatcher.subscribe(can_id, self._pdo.on_rpdo),
             unsubscribe=lambda can_id: self._dispatcher.unsubscribe(can_id, self._pdo.on_rpdo),
         )
-        self._store.add_check(
-            (Cia301.SYNC_COB_ID.index,), lambda entry, value: check_cob_id(int(value))
-        )
+        self._store.add_check((Cia301.SYNC_COB_ID.index,), self._check_sync_cob_id)
         self._store.set_veto(write_veto)
         # Every check is registered now, the application's veto included: the saved values
         # pass them as SDO writes would.
@@ -235,6 +233,14 @@ class CanopenDevice:
             return stats
 
     # -- periodic ------------------------------------------------------------------------
+    def _check_sync_cob_id(self, entry: Entry, value: Value) -> int | None:
+        """0x1005: CiA 301's checks, and not the CAN-ID of a valid PDO (one CAN-ID, one
+        service)."""
+        code = check_cob_id(int(value))
+        if code is None and int(value) & cob.CAN_ID_MASK in self._pdo.valid_cob_ids():
+            return AbortCode.PARAMETER_INCOMPATIBLE
+        return code
+
     def process(self, now: float | None = None) -> None:
         """Run the timers (heartbeat, heartbeat consumer, EMCY inhibit, TPDO timers)."""
         with self._lock:

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 from sva.node.errors import AbortCode, SdoAbort
 from sva.node.objects import ObjectStore, Origin
 from sva.node.od import Entry, Value
-from sva.profile import EmcyCode, ErrorRegister
+from sva.profile import Cia301, EmcyCode, ErrorRegister
 from sva.profile.cob import (
     CAN_ID_MASK,
     COB_ID_EXTENDED,
@@ -222,6 +222,19 @@ class PdoService:
     def rpdo_cob_ids(self) -> set[int]:
         return set(self._rpdo_by_cob)
 
+    def sync_cob_id(self) -> int:
+        """The CAN-ID the SYNC consumer listens on (0x1005)."""
+        return int(self._store.value(Cia301.SYNC_COB_ID.index)) & CAN_ID_MASK
+
+    def valid_cob_ids(self) -> set[int]:
+        """The CAN-IDs of the valid PDOs, receive and transmit."""
+        ids = set()
+        for pdo in self._by_index.values():
+            cob_id = int(self._store.value(pdo.comm_index, 1))
+            if not cob_id & COB_ID_INVALID:
+                ids.add(cob_id & CAN_ID_MASK)
+        return ids
+
     # -- write checks --------------------------------------------------------------------
     def _check_write(self, entry: Entry, value: Value) -> int | None:
         pdo = self._by_index[entry.index]
@@ -241,6 +254,10 @@ class PdoService:
                 return AbortCode.INVALID_VALUE
             if new_valid and is_restricted_can_id(value & CAN_ID_MASK):
                 return AbortCode.INVALID_VALUE
+            if new_valid and value & CAN_ID_MASK == self.sync_cob_id():
+                # One CAN-ID, one service: an RPDO there would be applied in the order the
+                # handlers subscribed (history-dependent), a TPDO would look like a SYNC.
+                return AbortCode.PARAMETER_INCOMPATIBLE
         elif subindex == 2:
             if not (value <= MAX_SYNC_TYPE or value in EVENT_TYPES):
                 return AbortCode.INVALID_VALUE
