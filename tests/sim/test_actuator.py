@@ -193,3 +193,16 @@ def test_the_slope_test_waits_for_a_trained_twin() -> None:
     assert verdicts == {Verdict.IDLE}
     assert not a.redundancy_events()
     assert a.firmware.est_open.trained and not a.firmware.est_close.trained
+
+
+def test_a_slow_drift_from_early_in_a_stroke_is_caught_before_the_stroke_ends() -> None:
+    # 0.2 deg/s from 1.5 s into the opening: at the end of the stroke it would be ~1.5 deg;
+    # the slope test sees it in motion (its floor: 5 sigma of 0.25 % of the speed).
+    a = trained(9)
+    settle_open_stroke(a, 1.5)
+    t0 = a.t
+    a.inject_fault("position", FaultKind.DRIFT, 0.2)
+    run_until(a, lambda a: a.firmware.channels["position"].faulty, 8.0)
+    assert a.state == State.S10_OPENING  # still in motion
+    (event,) = [e for e in a.redundancy_events() if e.kind == "fault" and e.t >= t0]
+    assert "rate" in event.detectors and (event.t - t0) * 0.2 < 1.0

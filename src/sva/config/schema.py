@@ -441,6 +441,9 @@ class DetectorParams:
     # agreement_sigmas over a short window (fast drifts) and a long one (slow drifts).
     rate_window: float = 0.5  # s
     rate_long_window: float = 2.0  # s
+    # The twin's rate error in steady motion, as a fraction of the speed, beyond its estimates'
+    # variance: the flow model alone (no start timing, no seats: the rate test skips those).
+    twin_rate_error: float = 0.0025
     roughness_block: float = 0.2  # s, blocks of the second-difference variance test
     # The twin's model error beyond what its estimate variances say, as a fraction of the
     # travel since it was anchored (leakage that varies with pressure, compression), and of
@@ -459,6 +462,7 @@ class DetectorParams:
                   "stuck_torque_threshold", "torque_valid_abs",
                   "recovery_time")
         _non_negative(self, "range_margin_deg", "twin_model_error", "twin_torque_error_nm",
+                      "twin_rate_error",
                       "twin_start_error_deg")
         _fraction(self, "stuck_follow_ratio")
         _positive(self, "false_alarms_per_hour", "cusum_k", "rest_settle_time",

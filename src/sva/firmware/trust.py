@@ -165,7 +165,7 @@ class Trust:
                 self.config.detector.agreement_sigmas * torque_sigma:
             return math.inf
         rel = math.sqrt(max(est.variance, 0.0)) / est.eta
-        return abs(speed) * math.hypot(rel, self.uncertainty.model_error)
+        return abs(speed) * math.hypot(rel, self.config.detector.twin_rate_error)
 
     def update(self, r: Readings, dt: float, twin_deg: float, twin_torque: float,
                at_rest: bool) -> tuple[float, float]:
