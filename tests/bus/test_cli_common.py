@@ -98,6 +98,8 @@ def test_bus_spec_from_args(
         (["--bus", "vcan0", "-c", "vcan1"], "not both"),
         (["--bus", "nonsense:x"], "unknown python-can interface"),
         (["-i", "socketcan"], "needs a channel"),
+        # python-can's -b takes any int; the bus spec checks it
+        (["--bus", "virtual", "-b", "0"], "positive integer"),
     ],
 )
 def test_bad_bus_arguments_exit_2(
@@ -114,8 +116,7 @@ def test_bad_bus_arguments_exit_2(
     ("argv", "words"),
     [
         (["-i", "bogus"], "invalid choice"),
-        (["-b", "0"], "must be positive"),
-        (["-b", "fast"], "not an integer"),
+        (["-b", "fast"], "invalid int value"),
     ],
 )
 def test_bad_bus_options_rejected_by_argparse(

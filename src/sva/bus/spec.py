@@ -11,11 +11,17 @@ A *bus spec* is one short string that names a CAN bus:
 ``INTERFACE:CHANNEL``           any other python-can interface, e.g. ``pcan:PCAN_USBBUS1``
 ==============================  ==============================================================
 
-When no spec is given, python-can's own conventions apply: ``interface``/``channel``/``bitrate``
-arguments (``-i/-c/-b`` on the command line), then python-can's configuration
-(:func:`can.util.load_config`: ``can.rc``, ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``/
-``CAN_CONFIG`` environment variables, ``~/.canrc`` and friends), and finally the embedded
-default :data:`DEFAULT_BUS_SPEC`.
+Which bus, first match wins (the same for every tool, svanode, svamaster and the library's
+:func:`open_bus`):
+
+1. an explicit spec (``--bus``), or python-can's ``interface``/``channel`` arguments
+   (``-i/-c`` on the command line);
+2. the ``SVA_BUS`` environment variable (:data:`BUS_ENV_VAR`), a bus spec;
+3. python-can's own configuration (:func:`can.util.load_config`: ``can.rc``,
+   ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``/``CAN_CONFIG`` environment variables,
+   ``~/.canrc``, ``can.ini`` and friends), when it names an interface;
+4. the embedded default :data:`DEFAULT_BUS_SPEC` (``source == "default"``: a tool that needs
+   another process on the bus refuses it rather than wait on an empty in-process bus).
 
 Hub hosts must be loopback addresses unless ``allow_remote_host`` is set: the hub relays raw CAN
 frames without authentication and is meant for processes on one machine.
@@ -24,8 +30,10 @@ frames without authentication and is meant for processes on one machine.
 from __future__ import annotations
 
 import dataclasses
+import errno
 import ipaddress
 import logging
+import os
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -40,6 +48,7 @@ from .remote import HubClientBus, ReconnectingHubBus
 logger = logging.getLogger(__name__)
 
 __all__ = [
+    "BUS_ENV_VAR",
     "DEFAULT_BITRATE",
     "DEFAULT_BUS_SPEC",
     "DEFAULT_HUB_HOST",
@@ -63,6 +72,8 @@ DEFAULT_BUS_SPEC = f"virtual:{DEFAULT_VIRTUAL_CHANNEL}"
 #: Where the CAN hub listens by default (python-can-remote's default port).
 DEFAULT_HUB_HOST = "127.0.0.1"
 DEFAULT_HUB_PORT = 54701
+#: Environment variable naming the bus (a bus spec) when no ``--bus``/``-i``/``-c`` is given.
+BUS_ENV_VAR = "SVA_BUS"
 
 #: Interfaces whose bit rate is not chosen by the opener: ``virtual`` has none, SocketCAN's is
 #: set with ``ip link`` and the UDP/socketcand bridges carry whatever the far end runs at.
@@ -77,6 +88,16 @@ class BusSpecError(ValueError):
     """A bus spec or bus option is malformed, contradictory or not allowed."""
 
 
+#: :attr:`BusSpec.source` -> how a message names it.
+_ORIGINS = {
+    "spec": "--bus",
+    "arguments": "-i/-c",
+    "SVA_BUS": f"${BUS_ENV_VAR}",
+    "config": "python-can's configuration",
+    "default": "the default: no --bus, -i/-c, $SVA_BUS or python-can configuration named one",
+}
+
+
 @dataclass(frozen=True)
 class BusSpec:
     """A resolved description of a CAN bus, ready to be opened with :meth:`open`.
@@ -85,7 +106,8 @@ class BusSpec:
     :ivar channel: backend channel; for ``remote`` the hub URL ``ws://HOST:PORT/``.
     :ivar bitrate: bit rate passed to the interface, or ``None`` where it takes none.
     :ivar options: further keyword arguments for the bus (from python-can's configuration).
-    :ivar source: where the spec came from: ``spec``, ``arguments``, ``config`` or ``default``.
+    :ivar source: where the spec came from: ``spec``, ``arguments``, ``SVA_BUS``, ``config``
+        or ``default``.
     """
 
     interface: str
@@ -148,7 +170,25 @@ class BusSpec:
                 return HubClientBus(channel, **bus_kwargs)
             return can.Bus(channel=channel, interface=interface, ignore_config=True, **bus_kwargs)
         except OSError as exc:
-            raise can.CanInitializationError(f"cannot open CAN bus {self}: {exc}") from exc
+            raise can.CanInitializationError(
+                f"cannot open CAN bus {self}: {exc}{self._open_hint(exc)}") from exc
+
+    @property
+    def origin(self) -> str:
+        """Where this bus was named, for messages: ``--bus``, ``SVA_BUS``, ..."""
+        return _ORIGINS.get(self.source, self.source)
+
+    def _open_hint(self, exc: BaseException) -> str:
+        """What a person can do about a bus that did not open (empty if nothing to say)."""
+        if self.interface == "socketcan" and isinstance(exc, OSError):
+            if exc.errno == errno.EAFNOSUPPORT:
+                return ("; this kernel has no SocketCAN. Where the vcan module exists, "
+                        "scripts/setup-vcan.sh creates vcan0 (needs root); otherwise run a "
+                        "loopback hub (svahub) and use --bus hub")
+            if exc.errno in (errno.ENODEV, errno.ENXIO):
+                return (f"; no network interface {self.channel}: scripts/setup-vcan.sh "
+                        "creates vcan0, or run a loopback hub (svahub) and use --bus hub")
+        return ""  # the hub client's own message already asks "is svahub running there?"
 
     def __str__(self) -> str:
         if self.interface == "remote":
@@ -248,9 +288,9 @@ def resolve_bus_spec(
 
     In order: an explicit ``spec``; else ``interface`` (with ``channel``); else ``channel``
     alone (with the interface from python-can's configuration if it names one, otherwise
-    ``channel`` is read as a bus spec, so ``-c vcan0`` works); else python-can's configuration
-    if it names an interface; else :data:`DEFAULT_BUS_SPEC`. ``bitrate`` overrides the bit rate
-    in every case.
+    ``channel`` is read as a bus spec, so ``-c vcan0`` works); else the ``SVA_BUS``
+    environment variable; else python-can's configuration if it names an interface; else
+    :data:`DEFAULT_BUS_SPEC`. ``bitrate`` overrides the bit rate in every case.
 
     :param config_context: section/context for python-can's configuration (its
         ``config_context``: a ``[section]`` of the config file, ``CAN_*_CONTEXT`` variables).
@@ -291,6 +331,15 @@ def resolve_bus_spec(
             raise BusSpecError(f"channel {channel!r} needs an interface (-i)")
         result = parse_bus_spec(channel, bitrate=bitrate, allow_remote_host=allow_remote_host)
         return dataclasses.replace(result, source="arguments")
+
+    env_spec = os.environ.get(BUS_ENV_VAR, "").strip()
+    if env_spec:
+        try:
+            result = parse_bus_spec(env_spec, bitrate=bitrate,
+                                    allow_remote_host=allow_remote_host)
+        except BusSpecError as exc:
+            raise BusSpecError(f"${BUS_ENV_VAR}={env_spec!r}: {exc}") from None
+        return dataclasses.replace(result, source=BUS_ENV_VAR)
 
     if _configured_interface(config_context):
         config = _load_python_can_config({}, config_context)

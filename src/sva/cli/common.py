@@ -11,86 +11,103 @@
     with bus_from_args(args, parser) as bus:
         ...
 
-The bus options follow python-can's own tools (``-i/--interface``, ``-c/--channel``,
-``-b/--bitrate``, falling back to python-can's configuration), plus ``--bus SPEC`` (see
-:mod:`sva.bus.spec`).
+The bus options are python-can's own (:mod:`can.cli`: ``-i/--interface``, ``-c/--channel``,
+``-b/--bitrate``, ``--fd``, ``--timing``, ``--bus-kwargs``) plus ``--bus SPEC`` (see
+:mod:`sva.bus.spec`); with none of them, ``$SVA_BUS``, then python-can's configuration, then
+the in-process default.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
+import functools
 import logging
-from typing import Any
+import os
+import sys
+from collections.abc import Sequence
+from typing import Any, Protocol
 
 import can
+import can.cli
 
-from sva.bus import DEFAULT_BITRATE, DEFAULT_BUS_SPEC, BusSpec, BusSpecError, resolve_bus_spec
+from sva.bus import (
+    DEFAULT_BUS_SPEC,
+    DEFAULT_HUB_HOST,
+    DEFAULT_HUB_PORT,
+    BusSpec,
+    BusSpecError,
+    hub_url,
+    resolve_bus_spec,
+)
 
 __all__ = [
+    "THIRD_PARTY_LOGGERS",
     "add_bus_arguments",
     "add_logging_arguments",
+    "add_version_argument",
     "bus_from_args",
     "bus_spec_from_args",
     "configure_logging",
+    "open_bus_spec",
     "parse_node_id",
+    "pipe_safe",
+    "tool_version",
 ]
 
 #: Format of log lines on stderr.
 LOG_FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
-    return value
+#: Libraries whose loggers stay at WARNING unless -v: canopen logs every SDO transfer it
+#: serves at INFO ("Expedited upload for 0x2200:08", hundreds a minute on a node).
+THIRD_PARTY_LOGGERS = ("canopen", "can", "can_remote")
+DEFAULT_HUB_URL = hub_url(DEFAULT_HUB_HOST, DEFAULT_HUB_PORT)
+# python-can CLI options passed to the bus as they are (besides -i/-c/-b, which name the bus).
+_PYTHON_CAN_BUS_OPTIONS = ("fd", "data_bitrate", "timing")
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
-    """Add ``--bus``, ``-i/--interface``, ``-c/--channel``, ``-b/--bitrate`` and
-    ``--allow-remote-host`` (in a "CAN bus" group, which is returned)."""
+    """Add ``--bus`` and ``--allow-remote-host`` (in a "CAN bus" group, which is returned),
+    then python-can's own bus options from :func:`can.cli.add_bus_arguments`
+    (``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--fd``, ``--data-bitrate``,
+    ``--timing``, ``--bus-kwargs``).
+
+    Every default is ``argparse.SUPPRESS`` (absent options leave no attribute): the same call on
+    a main parser and on its sub-command parsers lets the options stand before or after the
+    sub-command, the one given last winning.
+    """
     group = parser.add_argument_group(
         "CAN bus",
-        "Choose the bus with --bus, or python-can style with -i/-c; with neither, python-can's "
-        f"configuration (~/.canrc, CAN_INTERFACE, ...) is used, else {DEFAULT_BUS_SPEC}.",
+        "Which bus, first match wins: --bus (or python-can's -i/-c); $SVA_BUS (a bus spec); "
+        "python-can's configuration (~/.canrc, can.ini, CAN_INTERFACE/CAN_CHANNEL, ...); "
+        f"else {DEFAULT_BUS_SPEC} (in-process only).",
     )
     group.add_argument(
         "--bus",
         metavar="SPEC",
+        default=argparse.SUPPRESS,
         help="bus spec: a SocketCAN interface (vcan0, can1), virtual[:CHANNEL] (one process "
-        "only), a CAN hub ws://127.0.0.1:PORT/ or hub://127.0.0.1:PORT (see svahub), "
-        "or INTERFACE:CHANNEL for any python-can interface",
-    )
-    group.add_argument(
-        "-i",
-        "--interface",
-        choices=sorted(can.VALID_INTERFACES),
-        metavar="INTERFACE",
-        help="python-can interface (socketcan, virtual, remote, pcan, ...)",
-    )
-    group.add_argument(
-        "-c",
-        "--channel",
-        help="channel of the interface (vcan0, a hub URL, ...); alone, it is read as a bus "
-        "spec unless python-can's configuration names an interface",
-    )
-    group.add_argument(
-        "-b",
-        "--bitrate",
-        type=_positive_int,
-        metavar="BIT/S",
-        help=f"bit rate where the interface takes one (default {DEFAULT_BITRATE}; SocketCAN's "
-        "is set with ip link, virtual buses have none)",
+        "only), a CAN hub ws://127.0.0.1:PORT/ or hub://127.0.0.1:PORT, 'hub' for "
+        f"{DEFAULT_HUB_URL} (see svahub), or INTERFACE:CHANNEL for any python-can interface",
     )
     group.add_argument(
         "--allow-remote-host",
         action="store_true",
+        default=argparse.SUPPRESS,
         help="allow a CAN hub URL whose host is not a loopback address",
     )
+    can.cli.add_bus_arguments(parser, group_title="CAN bus, python-can's options")
     return group
+
+
+def _bus_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The interface options of python-can's CLI (``--fd``, ``--timing``, ``--bus-kwargs``...)
+    that were given, as keyword arguments for the bus."""
+    options: dict[str, Any] = {}
+    for name in _PYTHON_CAN_BUS_OPTIONS:
+        if name in args:
+            options[name] = getattr(args, name)
+    options.update(getattr(args, "bus_kwargs", None) or {})
+    return options
 
 
 def bus_spec_from_args(
@@ -99,7 +116,9 @@ def bus_spec_from_args(
     *,
     config_context: str | None = None,
 ) -> BusSpec:
-    """The :class:`~sva.bus.BusSpec` chosen by the arguments of :func:`add_bus_arguments`.
+    """The :class:`~sva.bus.BusSpec` chosen by the arguments of :func:`add_bus_arguments`
+    (``--bus``, then ``-i/-c``, then ``$SVA_BUS``, then python-can's configuration, then the
+    default; see :func:`sva.bus.resolve_bus_spec`).
 
     :raises BusSpecError: if the options are bad; with ``parser``, ``parser.error()`` is
         called instead (exit status 2 with a usage message).
@@ -129,30 +148,53 @@ def bus_from_args(
 ) -> can.BusABC:
     """Open the bus chosen by the arguments of :func:`add_bus_arguments`.
 
-    Extra keyword arguments go to the python-can interface. The caller must shut the bus down.
+    Extra keyword arguments go to the python-can interface (after those of ``--fd``,
+    ``--timing``, ``--bus-kwargs`` ...). The caller must shut the bus down.
 
     :raises BusSpecError: as :func:`bus_spec_from_args` (or ``parser.error()`` with a parser).
     :raises can.CanInitializationError: if the bus cannot be opened.
     """
     spec = bus_spec_from_args(args, parser, config_context=config_context)
-    return spec.open(receive_own_messages=receive_own_messages, **kwargs)
+    return open_bus_spec(spec, args, receive_own_messages=receive_own_messages, **kwargs)
 
 
-def add_logging_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
-    """Add ``-v/--verbose`` and ``-q/--quiet`` (both repeatable)."""
+def open_bus_spec(
+    spec: BusSpec,
+    args: argparse.Namespace,
+    *,
+    receive_own_messages: bool = False,
+    **kwargs: Any,
+) -> can.BusABC:
+    """Open ``spec`` (from :func:`bus_spec_from_args`) with the python-can interface options
+    in ``args`` and ``kwargs``."""
+    options = _bus_options(args)
+    options.update(kwargs)
+    return spec.open(receive_own_messages=receive_own_messages, **options)
+
+
+def add_logging_arguments(
+    parser: argparse.ArgumentParser, *, defaults: bool = True
+) -> argparse._ArgumentGroup:
+    """Add ``-v/--verbose`` and ``-q/--quiet`` (both repeatable).
+
+    With ``defaults=False`` they leave no attribute when absent (for sub-command parsers that
+    repeat the main parser's options).
+    """
+    default: object = 0 if defaults else argparse.SUPPRESS
     group = parser.add_argument_group("logging")
     group.add_argument(
         "-v",
         "--verbose",
         action="count",
-        default=0,
-        help="more log output (repeat for more: -vv is debug)",
+        default=default,
+        help="more log output (repeat for more: -vv is debug); also lets the libraries' "
+        "(canopen, python-can) INFO/DEBUG lines through",
     )
     group.add_argument(
         "-q",
         "--quiet",
         action="count",
-        default=0,
+        default=default,
         help="less log output (repeat for less)",
     )
     return group
@@ -162,12 +204,81 @@ def configure_logging(args: argparse.Namespace, *, default_level: int = logging.
     """Set up logging to stderr at ``default_level`` moved by ``-v``/``-q``; return the level.
 
     Each ``-v`` lowers the threshold by one step (WARNING -> INFO -> DEBUG), each ``-q`` raises
-    it (-> ERROR -> CRITICAL).
+    it (-> ERROR -> CRITICAL). The libraries in :data:`THIRD_PARTY_LOGGERS` stay at WARNING
+    (or the tool's level if higher) unless ``-v`` is given.
     """
-    steps = getattr(args, "verbose", 0) - getattr(args, "quiet", 0)
+    verbose = getattr(args, "verbose", 0) or 0
+    steps = verbose - (getattr(args, "quiet", 0) or 0)
     level = min(logging.CRITICAL, max(logging.DEBUG, default_level - 10 * steps))
     logging.basicConfig(level=level, format=LOG_FORMAT, force=True)
+    for name in THIRD_PARTY_LOGGERS:
+        logging.getLogger(name).setLevel(level if verbose > 0 else max(level, logging.WARNING))
     return level
+
+
+def tool_version(prog: str) -> str:
+    """``PROG VERSION (python-can X, canopen Y, Python Z)`` for ``--version``."""
+    from importlib import metadata
+
+    import sva
+
+    def version_of(dist: str) -> str:
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return "not installed"
+
+    python = ".".join(str(part) for part in sys.version_info[:3])
+    return (f"{prog} {sva.__version__} (python-can {version_of('python-can')}, "
+            f"canopen {version_of('canopen')}, Python {python})")
+
+
+def add_version_argument(parser: argparse.ArgumentParser) -> None:
+    """Add ``--version`` (prints :func:`tool_version` and exits 0)."""
+    parser.add_argument("--version", action="version", version=tool_version(parser.prog))
+
+
+class ToolMain(Protocol):
+    """A tool's ``main(argv=None) -> exit status``."""
+
+    def __call__(self, argv: Sequence[str] | None = None) -> int: ...
+
+
+def pipe_safe(main: ToolMain) -> ToolMain:
+    """Decorate a tool's ``main``: a closed stdout (``svamaster monitor | head``) ends it with
+    status 0 and no traceback.
+
+    The tool's own ``finally`` blocks run first (the bus is shut down). stdout is then pointed
+    at /dev/null so that the interpreter's last flush at exit cannot fail again.
+    """
+
+    @functools.wraps(main)
+    def wrapper(argv: Sequence[str] | None = None) -> int:
+        try:
+            status = main(argv)
+            sys.stdout.flush()  # a block-buffered pipe is written here, not at exit
+            return status
+        except BrokenPipeError:
+            pass
+        except OSError as exc:
+            if exc.errno != errno.EPIPE:
+                raise
+        _silence_stdout()
+        return 0
+
+    return wrapper
+
+
+def _silence_stdout() -> None:
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # replaced or closed (tests, embedding)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+    finally:
+        os.close(devnull)
 
 
 def parse_node_id(text: str) -> int:

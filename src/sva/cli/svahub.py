@@ -28,7 +28,7 @@ from sva.bus import (
     HubError,
     HubLimits,
 )
-from sva.cli.common import add_logging_arguments, configure_logging
+from sva.cli.common import add_logging_arguments, add_version_argument, configure_logging
 
 logger = logging.getLogger(__name__)
 
@@ -62,6 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_limit_arguments(parser)
     add_logging_arguments(parser)
+    add_version_argument(parser)
     return parser
 
 

@@ -34,12 +34,17 @@ from typing import TextIO
 
 import can
 
+from sva.bus import BusSpec
 from sva.cli.common import (
+    DEFAULT_HUB_URL,
     add_bus_arguments,
     add_logging_arguments,
-    bus_from_args,
+    add_version_argument,
+    bus_spec_from_args,
     configure_logging,
+    open_bus_spec,
     parse_node_id,
+    pipe_safe,
 )
 from sva.master import (
     NMT_COMMANDS,
@@ -54,6 +59,7 @@ from sva.master import (
     Timeout,
     UnexpectedState,
 )
+from sva.master.errors import is_no_answer
 from sva.profile import Command, FaultKind, SensorId, State
 
 logger = logging.getLogger("sva.svamaster")
@@ -83,17 +89,45 @@ FAULT_KINDS = [k.name for k in FaultKind if k != FaultKind.NONE]
 SENSOR_NAMES = tuple(sensor.key for sensor in SensorId)
 
 
-def _add_flow_options(parser: argparse.ArgumentParser, *, top: bool) -> None:
-    # On the main parser with real defaults; repeated on the sub-commands (SUPPRESS: absent
-    # there, the main parser's value stays) so that both positions work.
-    default: object = False if top else argparse.SUPPRESS
-    parser.add_argument("--no-start", action="store_true", default=default,
-                        help="do not put the node OPERATIONAL first")
-    parser.add_argument("--no-wait", action="store_true", default=default,
-                        help="do not wait for the command to complete")
-    parser.add_argument("--timeout", type=_positive_float, metavar="S",
-                        default=60.0 if top else argparse.SUPPRESS,
-                        help="seconds to wait for completion (default 60)")
+def _add_connection_options(parser: argparse.ArgumentParser, *, top: bool) -> None:
+    """Bus, node, EDS, SDO timeout and logging: on the main parser with their defaults and
+    repeated on every sub-command (SUPPRESS: absent there, the main parser's value stays), so
+    that they work before and after the sub-command."""
+    def default(value: object) -> object:
+        return value if top else argparse.SUPPRESS
+
+    add_bus_arguments(parser)
+    parser.add_argument("--node-id", type=parse_node_id, default=default(0x20),
+                        help="node-ID of the actuator, 1..127, decimal or 0x.. (default 0x20)")
+    parser.add_argument("--eds", metavar="FILE", default=default(None),
+                        help="EDS file (default eds/sva.eds)")
+    parser.add_argument("--sdo-timeout", type=_positive_float, default=default(1.0),
+                        metavar="S", help="SDO response timeout (default 1 s)")
+    add_logging_arguments(parser, defaults=top)
+
+
+#: What ``--timeout`` bounds, per kind of sub-command (the ones not here do not wait).
+_TIMEOUT_HELP = {
+    "actuator": "seconds to wait for completion (default 60)",
+    "data": "seconds to wait for the node to be OPERATIONAL and send its PDOs (default 60, "
+            "at most 10 for the start)",
+    "nmt": "seconds to wait for the node's heartbeat in the new state, or its boot-up after "
+           "a reset (default 60)",
+}
+
+
+def _flow_parser(*, start: bool, wait: bool, timeout: str) -> argparse.ArgumentParser:
+    """A parent parser with the waiting options a sub-command really uses."""
+    flow = argparse.ArgumentParser(add_help=False)
+    if start:
+        flow.add_argument("--no-start", action="store_true", default=argparse.SUPPRESS,
+                          help="do not put the node OPERATIONAL first")
+    if wait:
+        flow.add_argument("--no-wait", action="store_true", default=argparse.SUPPRESS,
+                          help="do not wait for the command to complete")
+    flow.add_argument("--timeout", type=_positive_float, metavar="S", default=argparse.SUPPRESS,
+                      help=_TIMEOUT_HELP[timeout])
+    return flow
 
 
 def _positive_float(text: str) -> float:
@@ -117,16 +151,15 @@ def _fault_kind(text: str) -> str:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="svamaster", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_bus_arguments(parser)
-    parser.add_argument("--node-id", type=parse_node_id, default=0x20,
-                        help="node-ID of the actuator, 1..127, decimal or 0x.. (default 0x20)")
-    parser.add_argument("--eds", metavar="FILE", help="EDS file (default eds/sva.eds)")
-    parser.add_argument("--sdo-timeout", type=_positive_float, default=1.0, metavar="S",
-                        help="SDO response timeout (default 1 s)")
-    _add_flow_options(parser, top=True)
-    add_logging_arguments(parser)
-    flow = argparse.ArgumentParser(add_help=False)
-    _add_flow_options(flow, top=False)
+    add_version_argument(parser)
+    _add_connection_options(parser, top=True)
+    parser.add_argument("--timeout", type=_positive_float, metavar="S", default=60.0,
+                        help="default of the sub-command's --timeout (default 60)")
+    parser.set_defaults(no_start=False, no_wait=False)
+    common = argparse.ArgumentParser(add_help=False)
+    _add_connection_options(common, top=False)
+    actuator = [common, _flow_parser(start=True, wait=True, timeout="actuator")]
+    data = [common, _flow_parser(start=True, wait=False, timeout="data")]
 
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     helps = {"open": "open the valve (-> S5)", "close": "close the valve (-> S4)",
@@ -134,28 +167,30 @@ def build_parser() -> argparse.ArgumentParser:
              "preload": "preload the fail-safe spring (S8 -> S4)",
              "reset": "acknowledge a fault (S11 -> S8 or S4)"}
     for word, text in helps.items():
-        sub.add_parser(word, parents=[flow], help=text, description=text)
-    p = sub.add_parser("goto", parents=[flow], help="move to a position (deg)")
+        sub.add_parser(word, parents=actuator, help=text, description=text)
+    p = sub.add_parser("goto", parents=actuator, help="move to a position (deg)")
     p.add_argument("degrees", type=float, metavar="DEG", help="target position, deg")
-    p = sub.add_parser("status", parents=[flow], help="show the actuator status")
+    p = sub.add_parser("status", parents=data, help="show the actuator status")
     p.add_argument("--json", action="store_true", help="print JSON")
-    p = sub.add_parser("monitor", parents=[flow], help="live process data from the PDOs")
+    p = sub.add_parser("monitor", parents=data, help="live process data from the PDOs")
     p.add_argument("--duration", type=_positive_float, metavar="S",
                    help="stop after S seconds (default: at Ctrl-C)")
     p.add_argument("--interval", type=_positive_float, default=0.1, metavar="S",
                    help="at most one line per S seconds (default 0.1)")
-    p = sub.add_parser("fault", parents=[flow],
+    p = sub.add_parser("fault", parents=[common],
                        help="inject or clear a sensor fault (node in --test-mode)")
     fault = p.add_subparsers(dest="fault_action", metavar="ACTION", required=True)
-    inject = fault.add_parser("inject", help="inject a sensor fault")
+    inject = fault.add_parser("inject", parents=[common], help="inject a sensor fault")
     inject.add_argument("--sensor", choices=SENSOR_NAMES, required=True)
     inject.add_argument("--kind", type=_fault_kind, required=True,
                         help=f"fault kind: {', '.join(FAULT_KINDS)}")
     inject.add_argument("--value", type=float, default=0.0,
                         help="fault value: stuck value, bias, amplitude... (default 0)")
-    clear = fault.add_parser("clear", help="clear an injected sensor fault")
+    clear = fault.add_parser("clear", parents=[common], help="clear an injected sensor fault")
     clear.add_argument("--sensor", choices=SENSOR_NAMES, required=True)
-    p = sub.add_parser("nmt", parents=[flow], help="send an NMT command")
+    p = sub.add_parser("nmt", parents=[common, _flow_parser(start=False, wait=True,
+                                                            timeout="nmt")],
+                       help="send an NMT command")
     p.add_argument("nmt_command", choices=list(NMT_COMMANDS), metavar="NMT",
                    help=" | ".join(NMT_COMMANDS))
     return parser
@@ -353,32 +388,38 @@ _RUNNERS: dict[str, Callable[[SvaMaster, argparse.Namespace], int]] = {
 }
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    configure_logging(args)
-    try:
-        from sva.node.od import default_eds_path
+def _no_bus_message(spec: BusSpec) -> str:
+    return (f"error: no CAN bus named, so svamaster would use {spec}, an in-process bus "
+            "where no node can answer. Name the bus of the node: --bus hub (svahub at "
+            f"{DEFAULT_HUB_URL}), --bus ws://127.0.0.1:PORT/, --bus vcan0; or set "
+            "SVA_BUS=SPEC; or python-can's configuration (~/.canrc, can.ini, "
+            "CAN_INTERFACE/CAN_CHANNEL)")
 
-        eds = args.eds or default_eds_path()
-        if args.eds is not None:
-            with open(eds):
-                pass
-    except OSError as exc:
-        print(f"svamaster: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    try:
-        bus = bus_from_args(args, parser)
-    except can.CanError as exc:
-        print(f"svamaster: error: cannot open the CAN bus: {exc}", file=sys.stderr)
-        return EXIT_ERROR
 
+def _bus_text(spec: BusSpec) -> str:
+    return str(spec) if spec.source == "spec" else f"{spec} (named by {spec.origin})"
+
+
+def _no_answer_message(spec: BusSpec, node_id: int, detail: object) -> str:
+    return (f"error: no answer from node 0x{node_id:02X} on {_bus_text(spec)}: is svanode "
+            f"running? right --node-id? node STOPPED? ({detail})")
+
+
+class _QuietSdoAborts(logging.Filter):
+    """Drops canopen's "Transfer aborted by client" ERROR lines: svamaster reports every
+    failed transfer itself, once, naming the bus and the node (shown again with -v)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Transfer aborted by client")
+
+
+def _run(bus: can.BusABC, spec: BusSpec, args: argparse.Namespace) -> int:
     def fail(code: int, message: str) -> int:
         print(f"svamaster: {message}", file=sys.stderr)
         return code
 
     try:
-        with SvaMaster(bus, args.node_id, eds, sdo_timeout=args.sdo_timeout) as master:
+        with SvaMaster(bus, args.node_id, args.eds, sdo_timeout=args.sdo_timeout) as master:
             return _RUNNERS[args.command](master, args)
     except CommandRefused as exc:
         return fail(EXIT_REFUSED, f"{args.command} refused by node 0x{args.node_id:02X}: "
@@ -388,13 +429,48 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UnexpectedState as exc:
         return fail(EXIT_UNEXPECTED, f"{args.command} failed: {exc}")
     except Timeout as exc:
-        return fail(EXIT_TIMEOUT, f"{args.command} timed out: {exc}")
+        hint = " (is svanode running? right --node-id?)" if args.command == "nmt" else ""
+        return fail(EXIT_TIMEOUT, f"{args.command} timed out on {_bus_text(spec)}{hint}: {exc}")
     except SdoError as exc:
+        if is_no_answer(exc):
+            return fail(EXIT_ERROR, _no_answer_message(spec, args.node_id, exc))
         return fail(EXIT_ERROR, f"error: {exc}")
     except MasterError as exc:
         return fail(EXIT_ERROR, f"error: {exc}")
     except KeyboardInterrupt:
         return fail(EXIT_INTERRUPTED, "interrupted")
+
+
+@pipe_safe
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    configure_logging(args)
+    if not args.verbose:
+        logging.getLogger("canopen.sdo.client").addFilter(_QuietSdoAborts())
+    try:
+        from sva.node.od import default_eds_path
+
+        args.eds = args.eds or default_eds_path()
+        with open(args.eds):
+            pass
+    except OSError as exc:
+        print(f"svamaster: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    spec = bus_spec_from_args(args, parser)
+    if spec.source == "default":
+        print(f"svamaster: {_no_bus_message(spec)}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        bus = open_bus_spec(spec, args)
+    except can.CanError as exc:
+        text = str(exc)
+        if str(spec) not in text or spec.source != "spec":
+            text = f"cannot open the CAN bus {_bus_text(spec)}: {text}"
+        print(f"svamaster: error: {text}", file=sys.stderr)
+        return EXIT_ERROR
+    try:
+        return _run(bus, spec, args)
     finally:
         bus.shutdown()
 

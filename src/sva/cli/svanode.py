@@ -29,6 +29,7 @@ import can
 from sva.cli.common import (
     add_bus_arguments,
     add_logging_arguments,
+    add_version_argument,
     bus_from_args,
     configure_logging,
     parse_node_id,
@@ -47,6 +48,7 @@ logger = logging.getLogger("sva.svanode")
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="svanode", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_version_argument(parser)
     add_bus_arguments(parser)
     parser.add_argument("--node-id", type=parse_node_id, default=0x20,
                         help="CANopen node-ID, 1..127, decimal or 0x.. (default 0x20)")

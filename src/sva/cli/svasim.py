@@ -13,13 +13,19 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from sva.cli.common import add_logging_arguments, configure_logging
+from sva.cli.common import (
+    add_logging_arguments,
+    add_version_argument,
+    configure_logging,
+    pipe_safe,
+)
 from sva.config.loader import ConfigError, to_plain
 from sva.config.schema import ActuatorConfig
 from sva.sim.scenario import BUILTIN, load_config, load_scenario
@@ -93,7 +99,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_list(_: argparse.Namespace) -> int:
     for name in BUILTIN:
         sc = load_scenario(name)
-        print(f"{name:12s} {sc.duration:7.0f} s  {' '.join(sc.description.split())[:90]}")
+        # cut at a word boundary, with a visible mark (the files hold the whole text)
+        text = textwrap.shorten(sc.description, width=90, placeholder=" ...")
+        print(f"{name:12s} {sc.duration:7.0f} s  {text}")
     return 0
 
 
@@ -125,6 +133,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="svasim", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_version_argument(parser)
     add_logging_arguments(parser)
     sub = parser.add_subparsers(dest="cmd", required=True)
     run = sub.add_parser("run", help="run a scenario")
@@ -154,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -163,6 +173,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"svasim: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        raise  # stdout closed by the reader (svasim list | head -1): pipe_safe ends quietly
     except OSError as exc:
         print(f"svasim: error: {exc}", file=sys.stderr)
         return 1

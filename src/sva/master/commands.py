@@ -33,7 +33,7 @@ from sva.master.errors import (
 from sva.master.pdo import ProcessImage, TpdoReceiver
 from sva.master.records import KEY_STATE, ProcessData
 from sva.master.sdo import SdoAccess
-from sva.profile import REFUSAL_TEXT, Command, FaultAction, FaultKind, Refusal, SensorId, State, Sva
+from sva.profile import Command, FaultAction, FaultKind, Refusal, SensorId, State, Sva
 
 logger = logging.getLogger(__name__)
 
@@ -113,7 +113,17 @@ class Commander:
             reason = Refusal(raw)
         except ValueError:
             return CommandRefused(command, Refusal.NONE, f"refused, unknown reason code {raw}")
-        return CommandRefused(command, reason, REFUSAL_TEXT.get(reason))
+        # "not allowed in the present state" is only useful with the state: one more upload,
+        # made only on this refusal (the TPDO's state may be a sample older than the refusal).
+        state = self._state_now() if reason == Refusal.NOT_ALLOWED_IN_STATE else None
+        return CommandRefused(command, reason, state=state)
+
+    def _state_now(self) -> State | None:
+        try:
+            return State(int(self._sdo.get(Sva.STATE)))
+        except (SdoError, ValueError) as exc:
+            logger.debug("state after a refusal not read: %s", exc)
+            return None
 
     def _enable_test_mode(self) -> None:
         try:

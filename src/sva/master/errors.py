@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
+from canopen.sdo import SdoCommunicationError
+
 from sva.profile import REFUSAL_TEXT, Command, Refusal, State
 
 __all__ = [
@@ -25,6 +27,7 @@ __all__ = [
     "TestModeRefused",
     "Timeout",
     "UnexpectedState",
+    "is_no_answer",
 ]
 
 #: SDO abort "data cannot be transferred or stored because of the present device state".
@@ -42,13 +45,21 @@ class CommandRefused(MasterError):
 
     :ivar command: the refused command.
     :ivar reason: why (:class:`~sva.profile.Refusal`).
-    :ivar text: the human-readable reason (:data:`~sva.profile.REFUSAL_TEXT`).
+    :ivar text: the human-readable reason (:data:`~sva.profile.REFUSAL_TEXT`), naming the
+        state for ``NOT_ALLOWED_IN_STATE`` when it is known.
+    :ivar state: the actuator state when the command was refused, if known.
     """
 
-    def __init__(self, command: Command | int, reason: Refusal, text: str | None = None) -> None:
+    def __init__(self, command: Command | int, reason: Refusal, text: str | None = None,
+                 state: State | None = None) -> None:
         self.command = command
         self.reason = reason
-        self.text = text if text is not None else REFUSAL_TEXT.get(reason, reason.name)
+        self.state = state
+        if text is None:
+            text = REFUSAL_TEXT.get(reason, reason.name)
+            if reason == Refusal.NOT_ALLOWED_IN_STATE and state is not None:
+                text = f"{text}: {state.name}"
+        self.text = text
         name = command.name if isinstance(command, Command) else str(command)
         super().__init__(f"command {name} refused: {self.text} ({reason.name})")
 
@@ -82,6 +93,15 @@ class SdoError(MasterError):
         self.index = index
         self.subindex = subindex
         super().__init__(message)
+
+
+def is_no_answer(exc: BaseException) -> bool:
+    """Whether ``exc`` (an :class:`SdoError`) means the node did not answer at all: canopen's
+    SDO response timeout, as opposed to an abort or a malformed answer."""
+    if not isinstance(exc, SdoError) or exc.code is not None:
+        return False
+    cause = exc.__cause__
+    return isinstance(cause, SdoCommunicationError) and str(cause).startswith("No SDO response")
 
 
 class TestModeRefused(SdoError):
