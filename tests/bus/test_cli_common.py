@@ -4,17 +4,22 @@ from __future__ import annotations
 
 import argparse
 import logging
+from collections.abc import Sequence
+from pathlib import Path
 
 import pytest
 
 from sva.bus import DEFAULT_BITRATE
+from sva.cli import common
 from sva.cli.common import (
+    THIRD_PARTY_LOGGERS,
     add_bus_arguments,
     add_logging_arguments,
     bus_from_args,
     bus_spec_from_args,
     configure_logging,
     parse_node_id,
+    pipe_safe,
 )
 
 from .conftest import frame, recv_exactly
@@ -164,3 +169,111 @@ def test_configure_logging(argv: list[str], default: int, level: int) -> None:
         for handler in saved_handlers:
             root.addHandler(handler)
         root.setLevel(saved_level)
+
+
+# -- which bus: --bus/-i/-c > $SVA_BUS > python-can configuration > default -----------------
+@pytest.mark.parametrize(
+    ("argv", "env", "canrc", "expected", "source"),
+    [
+        ([], {}, None, "virtual:sva", "default"),
+        ([], {}, "[default]\ninterface = virtual\nchannel = from-file\n",
+         "virtual:from-file", "config"),
+        ([], {"CAN_INTERFACE": "virtual", "CAN_CHANNEL": "from-env"}, None,
+         "virtual:from-env", "config"),
+        ([], {"SVA_BUS": "virtual:sva-bus", "CAN_INTERFACE": "virtual"},
+         "[default]\ninterface = virtual\nchannel = from-file\n", "virtual:sva-bus", "SVA_BUS"),
+        (["--bus", "vcan3"], {"SVA_BUS": "virtual:sva-bus"}, None, "vcan3", "spec"),
+        (["-i", "virtual", "-c", "x"], {"SVA_BUS": "vcan1"}, None, "virtual:x", "arguments"),
+        (["-c", "vcan2"], {"SVA_BUS": "vcan1"}, None, "vcan2", "arguments"),
+        ([], {"SVA_BUS": "  "}, None, "virtual:sva", "default"),  # blank: not set
+    ],
+)
+def test_bus_precedence(
+    argv: list[str],
+    env: dict[str, str],
+    canrc: str | None,
+    expected: str,
+    source: str,
+    isolated_can_config: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.delenv("SVA_BUS", raising=False)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    if canrc is not None:
+        isolated_can_config.write_text(canrc)
+    parser = make_parser()
+    spec = bus_spec_from_args(parser.parse_args(argv), parser)
+    assert (str(spec), spec.source) == (expected, source)
+
+
+def test_bad_sva_bus_names_the_variable(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("SVA_BUS", "nonsense:x")
+    parser = make_parser()
+    with pytest.raises(SystemExit) as info:
+        bus_spec_from_args(parser.parse_args([]), parser)
+    assert info.value.code == 2
+    assert "$SVA_BUS='nonsense:x'" in capsys.readouterr().err
+
+
+def test_python_can_bus_options_reach_the_bus() -> None:
+    # python-can's own CLI options (can.cli) go to the interface as python-can's tools pass
+    # them: --bus-kwargs values cast as can.cli casts them
+    parser = make_parser()
+    args = parser.parse_args(
+        ["--bus", "virtual:cli-kw", "--bus-kwargs", "preserve_timestamps=True"]
+    )
+    with bus_from_args(args) as bus:
+        assert bus.preserve_timestamps is True  # type: ignore[attr-defined]
+
+
+def test_options_absent_leave_no_attribute() -> None:
+    # SUPPRESS defaults: a sub-command parser may repeat them without overwriting the
+    # main parser's values
+    args = make_parser().parse_args([])
+    for name in ("bus", "interface", "channel", "bitrate", "allow_remote_host"):
+        assert name not in args
+
+
+def test_third_party_loggers_stay_at_warning_unless_verbose() -> None:
+    root = logging.getLogger()
+    saved_level, saved_handlers = root.level, list(root.handlers)
+    saved = {name: logging.getLogger(name).level for name in THIRD_PARTY_LOGGERS}
+    try:
+        configure_logging(make_parser().parse_args([]), default_level=logging.INFO)
+        assert not logging.getLogger("canopen.sdo.server").isEnabledFor(logging.INFO)
+        assert logging.getLogger("sva.node.app").isEnabledFor(logging.INFO)
+        configure_logging(make_parser().parse_args(["-v"]), default_level=logging.INFO)
+        assert logging.getLogger("canopen.sdo.server").isEnabledFor(logging.DEBUG)
+        configure_logging(make_parser().parse_args(["-qq"]), default_level=logging.INFO)
+        assert not logging.getLogger("canopen").isEnabledFor(logging.WARNING)
+    finally:
+        for handler in list(root.handlers):
+            root.removeHandler(handler)
+            handler.close()
+        for handler in saved_handlers:
+            root.addHandler(handler)
+        root.setLevel(saved_level)
+        for name, level in saved.items():
+            logging.getLogger(name).setLevel(level)
+
+
+def test_pipe_safe_turns_a_closed_stdout_into_status_0(monkeypatch: pytest.MonkeyPatch) -> None:
+    calls: list[str] = []
+    # not the test process's own stdout: record that it would be pointed at /dev/null
+    monkeypatch.setattr(common, "_silence_stdout", lambda: calls.append("silenced"))
+
+    @pipe_safe
+    def tool(argv: Sequence[str] | None = None) -> int:
+        calls.append("ran")
+        raise BrokenPipeError(32, "Broken pipe")
+
+    @pipe_safe
+    def failing(argv: Sequence[str] | None = None) -> int:
+        raise OSError(5, "I/O error")  # any other OSError is the tool's business
+
+    assert tool([]) == 0 and calls == ["ran", "silenced"]
+    with pytest.raises(OSError, match="I/O error"):
+        failing([])

@@ -38,3 +38,19 @@ def test_bad_file_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture
     err = capsys.readouterr().err
     assert f"{bad}:3: cycle: count must be >= 0" in err
     assert main(["validate", str(bad)]) == 2
+
+
+def test_list_cuts_descriptions_at_a_word(capsys: pytest.CaptureFixture[str]) -> None:
+    from sva.sim.scenario import BUILTIN, load_scenario
+
+    assert main(["list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(BUILTIN)
+    for name, line in zip(BUILTIN, lines, strict=True):
+        words = load_scenario(name).description.split()
+        shown = line.split(" s  ", 1)[1].split()
+        if shown[-1] == "...":  # shortened: whole words only, then the mark
+            shown = shown[:-1]
+            assert len(shown) < len(words)
+        assert shown == words[:len(shown)], line
+        assert len(line.split(" s  ", 1)[1]) <= 90

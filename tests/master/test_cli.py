@@ -212,3 +212,81 @@ def test_reset_after_a_fault(node: ActuatorNode, channel: str, buses: BusFactory
     assert run(channel, "reset") == EXIT_OK
     assert "reset: S8_SAFE" in capsys.readouterr().out
     assert node_state(node) == State.S8_SAFE
+
+
+# -- where the options go ------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--bus", "ws://127.0.0.1:5000/", "--node-id", "0x21", "status"],
+        ["status", "--bus", "ws://127.0.0.1:5000/", "--node-id", "0x21"],
+        ["--node-id", "0x21", "fault", "inject", "--sensor", "position", "--kind", "STUCK",
+         "--bus", "ws://127.0.0.1:5000/"],
+        ["nmt", "start", "-i", "remote", "-c", "127.0.0.1:5000", "--node-id", "33"],
+    ],
+)
+def test_bus_and_node_before_or_after_the_sub_command(argv: list[str]) -> None:
+    from sva.cli.common import bus_spec_from_args
+    from sva.cli.svamaster import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    assert args.node_id == 0x21
+    assert str(bus_spec_from_args(args, parser)) == "ws://127.0.0.1:5000/"
+
+
+def test_an_option_after_the_sub_command_wins() -> None:
+    from sva.cli.svamaster import build_parser
+
+    args = build_parser().parse_args(["--timeout", "60", "--bus", "vcan0", "close",
+                                      "--timeout", "30", "--bus", "vcan1"])
+    assert (args.timeout, args.bus) == (30.0, "vcan1")
+    args = build_parser().parse_args(["--timeout", "7", "close"])  # demo.sh's form
+    assert (args.timeout, args.no_wait, args.no_start) == (7.0, False, False)
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["status", "--no-wait"],  # status waits for nothing it could skip
+        ["monitor", "--no-wait"],
+        ["fault", "inject", "--sensor", "position", "--kind", "STUCK", "--timeout", "3"],
+        ["fault", "clear", "--sensor", "position", "--no-wait"],
+        ["nmt", "start", "--no-start"],
+    ],
+)
+def test_options_a_command_would_ignore_are_refused(argv: list[str], capsys: Capture) -> None:
+    from sva.cli.svamaster import build_parser
+
+    with pytest.raises(SystemExit) as info:
+        build_parser().parse_args(argv)
+    assert info.value.code == 2
+    assert "unrecognized arguments" in capsys.readouterr().err
+
+
+def test_no_start_no_wait_timeout_where_they_act() -> None:
+    from sva.cli.svamaster import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["open", "--no-start", "--no-wait", "--timeout", "5"]).no_wait
+    assert parser.parse_args(["status", "--no-start", "--timeout", "5"]).no_start
+    assert parser.parse_args(["nmt", "reset", "--no-wait", "--timeout", "5"]).timeout == 5.0
+
+
+def test_refusal_not_allowed_in_state_names_the_state(node: ActuatorNode, channel: str,
+                                                      capsys: Capture) -> None:
+    assert node_state(node) == State.S4_CLOSED
+    assert run(channel, "hold") == EXIT_REFUSED  # HOLD while closed
+    err = capsys.readouterr().err
+    assert "hold refused by node 0x20: command not allowed in the present state: S4_CLOSED " \
+           "(NOT_ALLOWED_IN_STATE)" in err
+    assert node_state(node) == State.S4_CLOSED
+
+
+def test_no_answer_names_the_bus(channel: str, buses: BusFactory, capsys: Capture) -> None:
+    buses()
+    assert main(["--bus", f"virtual:{channel}", "--sdo-timeout", "0.1", "--node-id", "5",
+                 "status"]) == EXIT_ERROR
+    err = capsys.readouterr().err
+    assert f"no answer from node 0x05 on virtual:{channel}: is svanode running? " \
+           "right --node-id? node STOPPED?" in err
