@@ -19,7 +19,8 @@ Which bus, first match wins (the same for every tool, svanode, svamaster and the
 2. the ``SVA_BUS`` environment variable (:data:`BUS_ENV_VAR`), a bus spec;
 3. python-can's own configuration (:func:`can.util.load_config`: ``can.rc``,
    ``CAN_INTERFACE``/``CAN_CHANNEL``/``CAN_BITRATE``/``CAN_CONFIG`` environment variables,
-   ``~/.canrc``, ``can.ini`` and friends), when it names an interface;
+   ``~/.canrc``, ``~/can.conf``, ``/etc/can.conf``, ``can.ini`` on Windows), when it names an
+   interface;
 4. the embedded default :data:`DEFAULT_BUS_SPEC` (``source == "default"``: a tool that needs
    another process on the bus refuses it rather than wait on an empty in-process bus).
 

@@ -78,8 +78,8 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGrou
     group = parser.add_argument_group(
         "CAN bus",
         "Which bus, first match wins: --bus (or python-can's -i/-c); $SVA_BUS (a bus spec); "
-        "python-can's configuration (~/.canrc, can.ini, CAN_INTERFACE/CAN_CHANNEL, ...); "
-        f"else {DEFAULT_BUS_SPEC} (in-process only).",
+        "python-can's configuration (~/.canrc, ~/can.conf, /etc/can.conf, can.ini on "
+        f"Windows, CAN_INTERFACE/CAN_CHANNEL, ...); else {DEFAULT_BUS_SPEC} (in-process only).",
     )
     group.add_argument(
         "--bus",

@@ -1,21 +1,28 @@
 """``svamaster``: command one SVA actuator node over CANopen (the master side).
 
     svamaster --bus vcan0 open                   # open, wait for S5 with a progress display
-    svamaster --bus vcan0 goto 45
-    svamaster --bus vcan0 status --json
-    svamaster --bus ws://127.0.0.1:54701/ monitor --duration 10
-    svamaster --bus vcan0 fault inject --sensor position --kind ZERO_VOLT
-    svamaster --bus vcan0 nmt reset
+    svamaster goto 45 --bus vcan0                # options before or after the command
+    export SVA_BUS=ws://127.0.0.1:54701/         # or name the bus once for every tool
+    svamaster status --json
+    svamaster monitor --duration 10
+    svamaster fault inject --sensor position --kind ZERO_VOLT
+    svamaster nmt reset
+
+The bus: --bus (or python-can's -i/-c), else $SVA_BUS, else python-can's configuration
+(~/.canrc, CAN_INTERFACE/CAN_CHANNEL, ...); with none of them svamaster stops at once (exit 2)
+rather than talk to an in-process bus where no node can be.
 
 Actuator commands (``open close esd hold preload reset goto``) are written to 0x2000 by SDO;
 unless ``--no-wait`` the tool then waits, on the state received by TPDO, for open -> S5,
 close -> S4, esd -> S8, hold -> S6, preload -> S4, reset -> S8 or S4, goto -> S4, S5 or S6,
 showing the state and the position from TPDO1 on stderr. ``status``, ``monitor`` and the
 actuator commands first put the node OPERATIONAL (PDOs flow only there) unless
-``--no-start``. Fault injection needs a node started with ``--test-mode``.
+``--no-start``. ``--timeout`` bounds the waits of the actuator commands, ``status``,
+``monitor`` and ``nmt``; each sub-command offers only the options it acts on. Fault injection
+needs a node started with ``--test-mode``.
 
-Exit status: 0 done; 1 error (no answer from the node, SDO abort, bus error); 2 bad usage;
-3 refused by the device (the reason is printed); 4 timed out; 5 the actuator went to another
+Exit status: 0 done (also when a reader such as ``head`` closes stdout); 1 error (no
+answer from the node, SDO abort, bus error); 2 bad usage or no bus named; 3 refused by the device (the reason is printed); 4 timed out; 5 the actuator went to another
 state while waiting (fault S11, ESD); 130 interrupted while waiting.
 """
 
@@ -392,8 +399,8 @@ def _no_bus_message(spec: BusSpec) -> str:
     return (f"error: no CAN bus named, so svamaster would use {spec}, an in-process bus "
             "where no node can answer. Name the bus of the node: --bus hub (svahub at "
             f"{DEFAULT_HUB_URL}), --bus ws://127.0.0.1:PORT/, --bus vcan0; or set "
-            "SVA_BUS=SPEC; or python-can's configuration (~/.canrc, can.ini, "
-            "CAN_INTERFACE/CAN_CHANNEL)")
+            "SVA_BUS=SPEC; or python-can's configuration (~/.canrc, ~/can.conf, can.ini on "
+            "Windows, CAN_INTERFACE/CAN_CHANNEL)")
 
 
 def _bus_text(spec: BusSpec) -> str:
