@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
+import os
 from collections.abc import Sequence
 from pathlib import Path
 
+import can
 import pytest
 
-from sva.bus import DEFAULT_BITRATE
+from sva.bus import DEFAULT_BITRATE, parse_bus_spec
 from sva.cli import common
 from sva.cli.common import (
     THIRD_PARTY_LOGGERS,
@@ -277,3 +280,33 @@ def test_pipe_safe_turns_a_closed_stdout_into_status_0(monkeypatch: pytest.Monke
     assert tool([]) == 0 and calls == ["ran", "silenced"]
     with pytest.raises(OSError, match="I/O error"):
         failing([])
+
+
+@pytest.mark.parametrize(
+    ("code", "words"),
+    [
+        (errno.EAFNOSUPPORT, "this kernel has no SocketCAN"),  # this machine: no vcan module
+        (errno.ENODEV, "no network interface vcan7"),  # module there, interface not made
+    ],
+)
+def test_socketcan_open_failure_says_what_to_do(
+    code: int, words: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def refuse(**_: object) -> can.BusABC:
+        raise OSError(code, os.strerror(code))
+
+    monkeypatch.setattr(can, "Bus", refuse)
+    with pytest.raises(can.CanInitializationError) as info:
+        parse_bus_spec("vcan7").open()
+    text = str(info.value)
+    assert words in text and "scripts/setup-vcan.sh" in text and "--bus hub" in text
+
+
+def test_other_open_failures_get_no_vcan_hint(monkeypatch: pytest.MonkeyPatch) -> None:
+    def refuse(**_: object) -> can.BusABC:
+        raise OSError(errno.EACCES, "Permission denied")
+
+    monkeypatch.setattr(can, "Bus", refuse)
+    with pytest.raises(can.CanInitializationError) as info:
+        parse_bus_spec("vcan7").open()
+    assert str(info.value) == "cannot open CAN bus vcan7: [Errno 13] Permission denied"

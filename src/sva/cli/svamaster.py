@@ -22,8 +22,9 @@ actuator commands first put the node OPERATIONAL (PDOs flow only there) unless
 needs a node started with ``--test-mode``.
 
 Exit status: 0 done (also when a reader such as ``head`` closes stdout); 1 error (no
-answer from the node, SDO abort, bus error); 2 bad usage or no bus named; 3 refused by the device (the reason is printed); 4 timed out; 5 the actuator went to another
-state while waiting (fault S11, ESD); 130 interrupted while waiting.
+answer from the node, SDO abort, bus error); 2 bad usage or no bus named; 3 refused by the
+device (the reason is printed); 4 timed out; 5 the actuator went to another state while
+waiting (fault S11, ESD); 130 interrupted while waiting.
 """
 
 from __future__ import annotations

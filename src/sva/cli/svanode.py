@@ -134,7 +134,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     try:
         bus = _open_bus(args, parser, stop)
-    except (can.CanError, OSError, ValueError) as exc:
+    except can.CanError as exc:  # names the bus and, where it can, what to do
+        print(f"svanode: error: {exc}", file=sys.stderr)
+        return 1
+    except (OSError, ValueError) as exc:
         print(f"svanode: error: cannot open the bus: {exc}", file=sys.stderr)
         return 1
     old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
