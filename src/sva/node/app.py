@@ -43,6 +43,7 @@ from sva.firmware import Firmware, Status
 from sva.firmware.io import ActuatorIO, FaultInjector
 from sva.node.device import CanopenDevice
 from sva.node.errors import AbortCode
+from sva.node.lss import LssStore
 from sva.node.od import Value
 from sva.node.publish import StatusWriter
 from sva.profile import (
@@ -94,6 +95,9 @@ class ActuatorNode:
     :param io: the actuator's hardware; it outlives firmware resets. In test mode, fault
         injection (0x2101) needs an I/O that is also a
         :class:`~sva.firmware.io.FaultInjector`.
+    :param node_id: 1..127, or 0xFF: unconfigured, waiting for a node-ID by LSS.
+    :param serial_number: 0x1018 sub 4 (the LSS address); ``lss_store``: where LSS store
+        configuration writes (see :mod:`sva.node.lss`).
     """
 
     def __init__(self, bus: can.BusABC, node_id: int, eds_path: str | PathLike[str],
@@ -101,7 +105,8 @@ class ActuatorNode:
                  speed: float = 1.0, test_mode: bool = False,
                  parameter_file: str | PathLike[str] | None = None,
                  clock: Callable[[], float] = time.monotonic, max_lag: float = 1.0,
-                 publish_period: float = 0.01) -> None:
+                 publish_period: float = 0.01, serial_number: int | None = None,
+                 lss_store: LssStore | None = None) -> None:
         if not speed > 0.0:
             raise ValueError("speed must be > 0")
         self.config = config or ActuatorConfig()
@@ -116,7 +121,8 @@ class ActuatorNode:
         self.status: Status = self.firmware.boot(io.read())
         self.stats = LoopStats(period_us=round(self.firmware.dt * 1e6))
         self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
-                                    parameter_file=parameter_file)
+                                    parameter_file=parameter_file,
+                                    serial_number=serial_number, lss_store=lss_store)
         self._writer = StatusWriter(self._set, self._publish_channel, self.device.raise_error,
                                     self.device.clear_error)
         self._after_commit: tuple[Command, float] | None = None

@@ -27,6 +27,7 @@ from sva.node.dispatch import FrameDispatcher
 from sva.node.emcy import ActiveError, EmcyProducer
 from sva.node.errors import NodeError, SdoAbort
 from sva.node.heartbeat import HeartbeatProducer
+from sva.node.lss import LssSlave, LssStore, rebase_node_id, set_serial_number, valid_node_id
 from sva.node.nmt import NmtSlave, StateListener
 from sva.node.objects import ObjectStore, Origin, WriteVeto
 from sva.node.od import DeviceDictionary, Entry, Value, load_object_dictionary
@@ -37,6 +38,7 @@ from sva.node.supervision import HeartbeatSupervision
 from sva.node.sync import SyncConsumer, check_cob_id
 from sva.profile import ChannelStatus, Cia301, ErrorRegister, NmtState, cob
 from sva.profile.enums import EMCY_MONITORING_CLASS
+from sva.profile.lss import DEFAULT_BIT_TIMING
 from sva.profile.objects import (
     ALL_INDICES,
     APPLICATION_RANGE,
@@ -79,7 +81,7 @@ class CanopenDevice:
     """A CANopen device (CiA 301 slave, CiA 443 objects) on a python-can bus.
 
     :param bus: the bus to use; the device does not shut it down.
-    :param node_id: 1..127.
+    :param node_id: 1..127, or 0xFF: unconfigured, LSS only until a master gives it one.
     :param eds_path: the EDS (normally ``eds/sva.eds``).
     :param clock: monotonic time source in seconds, used for events raised from the
         Notifier thread and as the default ``now`` of :meth:`process`.
@@ -87,6 +89,7 @@ class CanopenDevice:
         "save" is refused with 0x08000020 (nothing would survive a restart).
     :param sdo_timeout: seconds after which the SDO server aborts a segmented transfer whose
         client went silent (0x05040000), measured on ``clock``.
+    :param serial_number: 0x1018 sub 4 (default: the EDS's); ``lss_store``: see sva.node.lss.
     :param use_notifier: if False, no Notifier is started: feed received frames to
         :attr:`listener` yourself (e.g. from a redundancy layer).
     """
@@ -101,9 +104,10 @@ class CanopenDevice:
         parameter_file: str | PathLike[str] | None = None,
         use_notifier: bool = True,
         sdo_timeout: float = DEFAULT_SDO_TIMEOUT,
+        serial_number: int | None = None, lss_store: LssStore | None = None,
     ) -> None:
-        if not 1 <= node_id <= 127:
-            raise ValueError(f"node-ID must be 1..127, not {node_id}")
+        if not valid_node_id(node_id):
+            raise ValueError(f"node-ID must be 1..127 or 0xFF (unconfigured), not {node_id}")
         self.bus = bus
         self.node_id = node_id
         self._clock = clock
@@ -120,6 +124,8 @@ class CanopenDevice:
         self._store = ObjectStore(self.dictionary)
         self._storage = ParameterStorage(self._store, parameter_file)
         self._network = canopen.Network(bus)  # used to send (and by LocalNode's SDO server)
+        self._sdo_timeout = sdo_timeout
+        self._lss = _lss_slave(self, node_id, lss_store, serial_number)
 
         self._nmt = NmtSlave(
             node_id,
@@ -172,13 +178,11 @@ class CanopenDevice:
             self._dispatcher.clear()
             self._pdo.forget_subscriptions()
             self._supervision.forget()
-            self._dispatcher.subscribe(cob.NMT, self._nmt.on_command)
-            self._dispatcher.subscribe(self._sdo.rx_cobid, self._sdo.on_request)
+            self._dispatcher.subscribe(cob.LSS_MASTER, self._lss.on_request)
             if self._use_notifier:
                 self._notifier = can.Notifier(self.bus, [self._dispatcher], timeout=0.02)
             self._configure_services(self._clock())
-            self._nmt.boot()
-            self._heartbeat.restart(self._clock())
+            _go_online(self, self._clock())  # NMT, SDO, boot-up, heartbeat: configured only
 
     def stop(self) -> None:
         """Stop all services and listeners; the bus stays open. Safe to call twice."""
@@ -240,7 +244,7 @@ class CanopenDevice:
     def process(self, now: float | None = None) -> None:
         """Run the timers (heartbeat, heartbeat consumer, EMCY inhibit, TPDO timers)."""
         with self._lock:
-            if not self._running:
+            if not self._running or not self._lss.configured:  # unconfigured: LSS only
                 return
             if now is None:
                 now = self._clock()
@@ -383,6 +387,8 @@ class CanopenDevice:
 
     # -- frames --------------------------------------------------------------------------
     def _send(self, can_id: int, data: bytes) -> None:
+        if self._lss.muted(self._clock()):  # LSS bit-timing switch: silent meanwhile
+            return
         try:
             self._network.send_message(can_id, data)
         except Exception as exc:  # can.CanError, or a bus shut down under us
@@ -460,6 +466,7 @@ class CanopenDevice:
         self._reset_communication()
 
     def _reset_communication(self) -> None:
+        _bind_node_id(self, self._lss.reset_communication())
         logger.info("Node %d: reset communication", self.node_id)
         now = self._clock()
         self._sdo.reset()
@@ -469,5 +476,65 @@ class CanopenDevice:
         self._emcy.forget(lambda code: code & mask == value)
         self._emcy.reset_communication()
         self._configure_services(now)
-        self._nmt.boot()
-        self._heartbeat.restart(now)
+        _go_online(self, now)
+
+
+# -- LSS (CiA 305): the node-ID can change at reset communication ------------------------------
+def _lss_slave(
+    device: CanopenDevice, node_id: int, store: LssStore | None, serial_number: int | None
+) -> LssSlave:
+    """The device's LSS slave; the serial number is set before the power-on reload."""
+    if serial_number is not None:
+        set_serial_number(device.dictionary, serial_number)
+    stored = store.load() if store is not None else None
+    def identity() -> tuple[int, int, int, int]:
+        vendor, product, revision, serial = (
+            int(device._store.value(o.index, o.subindex)) for o in
+            (Cia301.VENDOR_ID, Cia301.PRODUCT_CODE, Cia301.REVISION, Cia301.SERIAL_NUMBER))
+        return vendor, product, revision, serial
+
+    lss = LssSlave(
+        identity,
+        device._send,
+        device._clock,
+        node_id=node_id,
+        bit_timing=stored.bit_timing if stored is not None else DEFAULT_BIT_TIMING,
+        store=store,
+        on_configured=device._reset_communication,
+    )
+    device._reset_hooks.append(lss.reset_node)  # NMT reset node: back to the stored values
+    return lss
+
+
+def _bind_node_id(device: CanopenDevice, node_id: int) -> None:
+    """Move the node-ID dependent services to ``node_id`` (before reset communication reloads
+    the communication objects, which then take the new ``$NODEID`` defaults)."""
+    if node_id == device.node_id:
+        return
+    logger.info("Node-ID 0x%02X -> 0x%02X", device.node_id, node_id)
+    device._dispatcher.unsubscribe(device._sdo.rx_cobid, device._sdo.on_request)
+    device.node_id = node_id
+    device._nmt.node_id = node_id
+    device._heartbeat.cob_id = cob.heartbeat(node_id)
+    rebase_node_id(device.dictionary, node_id)
+    device._sdo = SdoService(node_id, device._store, device._network, device._sdo_served,
+                             device._clock, device._sdo_timeout)
+    # An unconfigured node stayed INITIALISING, so the supervision never restarted: do it now.
+    device._supervision.forget()
+
+
+def _go_online(device: CanopenDevice, now: float) -> None:
+    """End of a start or reset: a configured node serves NMT and SDO, sends its boot-up and
+    its heartbeat; an unconfigured one (0xFF) sends nothing and answers LSS only."""
+    nmt, sdo, dispatcher = device._nmt, device._sdo, device._dispatcher
+    if device._lss.configured:
+        dispatcher.subscribe(cob.NMT, nmt.on_command)
+        dispatcher.subscribe(sdo.rx_cobid, sdo.on_request)
+        nmt.boot()
+        device._heartbeat.restart(now)
+    else:
+        dispatcher.unsubscribe(cob.NMT, nmt.on_command)
+        dispatcher.unsubscribe(sdo.rx_cobid, sdo.on_request)
+        nmt.halt()
+        device._heartbeat.stop()
+        logger.info("Node unconfigured (node-ID 0xFF): waiting for LSS")
