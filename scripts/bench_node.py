@@ -146,8 +146,9 @@ def bench_cpu(seconds: float) -> dict[str, float]:
     with Hub() as hub:
         url = hub.url
         proc = subprocess.Popen(
-            [sys.executable, "-m", "sva.cli.svanode", "--bus", url, "--duration",
-             str(seconds + 10), "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            [sys.executable, "-m", "sva.cli.svanode", "--bus", url, "--node-id", "0x20",
+             "--duration", str(seconds + 10), "-q"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         bus = hub.open_local_bus()
         net = canopen.Network(bus)
         net.notifier = can.Notifier(bus, net.listeners, 0.1)

@@ -149,7 +149,8 @@ def line() -> Iterator[Line]:
         assert url.startswith("ws://127.0.0.1:") and url.endswith("/"), url
         node = Process(
             "svanode",
-            ["-m", "sva.cli.svanode", "--bus", url, "--speed", "20", "--test-mode"],
+            ["-m", "sva.cli.svanode", "--bus", url, "--node-id", "0x20", "--speed", "20",
+             "--test-mode"],
         )
         processes.append(node)
         banner = node.next_line()

@@ -6,6 +6,7 @@
     svamaster --bus ws://127.0.0.1:54701/ monitor --duration 10
     svamaster --bus vcan0 fault inject --sensor position --kind ZERO_VOLT
     svamaster --bus vcan0 nmt reset
+    svamaster --bus vcan0 lss scan --first 0x20 --store    # number the unconfigured nodes
 
 Actuator commands (``open close esd hold preload reset goto``) are written to 0x2000 by SDO;
 unless ``--no-wait`` the tool then waits, on the state received by TPDO, for open -> S5,
@@ -158,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("nmt", parents=[flow], help="send an NMT command")
     p.add_argument("nmt_command", choices=list(NMT_COMMANDS), metavar="NMT",
                    help=" | ".join(NMT_COMMANDS))
+    _add_lss_parser(sub)
     return parser
 
 
@@ -353,6 +355,90 @@ _RUNNERS: dict[str, Callable[[SvaMaster, argparse.Namespace], int]] = {
 }
 
 
+# -- lss (CiA 305) -------------------------------------------------------------------------
+def _u32(text: str) -> int:
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 <= value <= 0xFFFFFFFF:
+        raise argparse.ArgumentTypeError(f"must be 0..0xFFFFFFFF, got {text!r}")
+    return value
+
+
+def _add_lss_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    text = ("layer setting services (CiA 305): find and number nodes by their identity "
+            "(0x1018: vendor, product, revision, serial); see docs/lss.md")
+    p = sub.add_parser("lss", help="LSS: scan, set-id, store, identify", description=text)
+    p.add_argument("--lss-timeout", type=_positive_float, default=0.5, metavar="S",
+                   help="seconds to wait for each LSS answer (default 0.5; Fastscan costs one "
+                   "per 1 bit of an address)")
+    lss = p.add_subparsers(dest="lss_action", metavar="ACTION", required=True)
+    scan = lss.add_parser("scan", help="Fastscan the unconfigured nodes and number them from "
+                          "--first on")
+    scan.add_argument("--first", type=parse_node_id, help="first node-ID (default --node-id)")
+    scan.add_argument("--count", type=int, help="stop after this many nodes")
+    scan.add_argument("--store", action="store_true", help="store each node-ID in the node")
+    set_id = lss.add_parser("set-id", help="give one node (--serial, or --global) a node-ID")
+    set_id.add_argument("new_node_id", type=parse_node_id, metavar="NODE_ID")
+    set_id.add_argument("--store", action="store_true", help="store it in the node")
+    store = lss.add_parser("store", help="store a node's node-ID and bit timing in the node")
+    identify = lss.add_parser("identify", help="count the nodes within identity ranges, and "
+                              "the unconfigured ones")
+    for q in (set_id, store):
+        q.add_argument("--serial", type=_u32, help="the node's serial number (0x1018 sub 4)")
+        q.add_argument("--global", dest="all", action="store_true",
+                       help="address every LSS node: only with one node on the bus")
+    for q in (set_id, store, identify):
+        for name in ("vendor", "product", "revision")[:2 if q is identify else 3]:
+            q.add_argument(f"--{name}", type=_u32, help=f"{name} (default: the EDS's)")
+    for name in ("revision", "serial"):
+        identify.add_argument(f"--{name}-low", type=_u32, default=0, help=f"lowest {name}")
+        identify.add_argument(f"--{name}-high", type=_u32, default=0xFFFFFFFF,
+                              help=f"highest {name}")
+
+
+def _run_lss(bus: can.BusABC, args: argparse.Namespace, eds: object) -> int:
+    from sva.master.lss import LssAddress, LssFailure, LssTool, eds_identity
+
+    vendor, product, revision = eds_identity(str(eds))
+    vendor = vendor if getattr(args, "vendor", None) is None else args.vendor
+    product = product if getattr(args, "product", None) is None else args.product
+    if args.lss_action != "identify" and getattr(args, "revision", None) is not None:
+        revision = args.revision
+    address: LssAddress | None = None
+    if args.lss_action in ("set-id", "store"):
+        if (args.serial is None) == (not args.all):
+            print("svamaster: lss: give --serial N (one node) or --global", file=sys.stderr)
+            return EXIT_USAGE
+        if args.serial is not None:
+            address = LssAddress(vendor, product, revision, args.serial)
+    try:
+        with LssTool(bus, response_timeout=args.lss_timeout) as tool:
+            if args.lss_action == "scan":
+                first = args.node_id if args.first is None else args.first
+                found = tool.scan(first, count=args.count, store=args.store, on_found=lambda a, n:
+                                  print(f"found {a} -> node 0x{n:02X}", flush=True))
+                print(f"lss scan: {len(found)} node(s) numbered"
+                      f"{' and stored' if args.store and found else ''}")
+            elif args.lss_action == "set-id":
+                old = tool.set_node_id(address, args.new_node_id, store=args.store)
+                was = "unconfigured" if old == 0xFF else f"0x{old:02X}"
+                print(f"lss set-id: node {was} -> 0x{args.new_node_id:02X}"
+                      f"{' (stored)' if args.store else ''}")
+            elif args.lss_action == "store":
+                print(f"lss store: node 0x{tool.store(address):02X} stored its configuration")
+            else:
+                count = tool.identify(vendor, product, (args.revision_low, args.revision_high),
+                                      (args.serial_low, args.serial_high))
+                print(f"lss identify: {count} node(s) in range, "
+                      f"{tool.identify_non_configured()} unconfigured")
+    except LssFailure as exc:
+        print(f"svamaster: lss {args.lss_action}: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    return EXIT_OK
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -378,6 +464,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return code
 
     try:
+        if args.command == "lss":  # LSS addresses nodes by identity, not by node-ID
+            return _run_lss(bus, args, eds)
         with SvaMaster(bus, args.node_id, eds, sdo_timeout=args.sdo_timeout) as master:
             return _RUNNERS[args.command](master, args)
     except CommandRefused as exc:

@@ -8,6 +8,12 @@ Parameters saved with 0x1010 go to --params FILE, by default node-0xNN.json (per
 $SVA_STATE_DIR, else $XDG_STATE_HOME/sva, else ~/.local/state/sva; with --params none a save is
 refused (0x08000020) rather than acknowledged and lost at the next start.
 
+Without --node-id the node takes the node-ID its LSS store keeps (CiA 305 store configuration:
+--lss-store FILE, by default lss-sn-SSSSSSSS.json, the --serial number in hex, in the same
+directory); with none stored it comes up unconfigured and waits for a node-ID by LSS (it sends
+nothing and answers LSS only). Its parameters then go to node-sn-SSSSSSSS.json, which does not
+depend on the node-ID. An explicit --node-id wins over a stored one. See docs/lss.md.
+
 The object dictionary is imported from the EDS at start-up; the actuator loop runs at the
 control period of the configuration (100 Hz by default).  Ctrl-C or SIGTERM stops it cleanly
 (loop, heartbeat and EMCY stop, bus shut down) with exit status 0.
@@ -37,19 +43,25 @@ from sva.config.loader import ConfigError
 from sva.config.schema import ActuatorConfig
 from sva.node.app import ActuatorNode
 from sva.node.errors import NodeError
+from sva.node.lss import LssStore, default_lss_file, default_serial_parameter_file
 from sva.node.storage import default_parameter_file
+from sva.profile.lss import UNCONFIGURED
 from sva.sim.scenario import load_config
 from sva.world import World
 
 logger = logging.getLogger("sva.svanode")
+#: The EDS's serial number (0x1018 sub 4), svanode's default --serial.
+EDS_SERIAL_NUMBER = 1
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="svanode", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(parser)
-    parser.add_argument("--node-id", type=parse_node_id, default=0x20,
-                        help="CANopen node-ID, 1..127, decimal or 0x.. (default 0x20)")
+    parser.add_argument("--node-id", type=parse_node_id, default=None,
+                        help="CANopen node-ID, 1..127, decimal or 0x.. (default: the one the LSS "
+                        "store keeps, else unconfigured, waiting for LSS)")
+    _add_lss_arguments(parser)
     parser.add_argument("--config", metavar="FILE", help="actuator configuration YAML")
     parser.add_argument("--eds", metavar="FILE", help="EDS file (default eds/sva.eds)")
     parser.add_argument("--speed", type=float, default=1.0,
@@ -70,12 +82,57 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def parameter_file(args: argparse.Namespace) -> Path | None:
-    """The parameter file of ``--params``: the per-node default, a path, or None ('none')."""
+    """The parameter file of ``--params``: the per-node default (per serial number without
+    ``--node-id``), a path, or None ('none')."""
     if args.params is None:
+        if args.node_id is None:
+            return default_serial_parameter_file(args.serial)
         return default_parameter_file(args.node_id)
     if args.params.lower() == "none":
         return None
     return Path(args.params)
+
+
+# -- LSS (CiA 305) -------------------------------------------------------------------------------
+def _serial_number(text: str) -> int:
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 <= value <= 0xFFFFFFFF:
+        raise argparse.ArgumentTypeError(f"must be 0..0xFFFFFFFF, got {text!r}")
+    return value
+
+
+def _add_lss_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--serial", type=_serial_number, default=EDS_SERIAL_NUMBER,
+                        metavar="N", help="serial number, 0x1018 sub 4, the node's LSS address "
+                        "with the EDS identity; nodes on one bus need distinct ones (default "
+                        f"{EDS_SERIAL_NUMBER})")
+    parser.add_argument("--lss-store", metavar="FILE|none",
+                        help="file keeping the LSS store configuration (node-ID, bit timing; "
+                        "default: lss-sn-SSSSSSSS.json beside the parameter files); 'none': "
+                        "LSS store configuration is refused")
+
+
+def lss_store(args: argparse.Namespace) -> LssStore | None:
+    """The LSS store of ``--lss-store``: the per-serial-number default, a path, or None."""
+    if args.lss_store is None:
+        return LssStore(default_lss_file(args.serial))
+    if args.lss_store.lower() == "none":
+        return None
+    return LssStore(args.lss_store)
+
+
+def start_node_id(args: argparse.Namespace, store: LssStore | None) -> int:
+    """``--node-id``, else the stored LSS node-ID, else 0xFF (unconfigured)."""
+    stored = store.load() if store is not None else None
+    if args.node_id is not None:
+        if stored is not None and stored.node_id != args.node_id:
+            logger.warning("--node-id 0x%02X wins over the node-ID 0x%02X stored in %s",
+                           args.node_id, stored.node_id, store.path if store else "")
+        return int(args.node_id)
+    return stored.node_id if stored is not None else UNCONFIGURED
 
 
 def _add_reconnect_argument(parser: argparse.ArgumentParser) -> None:
@@ -142,10 +199,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         # The simulated world is the node's I/O: it outlives firmware resets (NMT reset node).
         world = World(config)
         params = parameter_file(args)
-        node = ActuatorNode(bus, args.node_id, eds, config, io=world, speed=args.speed,
-                            test_mode=args.test_mode, parameter_file=params)
+        store = lss_store(args)
+        node_id = start_node_id(args, store)
+        node = ActuatorNode(bus, node_id, eds, config, io=world, speed=args.speed,
+                            test_mode=args.test_mode, parameter_file=params,
+                            serial_number=args.serial, lss_store=store)
         node.start()
-        print(f"svanode: node 0x{args.node_id:02X} on {bus.channel_info}, "
+        name = "unconfigured (LSS)" if node_id == UNCONFIGURED else f"0x{node_id:02X}"
+        print(f"svanode: node {name} on {bus.channel_info}, serial 0x{args.serial:08X}, "
               f"loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}, "
               f"parameters {params if params is not None else 'not saved (--params none)'}",
               flush=True)
