@@ -457,3 +457,43 @@ def test_activate_bit_timing_silences_the_node(lss_rig: LssRig) -> None:
     lss_rig.clock.advance(1.0)
     lss.RESPONSE_TIMEOUT = 1.0
     assert lss.inquire_node_id() == 0x25
+
+
+# ---- svanode's start-up and the EDS ----------------------------------------------------------
+def test_svanode_node_id_store_and_parameter_file(monkeypatch: pytest.MonkeyPatch,
+                                                  tmp_path: Path) -> None:
+    from sva.cli.svanode import build_parser, lss_store, parameter_file, start_node_id
+
+    monkeypatch.setenv("SVA_STATE_DIR", str(tmp_path))
+    parser = build_parser()
+    args = parser.parse_args(["--serial", "0x1234"])
+    store = lss_store(args)
+    assert store is not None and store.path == tmp_path / "lss-sn-00001234.json"
+    assert parameter_file(args) == tmp_path / "node-sn-00001234.json"
+    assert start_node_id(args, store) == UNCONFIGURED  # nothing stored: unconfigured
+    store.save(LssConfig(0x33))
+    assert start_node_id(args, store) == 0x33  # the stored node-ID
+    explicit = parser.parse_args(["--serial", "0x1234", "--node-id", "0x21"])
+    assert start_node_id(explicit, lss_store(explicit)) == 0x21  # --node-id wins
+    assert parameter_file(explicit) == tmp_path / "node-0x21.json"
+    assert lss_store(parser.parse_args(["--lss-store", "none"])) is None
+    for bad in ("-1", "0x100000000", "ten"):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["--serial", bad])
+
+
+def test_eds_declares_lss_and_the_bit_rates_the_slave_accepts() -> None:
+    from configparser import RawConfigParser
+
+    from sva.cli.svanode import EDS_SERIAL_NUMBER
+    from sva.profile.lss import BIT_TIMING_KBITS
+
+    eds = RawConfigParser()
+    eds.read(EDS)
+    info = eds["DeviceInfo"]
+    assert info["LSS_Supported"] == "1"
+    declared = {index for index, kbits in BIT_TIMING_KBITS.items()
+                if info.get(f"BaudRate_{kbits}") == "1"}
+    assert declared == SUPPORTED_BIT_TIMINGS
+    assert int(eds["1018sub4"]["DefaultValue"], 0) == EDS_SERIAL_NUMBER
+    assert BIT_TIMING_KBITS[DEFAULT_BIT_TIMING] == 50  # SIIS Level 2
