@@ -99,6 +99,8 @@ def test_two_unconfigured_nodes_numbered_stored_commanded_and_restarted(
     first, second = (lss_bus.node(serial) for serial in SERIALS)
     assert lss_bus.svamaster("lss", "identify") == svamaster.EXIT_OK
     assert "2 node(s) in range, 2 unconfigured" in capsys.readouterr().out
+    assert lss_bus.svamaster("lss", "identify", "--serial-low", "0x11") == svamaster.EXIT_OK
+    assert "1 node(s) in range" in capsys.readouterr().out
     assert lss_bus.log.frames(since=mark) and not _boot_ups(lss_bus.log, mark)  # silent nodes
 
     assert lss_bus.svamaster("lss", "--lss-timeout", "0.25", "scan", "--first", hex(FIRST),

@@ -487,6 +487,7 @@ def _lss_slave(
     if serial_number is not None:
         set_serial_number(device.dictionary, serial_number)
     stored = store.load() if store is not None else None
+
     def identity() -> tuple[int, int, int, int]:
         vendor, product, revision, serial = (
             int(device._store.value(o.index, o.subindex)) for o in
