@@ -142,6 +142,11 @@ def test_set_id_and_store_by_serial_number(lss_bus: LssBus, capsys: Capture) -> 
     assert "no node with" in capsys.readouterr().err
     assert node.node_id == 0x40
     assert lss_bus.svamaster("lss", "set-id", "0x41") == svamaster.EXIT_USAGE
+    capsys.readouterr()
+    # The only node on the bus, addressed by a global switch.
+    assert lss_bus.svamaster("lss", "set-id", "0x42", "--global") == svamaster.EXIT_OK
+    assert "node 0x40 -> 0x42" in capsys.readouterr().out
+    assert node.node_id == 0x42
 
 
 # ---- bad input -------------------------------------------------------------------------------
