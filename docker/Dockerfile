@@ -39,4 +39,4 @@ USER sva
 # svanode exits 0 on SIGTERM (docker stop).
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["svanode"]
-CMD ["--bus", "ws://127.0.0.1:54701/"]
+CMD ["--bus", "ws://127.0.0.1:54701/", "--node-id", "0x20"]

@@ -151,7 +151,8 @@ def line() -> Iterator[NodeLine]:
         env = tool_env(home, SVA_BUS=hub.url)
         with log.open("w") as out:
             node = subprocess.Popen(
-                [sys.executable, "-m", "sva.cli.svanode", "--speed", "20", "--params", "none"],
+                [sys.executable, "-m", "sva.cli.svanode", "--node-id", "0x20", "--speed", "20",
+                 "--params", "none"],
                 env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
         try:
             banner = "svanode: node 0x20 on "

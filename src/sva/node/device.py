@@ -24,8 +24,9 @@ import canopen
 
 from sva.node.dispatch import FrameDispatcher
 from sva.node.emcy import ActiveError, EmcyProducer
-from sva.node.errors import AbortCode, NodeError, SdoAbort
+from sva.node.errors import NodeError, SdoAbort
 from sva.node.heartbeat import HeartbeatConsumer, HeartbeatProducer
+from sva.node.lss import LssSlave, LssStore, rebase_node_id, set_serial_number, valid_node_id
 from sva.node.nmt import NmtSlave, StateListener
 from sva.node.objects import ObjectStore, Origin, WriteVeto
 from sva.node.od import DeviceDictionary, Entry, Value, load_object_dictionary
@@ -36,6 +37,7 @@ from sva.node.supervision import HeartbeatSupervision
 from sva.node.sync import SyncConsumer, check_cob_id
 from sva.profile import ChannelStatus, Cia301, ErrorRegister, NmtState, cob
 from sva.profile.enums import EMCY_MONITORING_CLASS
+from sva.profile.lss import DEFAULT_BIT_TIMING
 from sva.profile.objects import (
     ALL_INDICES,
     APPLICATION_RANGE,
@@ -74,11 +76,26 @@ class DeviceStats:
     observer_errors: int = 0
 
 
+def channel_status(value: float, lower: float, upper: float, *, invalid: bool = False,
+                   substituted: bool = False) -> ChannelStatus:
+    """The CiA 443 channel status byte of ``value`` against its limits."""
+    status = ChannelStatus(0)
+    if invalid:
+        status |= ChannelStatus.INVALID
+    if substituted:
+        status |= ChannelStatus.SUBSTITUTED
+    if value > upper:
+        status |= ChannelStatus.ABOVE_UPPER
+    if value < lower:
+        status |= ChannelStatus.BELOW_LOWER
+    return status
+
+
 class CanopenDevice:
     """A CANopen device (CiA 301 slave, CiA 443 objects) on a python-can bus.
 
     :param bus: the bus to use; the device does not shut it down.
-    :param node_id: 1..127.
+    :param node_id: 1..127, or 0xFF: unconfigured, LSS only until a master gives it one.
     :param eds_path: the EDS (normally ``eds/sva.eds``).
     :param clock: monotonic time source in seconds, used for events raised from the
         Notifier thread and as the default ``now`` of :meth:`process`.
@@ -88,6 +105,7 @@ class CanopenDevice:
         client went silent (0x05040000), measured on ``clock``.
     :param write_veto: the application's veto (:meth:`set_write_veto`), given here so that the
         replay of the saved parameters in the constructor runs it too.
+    :param serial_number: 0x1018 sub 4 (default: the EDS's); ``lss_store``: see sva.node.lss.
     :param use_notifier: if False, no Notifier is started: feed received frames to
         :attr:`listener` yourself (e.g. from a redundancy layer).
     """
@@ -103,9 +121,10 @@ class CanopenDevice:
         use_notifier: bool = True,
         sdo_timeout: float = DEFAULT_SDO_TIMEOUT,
         write_veto: WriteVeto | None = None,
+        serial_number: int | None = None, lss_store: LssStore | None = None,
     ) -> None:
-        if not 1 <= node_id <= 127:
-            raise ValueError(f"node-ID must be 1..127, not {node_id}")
+        if not valid_node_id(node_id):
+            raise ValueError(f"node-ID must be 1..127 or 0xFF (unconfigured), not {node_id}")
         self.bus = bus
         self.node_id = node_id
         self._clock = clock
@@ -122,6 +141,8 @@ class CanopenDevice:
         self._store = ObjectStore(self.dictionary)
         self._storage = ParameterStorage(self._store, parameter_file)
         self._network = canopen.Network(bus)  # used to send (and by LocalNode's SDO server)
+        self._sdo_timeout = sdo_timeout
+        self._lss = _lss_slave(self, node_id, lss_store, serial_number)
 
         self._nmt = NmtSlave(
             node_id,
@@ -154,7 +175,8 @@ class CanopenDevice:
             subscribe=lambda can_id: self._dispatcher.subscribe(can_id, self._pdo.on_rpdo),
             unsubscribe=lambda can_id: self._dispatcher.unsubscribe(can_id, self._pdo.on_rpdo),
         )
-        self._store.add_check((Cia301.SYNC_COB_ID.index,), self._check_sync_cob_id)
+        self._store.add_check((Cia301.SYNC_COB_ID.index,), lambda entry, value: check_cob_id(
+            int(value), taken=self._pdo.valid_cob_ids()))
         self._store.set_veto(write_veto)
         # Every check is registered now, the application's veto included: the saved values
         # pass them as SDO writes would.
@@ -173,13 +195,11 @@ class CanopenDevice:
             self._dispatcher.clear()
             self._pdo.forget_subscriptions()
             self._supervision.forget()
-            self._dispatcher.subscribe(cob.NMT, self._nmt.on_command)
-            self._dispatcher.subscribe(self._sdo.rx_cobid, self._sdo.on_request)
+            self._dispatcher.subscribe(cob.LSS_MASTER, self._lss.on_request)
             if self._use_notifier:
                 self._notifier = can.Notifier(self.bus, [self._dispatcher], timeout=0.02)
             self._configure_services(self._clock())
-            self._nmt.boot()
-            self._heartbeat.restart(self._clock())
+            _go_online(self, self._clock())  # NMT, SDO, boot-up, heartbeat: configured only
 
     def stop(self) -> None:
         """Stop all services and listeners; the bus stays open. Safe to call twice."""
@@ -233,18 +253,10 @@ class CanopenDevice:
             return stats
 
     # -- periodic ------------------------------------------------------------------------
-    def _check_sync_cob_id(self, entry: Entry, value: Value) -> int | None:
-        """0x1005: CiA 301's checks, and not the CAN-ID of a valid PDO (one CAN-ID, one
-        service)."""
-        code = check_cob_id(int(value))
-        if code is None and int(value) & cob.CAN_ID_MASK in self._pdo.valid_cob_ids():
-            return AbortCode.PARAMETER_INCOMPATIBLE
-        return code
-
     def process(self, now: float | None = None) -> None:
         """Run the timers (heartbeat, heartbeat consumer, EMCY inhibit, TPDO timers)."""
         with self._lock:
-            if not self._running:
+            if not self._running or not self._lss.configured:  # unconfigured: LSS only
                 return
             if now is None:
                 now = self._clock()
@@ -313,17 +325,9 @@ class CanopenDevice:
             raise ValueError(f"channels are numbered from 1, not {channel}")
         base = len(CHANNEL_FIELDS) * (channel - 1)
         with self._lock:
-            upper = float(self._store.value(index, base + _UPPER))
-            lower = float(self._store.value(index, base + _LOWER))
-            status = ChannelStatus(0)
-            if invalid:
-                status |= ChannelStatus.INVALID
-            if substituted:
-                status |= ChannelStatus.SUBSTITUTED
-            if value > upper:
-                status |= ChannelStatus.ABOVE_UPPER
-            if value < lower:
-                status |= ChannelStatus.BELOW_LOWER
+            status = channel_status(value, float(self._store.value(index, base + _LOWER)),
+                                    float(self._store.value(index, base + _UPPER)),
+                                    invalid=invalid, substituted=substituted)
             self._store.set(index, base + _VALUE, float(value), Origin.APPLICATION)
             self._store.set(index, base + _STATUS, int(status), Origin.APPLICATION)
             return int(status)
@@ -395,6 +399,8 @@ class CanopenDevice:
 
     # -- frames --------------------------------------------------------------------------
     def _send(self, can_id: int, data: bytes) -> None:
+        if self._lss.muted(self._clock()):  # LSS bit-timing switch: silent meanwhile
+            return
         try:
             self._network.send_message(can_id, data)
         except Exception as exc:  # can.CanError, or a bus shut down under us
@@ -469,6 +475,7 @@ class CanopenDevice:
         self._reset_communication()
 
     def _reset_communication(self) -> None:
+        _bind_node_id(self, self._lss.reset_communication())
         logger.info("Node %d: reset communication", self.node_id)
         now = self._clock()
         self._sdo.reset()
@@ -478,5 +485,66 @@ class CanopenDevice:
         self._emcy.forget(lambda code: code & mask == value)
         self._emcy.reset_communication()
         self._configure_services(now)
-        self._nmt.boot()
-        self._heartbeat.restart(now)
+        _go_online(self, now)
+
+
+# -- LSS (CiA 305): the node-ID can change at reset communication ------------------------------
+def _lss_slave(
+    device: CanopenDevice, node_id: int, store: LssStore | None, serial_number: int | None
+) -> LssSlave:
+    """The device's LSS slave; the serial number is set before the power-on reload."""
+    if serial_number is not None:
+        set_serial_number(device.dictionary, serial_number)
+    stored = store.load() if store is not None else None
+
+    def identity() -> tuple[int, int, int, int]:
+        vendor, product, revision, serial = (
+            int(device._store.value(o.index, o.subindex)) for o in
+            (Cia301.VENDOR_ID, Cia301.PRODUCT_CODE, Cia301.REVISION, Cia301.SERIAL_NUMBER))
+        return vendor, product, revision, serial
+
+    lss = LssSlave(
+        identity,
+        device._send,
+        device._clock,
+        node_id=node_id,
+        bit_timing=stored.bit_timing if stored is not None else DEFAULT_BIT_TIMING,
+        store=store,
+        on_configured=device._reset_communication,
+    )
+    device._reset_hooks.append(lss.reset_node)  # NMT reset node: back to the stored values
+    return lss
+
+
+def _bind_node_id(device: CanopenDevice, node_id: int) -> None:
+    """Move the node-ID dependent services to ``node_id`` (before reset communication reloads
+    the communication objects, which then take the new ``$NODEID`` defaults)."""
+    if node_id == device.node_id:
+        return
+    logger.info("Node-ID 0x%02X -> 0x%02X", device.node_id, node_id)
+    device._dispatcher.unsubscribe(device._sdo.rx_cobid, device._sdo.on_request)
+    device.node_id = node_id
+    device._nmt.node_id = node_id
+    device._heartbeat.cob_id = cob.heartbeat(node_id)
+    rebase_node_id(device.dictionary, node_id)
+    device._sdo = SdoService(node_id, device._store, device._network, device._sdo_served,
+                             device._clock, device._sdo_timeout)
+    # An unconfigured node stayed INITIALISING, so the supervision never restarted: do it now.
+    device._supervision.forget()
+
+
+def _go_online(device: CanopenDevice, now: float) -> None:
+    """End of a start or reset: a configured node serves NMT and SDO, sends its boot-up and
+    its heartbeat; an unconfigured one (0xFF) sends nothing and answers LSS only."""
+    nmt, sdo, dispatcher = device._nmt, device._sdo, device._dispatcher
+    if device._lss.configured:
+        dispatcher.subscribe(cob.NMT, nmt.on_command)
+        dispatcher.subscribe(sdo.rx_cobid, sdo.on_request)
+        nmt.boot()
+        device._heartbeat.restart(now)
+    else:
+        dispatcher.unsubscribe(cob.NMT, nmt.on_command)
+        dispatcher.unsubscribe(sdo.rx_cobid, sdo.on_request)
+        nmt.halt()
+        device._heartbeat.stop()
+        logger.info("Node unconfigured (node-ID 0xFF): waiting for LSS")

@@ -10,7 +10,7 @@ the restriction applies whatever bit 31 says.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 
 from sva.node.errors import AbortCode
 from sva.node.pdo import is_restricted_can_id
@@ -22,12 +22,15 @@ logger = logging.getLogger(__name__)
 SyncHandler = Callable[["int | None", float], None]
 
 
-def check_cob_id(value: int) -> int | None:
-    """Validate a write of 0x1005."""
+def check_cob_id(value: int, taken: Collection[int] = ()) -> int | None:
+    """Validate a write of 0x1005; ``taken``: the CAN-IDs of the valid PDOs (one CAN-ID, one
+    service: 0x06040043)."""
     if value & (cob.COB_ID_SYNC_GENERATE | cob.COB_ID_EXTENDED) or value & cob.EXTENDED_ID_BITS:
         return AbortCode.INVALID_VALUE
     if is_restricted_can_id(value & cob.CAN_ID_MASK):
         return AbortCode.INVALID_VALUE
+    if value & cob.CAN_ID_MASK in taken:
+        return AbortCode.PARAMETER_INCOMPATIBLE
     return None
 
 
