@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import logging
 import threading
 import time
 from collections.abc import Iterator
@@ -84,6 +85,24 @@ def test_publishes_snapshot_and_raises_emcy_on_substitution(bus: can.BusABC) -> 
         assert EmcyCode.POSITION_SENSOR not in node.device.active_errors
         assert not value(node, Sva.POSITION.status) & STATUS_SUBSTITUTED
         assert not value(node, Sva.POSITION_FLAGS) & 0x10
+    finally:
+        node.stop()
+
+
+def test_an_emcy_is_logged_once(bus: can.BusABC, caplog: pytest.LogCaptureFixture) -> None:
+    clock = FakeClock()
+    node = make(bus, test_mode=True, clock=clock)
+    world: World = node.io  # type: ignore[assignment]
+    node.device.start()
+    try:
+        with caplog.at_level(logging.DEBUG, logger="sva"):
+            world.inject_fault("position", FaultKind.ZERO_VOLT)
+            steps(node, clock, 5)
+        assert EmcyCode.POSITION_SENSOR in node.device.active_errors
+        code = f"0x{int(EmcyCode.POSITION_SENSOR):04X}"
+        lines = [r for r in caplog.records if r.levelno >= logging.WARNING
+                 and "EMCY" in r.getMessage() and code in r.getMessage()]
+        assert len(lines) == 1, [r.getMessage() for r in lines]
     finally:
         node.stop()
 

@@ -126,7 +126,8 @@ class StatusWriter:
                 reg = ErrorRegister.GENERIC | ErrorRegister.MANUFACTURER
                 self._raise(code, reg, data)
                 self.emcy_active.add(code)
-                logger.warning("t=%.2f EMCY 0x%04X raised", s.t, code)
+                # (sva.node.emcy logs every EMCY raised, at WARNING: once is enough)
+                logger.debug("t=%.2f EMCY 0x%04X raised", s.t, code)
             elif not active and code in self.emcy_active:
                 self._clear(code)
                 self.emcy_active.discard(code)
