@@ -31,7 +31,8 @@ CANOPEN_PRIVATE = frozenset({"_node", "_buffer", "_toggle", "_index", "_subindex
                              "_write_callbacks"})
 #: Private attributes sva.node.sdo adds itself (they must not collide with canopen's).
 OWN_PRIVATE = frozenset({"_device_node", "_downloading", "_server", "_is_served", "_clock",
-                         "_timeout", "_announced", "_deadline"})
+                         "_timeout", "_announced", "_deadline", "_block", "_continues",
+                         "_send_all"})
 TX_COBID = 0x585
 RX_COBID = 0x605
 
@@ -106,7 +107,13 @@ def test_sdo_server_construction_sets_the_transfer_state_sdo_py_resets() -> None
 def test_sdo_constants_have_their_cia301_values() -> None:
     expected = {"EXPEDITED": 0x02, "SIZE_SPECIFIED": 0x01, "TOGGLE_BIT": 0x10,
                 "NO_MORE_DATA": 0x01, "RESPONSE_ABORTED": 0x80,
-                "RESPONSE_SEGMENT_DOWNLOAD": 0x20}
+                "RESPONSE_SEGMENT_DOWNLOAD": 0x20,
+                # block transfer (sva.node.sdo_block)
+                "REQUEST_ABORTED": 0x80, "REQUEST_BLOCK_UPLOAD": 0xA0,
+                "REQUEST_BLOCK_DOWNLOAD": 0xC0, "RESPONSE_BLOCK_UPLOAD": 0xC0,
+                "RESPONSE_BLOCK_DOWNLOAD": 0xA0, "INITIATE_BLOCK_TRANSFER": 0,
+                "END_BLOCK_TRANSFER": 1, "BLOCK_TRANSFER_RESPONSE": 2, "START_BLOCK_UPLOAD": 3,
+                "BLOCK_SIZE_SPECIFIED": 0x02, "CRC_SUPPORTED": 0x04, "NO_MORE_BLOCKS": 0x80}
     for name, value in expected.items():
         contract(getattr(sdo_constants, name, None) == value,
                  f"canopen.sdo.constants.{name} == 0x{value:02X}")

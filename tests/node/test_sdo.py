@@ -180,8 +180,8 @@ def test_malformed_requests_get_defined_answers(rig: Rig,
     caplog.set_level(logging.INFO)
     rig.send(SDO_RX, bytes([0x00, 1, 2, 3, 4, 5, 6, 7]))  # segment, no transfer open
     rig.send(SDO_RX, bytes([0x60, 0, 0, 0, 0, 0, 0, 0]))  # upload segment, no transfer
-    rig.send(SDO_RX, bytes([0xC0, 0x00, 0x10, 0x00, 0, 0, 0, 0]))  # block download
-    rig.send(SDO_RX, bytes([0xA0, 0x00, 0x10, 0x00, 0x7F, 0, 0, 0]))  # block upload
+    rig.send(SDO_RX, bytes([0xC1, 0x00, 0x10, 0x00, 0, 0, 0, 0]))  # block download end: none open
+    rig.send(SDO_RX, bytes([0xA3, 0x00, 0x10, 0x00, 0, 0, 0, 0]))  # block upload start, none open
     rig.send(SDO_RX, bytes([0xE0, 0, 0, 0, 0, 0, 0, 0]))  # reserved command
     rig.send(SDO_RX, bytes([0x40, 0x00, 0x10]))  # short frame: not an SDO, dropped
     frames = rig.log.wait_count(SDO_TX, 5)
@@ -190,7 +190,8 @@ def test_malformed_requests_get_defined_answers(rig: Rig,
         assert struct.unpack_from("<L", frame, 4)[0] == 0x05040001
     assert rig.upload(0x1000) == u32(0x1BB)
     # A request the node refuses with an abort frame is the client's doing: no ERROR line
-    # (canopen logs one for each block download request).
+    # (canopen logs one for each block download request; block transfers themselves are
+    # served since issue 9, tests/node/test_sdo_block.py).
     assert [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR] == []
 
 

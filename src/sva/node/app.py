@@ -46,6 +46,7 @@ from sva.node.errors import AbortCode
 from sva.node.lss import LssStore
 from sva.node.od import Value
 from sva.node.publish import StatusWriter
+from sva.node.strokelog import StrokeLog
 from sva.profile import (
     SETTINGS,
     Command,
@@ -128,6 +129,10 @@ class ActuatorNode:
                                     parameter_file=parameter_file, write_veto=self._veto,
                                     serial_number=serial_number, lss_store=lss_store)
         self.firmware = Firmware(self.config)
+        # The node keeps the stroke history (object 0x2600); the firmware only reports.
+        self.strokes = StrokeLog()
+        self._strokes_written = -1
+        self.firmware.stroke_listeners.append(self.strokes.on_stroke)
         self.status: Status = self.firmware.boot(io.read())
         self.stats = LoopStats(period_us=round(self.firmware.dt * 1e6))
         self._writer = StatusWriter(self._set, self._publish_channel, self.device.raise_error,
@@ -225,6 +230,10 @@ class ActuatorNode:
                 _, status = fw.step(readings, fw.dt)
                 self.status = status
                 generation = self._generation
+                self.strokes.observe_torque(status.torque)
+                if self.strokes.generation != self._strokes_written:
+                    self._strokes_written = self.strokes.generation
+                    self._set(Sva.STROKE_LOG, self.strokes.encode())
             self.stats.steps += 1
             if t0 >= self._next_publish and self._publish(status, generation):
                 self._next_publish += self.publish_period
@@ -458,6 +467,8 @@ class ActuatorNode:
         where it is (the I/O, and the valve behind it, are not reset)."""
         with self._lock:
             self.firmware = Firmware(self.config)
+            self.firmware.stroke_listeners.append(self.strokes.on_stroke)
+            self._strokes_written = -1  # the reset put the object back to its default
             self.status = self.firmware.boot(self.io.read())
             self._generation += 1
         for code in list(self._writer.emcy_active):

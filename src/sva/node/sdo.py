@@ -35,7 +35,11 @@ from canopen import LocalNode
 from canopen.sdo import SdoServer
 from canopen.sdo.constants import (
     EXPEDITED,
+    INITIATE_BLOCK_TRANSFER,
     NO_MORE_DATA,
+    REQUEST_ABORTED,
+    REQUEST_BLOCK_DOWNLOAD,
+    REQUEST_BLOCK_UPLOAD,
     REQUEST_SEGMENT_DOWNLOAD,
     REQUEST_SEGMENT_UPLOAD,
     RESPONSE_ABORTED,
@@ -48,6 +52,7 @@ from canopen.sdo.constants import (
 from sva.node.errors import AbortCode, SdoAbort
 from sva.node.objects import ObjectStore, Origin
 from sva.node.od import Entry
+from sva.node.sdo_block import MAX_BLOCK_DOWNLOAD_SIZE, BlockDownload, BlockUpload, Phase
 from sva.profile import cob
 
 logger = logging.getLogger(__name__)
@@ -81,14 +86,16 @@ class DeviceSdoServer(SdoServer):
         self._downloading = False
         #: Size the open segmented download announced (None: not indicated).
         self._announced: int | None = None
-        #: When the open segmented transfer times out (None: no transfer open).
+        #: The open block transfer (None: none open).
+        self._block: BlockUpload | BlockDownload | None = None
+        #: When the open segmented or block transfer times out (None: no transfer open).
         self._deadline: float | None = None
         #: Transfers aborted with 0x05040000.
         self.timeouts = 0
 
     @property
     def transfer_open(self) -> bool:
-        return self._buffer is not None
+        return self._buffer is not None or self._block is not None
 
     def reset(self) -> None:
         """Forget any transfer in progress (reset communication)."""
@@ -97,6 +104,7 @@ class DeviceSdoServer(SdoServer):
         self._toggle = 0
         self._announced = None
         self._deadline = None
+        self._block = None
 
     def expire(self, now: float, *, answer: bool = True) -> bool:
         """End the open transfer if its timeout passed, with abort 0x05040000 if ``answer``;
@@ -118,14 +126,39 @@ class DeviceSdoServer(SdoServer):
             logger.debug("Dropping SDO request with DLC %d", len(data))
             return
         now = self._clock()
-        segment = data[0] & _CCS_MASK in (REQUEST_SEGMENT_DOWNLOAD, REQUEST_SEGMENT_UPLOAD)
+        segment = self._continues(data)
         # A late segment gets the timeout abort as its answer; any other request (a client
         # starting afresh) just finds the stale transfer gone: an abort sent then would be
         # taken for the answer to the new request.
         if self.expire(now, answer=segment) and segment:
             return
-        super().on_request(can_id, data, timestamp)
+        block = self._block
+        if (isinstance(block, BlockDownload) and block.phase is Phase.DOWNLOAD_SUB_BLOCK
+                and data[0] != REQUEST_ABORTED):
+            # A sub-block segment's byte 0 is its sequence number, not a command specifier.
+            try:
+                self._send_all(block.on_request(data))
+            except SdoAbort as exc:
+                self.abort(exc.code)
+        else:
+            super().on_request(can_id, data, timestamp)
         self._deadline = now + self._timeout if self.transfer_open else None
+
+    def _continues(self, data: bytearray) -> bool:
+        """Whether ``data`` goes on with an open transfer (rather than starting one)."""
+        ccs = data[0] & _CCS_MASK
+        if ccs in (REQUEST_SEGMENT_DOWNLOAD, REQUEST_SEGMENT_UPLOAD):
+            return True
+        if isinstance(self._block, BlockDownload):
+            return self._block.phase is Phase.DOWNLOAD_SUB_BLOCK or (
+                ccs == REQUEST_BLOCK_DOWNLOAD and data[0] & 0x01 != INITIATE_BLOCK_TRANSFER)
+        if isinstance(self._block, BlockUpload):
+            return ccs == REQUEST_BLOCK_UPLOAD and data[0] & 0x03 != INITIATE_BLOCK_TRANSFER
+        return False
+
+    def _send_all(self, frames: list[bytes]) -> None:
+        for frame in frames:
+            self.send_response(bytearray(frame))
 
     def abort(self, abort_code: int = AbortCode.GENERAL_ERROR) -> None:
         index = self._index if self._index is not None else 0
@@ -195,29 +228,60 @@ class DeviceSdoServer(SdoServer):
             self._buffer = None
 
     def block_upload(self, data: bytearray) -> None:
-        # canopen falls back to a plain upload answer, which a block client cannot parse.
+        block = self._block
+        if isinstance(block, BlockUpload):
+            frames = block.on_request(data)
+            if not frames:  # the client's end: the transfer is over, unanswered
+                self.reset()
+            self._send_all(frames)
+            return
         _command, index, subindex = SDO_STRUCT.unpack_from(data)
         self._index = index
         self._subindex = subindex
-        raise SdoAbort(AbortCode.INVALID_COMMAND, "block upload not supported")
+        if data[0] & 0x03 != INITIATE_BLOCK_TRANSFER or block is not None:
+            raise SdoAbort(AbortCode.INVALID_COMMAND, "no block upload open")
+        self.reset()
+        self._index, self._subindex = index, subindex
+        value = self._node.get_data(index, subindex, check_readable=True)
+        upload = BlockUpload(data, value)
+        self._block = upload
+        self.send_response(bytearray(upload.initiate_response()))
 
     def block_download(self, data: bytearray) -> None:
-        # The same answer as canopen's (0x05040001), without its ERROR line per request: a
-        # client trying a block transfer is no fault of this node, and a hostile one could
-        # fill the log with it. The abort frame tells the client; debug for the curious.
+        block = self._block
+        if isinstance(block, BlockDownload):
+            frames = block.on_request(data)
+            if block.data is not None:
+                self.reset()
+                self._index, self._subindex = block.index, block.subindex
+                self._node.set_data(block.index, block.subindex, block.data,
+                                    check_writable=True)
+            self._send_all(frames)
+            return
         _command, index, subindex = SDO_STRUCT.unpack_from(data)
         self._index = index
         self._subindex = subindex
-        logger.debug("Block download of 0x%04X:%02X refused (not supported)", index, subindex)
-        raise SdoAbort(AbortCode.INVALID_COMMAND, "block download not supported")
+        if data[0] & 0x01 != INITIATE_BLOCK_TRANSFER or block is not None:
+            raise SdoAbort(AbortCode.INVALID_COMMAND, "no block download open")
+        self.reset()
+        self._index, self._subindex = index, subindex
+        entry = self._device_node.check_download_target(index, subindex)
+        download = BlockDownload(data, entry.size)
+        if download.announced is not None:
+            _check_announced_size(entry.size, download.announced, MAX_BLOCK_DOWNLOAD_SIZE)
+        self._block = download
+        self.send_response(bytearray(download.initiate_response()))
 
 
-def _check_announced_size(size: int | None, announced: int) -> None:
-    """The size a segmented download announces, against the object's (None: a string)."""
+def _check_announced_size(
+    size: int | None, announced: int, limit: int = MAX_SEGMENTED_SIZE
+) -> None:
+    """The size a segmented or block download announces, against the object's (None: a
+    string or a domain) and the largest the transfer kind takes."""
     if size is not None and announced != size:
         code = AbortCode.LENGTH_TOO_HIGH if announced > size else AbortCode.LENGTH_TOO_LOW
         raise SdoAbort(code, f"{announced} bytes announced for a {size}-byte object")
-    if announced > MAX_SEGMENTED_SIZE:
+    if announced > limit:
         raise SdoAbort(AbortCode.OUT_OF_MEMORY, f"{announced} bytes announced")
 
 

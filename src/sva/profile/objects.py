@@ -213,6 +213,10 @@ class Sva:
     MASTER_LOSSES = Obj("master_losses", 0x2500, 5, U16)  # since power-on / reset node
     MASTER_REACTION_COMMAND = Obj("master_reaction_command", 0x2500, 6, U8)  # Command applied
 
+    # The last strokes, newest last, as one read-only DOMAIN (docs/block-transfer.md for its
+    # layout); long enough that a block upload is the transfer to read it with.
+    STROKE_LOG = Obj("stroke_log", 0x2600, 0, DataType.DOMAIN)
+
     HARDWARE_MODULE_VERSION = Obj("hardware_module_version", 0x6001, 1, U32)
 
     # CiA 443 process channels.
