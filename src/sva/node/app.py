@@ -131,8 +131,8 @@ class ActuatorNode:
         self.firmware = Firmware(self.config)
         # The node keeps the stroke history (object 0x2600); the firmware only reports.
         self.strokes = StrokeLog()
-        self._strokes_written = -1
         self.firmware.stroke_listeners.append(self.strokes.on_stroke)
+        self._write_stroke_log()  # an empty log, not the EDS's empty DOMAIN
         self.status: Status = self.firmware.boot(io.read())
         self.stats = LoopStats(period_us=round(self.firmware.dt * 1e6))
         self._writer = StatusWriter(self._set, self._publish_channel, self.device.raise_error,
@@ -232,8 +232,7 @@ class ActuatorNode:
                 generation = self._generation
                 self.strokes.observe_torque(status.torque)
                 if self.strokes.generation != self._strokes_written:
-                    self._strokes_written = self.strokes.generation
-                    self._set(Sva.STROKE_LOG, self.strokes.encode())
+                    self._write_stroke_log()
             self.stats.steps += 1
             if t0 >= self._next_publish and self._publish(status, generation):
                 self._next_publish += self.publish_period
@@ -256,6 +255,10 @@ class ActuatorNode:
         self.failed.set()
 
     # ---- object dictionary -----------------------------------------------------------------
+    def _write_stroke_log(self) -> None:
+        self._strokes_written = self.strokes.generation
+        self._set(Sva.STROKE_LOG, self.strokes.encode())
+
     def _set(self, obj: Obj, value: Value) -> None:
         self.device.set_value(obj.index, obj.subindex, value)
 
@@ -468,7 +471,7 @@ class ActuatorNode:
         with self._lock:
             self.firmware = Firmware(self.config)
             self.firmware.stroke_listeners.append(self.strokes.on_stroke)
-            self._strokes_written = -1  # the reset put the object back to its default
+            self._write_stroke_log()  # the log outlives a reset node; the object is rewritten
             self.status = self.firmware.boot(self.io.read())
             self._generation += 1
         for code in list(self._writer.emcy_active):
