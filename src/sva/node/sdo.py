@@ -15,6 +15,12 @@ is aborted with 0x05040000 once the SDO timeout passed since its last frame: by
 :meth:`SdoService.process` (the device's timers, on the node's clock), or at the latest when
 the next request arrives, so that a segment arriving after the timeout is never written.
 
+Block upload and download (CiA 301 block transfer, with CRC) are served by
+:mod:`sva.node.sdo_block`'s state machines; the same timer aborts a stalled block transfer
+with 0x05040000. While a block download receives a sub-block, every frame is a segment (its
+byte 0 a sequence number, not a command specifier) and is routed there before canopen's
+dispatch, except 0x80, which is a client's abort.
+
 This is the only module of the project that relies on canopen internals (canopen 2.4):
 SdoServer's private transfer state (``_node``, ``_buffer``, ``_toggle``, ``_index``,
 ``_subindex``), the handlers :meth:`SdoServer.on_request` dispatches to by command specifier,
