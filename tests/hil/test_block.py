@@ -2,15 +2,17 @@
 
 python canopen's block client reads the stroke log (0x2600) after real strokes and writes the
 target; raw frames bring a wrong CRC and a stalled transfer, which the node's SDO timeout ends
-with 0x05040000 on its own (real-time) clock.
+with 0x05040000 on its own (real-time) clock. ``svamaster log`` prints the log.
 """
 
 from __future__ import annotations
 
+import json
 import struct
 
 import pytest
 
+from sva.cli import svamaster
 from sva.node import strokelog
 from sva.node.sdo_block import crc16_ccitt
 from sva.profile import Command, State, Sva
@@ -79,3 +81,25 @@ def test_a_stalled_block_upload_is_ended_by_the_node(hil: Hil) -> None:
     assert frames[0][0] == 0x81
     assert frames[1][0] == 0x80 and struct.unpack_from("<L", frames[1], 4)[0] == 0x05040000
     assert hil.node.device.stats.sdo_timeouts == 1
+
+
+def test_svamaster_log_prints_the_strokes(hil: Hil, capsys: pytest.CaptureFixture[str]) -> None:
+    if hil.transport != "virtual":
+        pytest.skip("svamaster joins the test's in-process virtual channel by name")
+    channel = hil.network.bus.channel_id  # type: ignore[union-attr]
+    argv = ["--bus", f"virtual:{channel}", "--node-id", hex(NODE_ID), "log"]
+    assert svamaster.main(argv) == svamaster.EXIT_OK
+    assert capsys.readouterr().out.startswith("0 stroke(s), oldest first (4 bytes)")
+    hil.start_operational()
+    hil.wait_state(State.S4_CLOSED)
+    mark = hil.tpdo.mark()
+    assert hil.command(Command.OPEN) is None
+    hil.wait_state(State.S5_OPEN, STROKE, since=mark)
+    poll_until(lambda: len(read_log(hil)) == 1, hil.timeout(), "stroke logged")
+    assert svamaster.main(argv) == svamaster.EXIT_OK
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "1 stroke(s), oldest first (32 bytes)"
+    assert " open " in out[2] and out[2].endswith("S5_OPEN")
+    assert svamaster.main([*argv, "--json"]) == svamaster.EXIT_OK
+    (record,) = json.loads(capsys.readouterr().out)
+    assert record["kind"] == "open" and record["end_state"] == int(State.S5_OPEN)

@@ -202,6 +202,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="send an NMT command")
     p.add_argument("nmt_command", choices=list(NMT_COMMANDS), metavar="NMT",
                    help=" | ".join(NMT_COMMANDS))
+    p = sub.add_parser("log", parents=[common], help="the stroke log (0x2600), read by SDO "
+                       "block upload")
+    p.add_argument("--json", action="store_true", help="print JSON")
     _add_lss_parser(sub, common)
     return parser
 
@@ -389,7 +392,57 @@ def _run_nmt(master: SvaMaster, args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _run_log(master: SvaMaster, args: argparse.Namespace) -> int:
+    """Read the stroke log by block upload (it is up to 900 bytes) and print it."""
+    from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+
+    from sva.node import strokelog
+    from sva.profile import Sva
+
+    try:
+        with master.node.sdo[Sva.STROKE_LOG.index].open("rb", block_transfer=True) as stream:
+            data = stream.read()
+        records = strokelog.decode(data)
+    except SdoAbortedError as exc:
+        print(f"svamaster: log: the node refused the block upload: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except SdoCommunicationError as exc:
+        print(f"svamaster: log: {_no_answer_message(args.bus_spec, master.node_id, exc)}",
+              file=sys.stderr)
+        return EXIT_ERROR
+    except ValueError as exc:
+        print(f"svamaster: log: not a stroke log: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    if args.json:
+        print(json.dumps([r._asdict() for r in records], indent=2))
+        return EXIT_OK
+    print(f"{len(records)} stroke(s), oldest first ({len(data)} bytes)")
+    print("  end s   kind   dur s  target    end  src    eta  torque  state")
+    for r in records:
+        print(f"{r.t_end_ms / 1000:7.2f}  {r.kind:<5} {r.duration:6.2f} {r.target:7.2f} "
+              f"{r.end_position:6.2f}  {_src(_source_or_none(r.feedback_source)):<5} "
+              f"{r.eta_estimate:5.3f} {r.peak_torque:7.1f}  {_state(_state_or_none(r.end_state))}")
+    return EXIT_OK
+
+
+def _source_or_none(value: int) -> Enum | None:
+    from sva.profile import Source
+
+    try:
+        return Source(value)
+    except ValueError:
+        return None
+
+
+def _state_or_none(value: int) -> Enum | None:
+    try:
+        return State(value)
+    except ValueError:
+        return None
+
+
 _RUNNERS: dict[str, Callable[[SvaMaster, argparse.Namespace], int]] = {
+    "log": _run_log,
     **{word: _run_actuator_command for word in ACTUATOR_COMMANDS},
     "status": _run_status,
     "monitor": _run_monitor,
@@ -519,6 +572,7 @@ def _run(bus: can.BusABC, spec: BusSpec, args: argparse.Namespace) -> int:
     try:
         if args.command == "lss":  # LSS addresses nodes by identity, not by node-ID
             return _run_lss(bus, args, args.eds)
+        args.bus_spec = spec
         with SvaMaster(bus, args.node_id, args.eds, sdo_timeout=args.sdo_timeout) as master:
             return _RUNNERS[args.command](master, args)
     except CommandRefused as exc:
