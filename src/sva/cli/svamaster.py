@@ -7,6 +7,7 @@
     svamaster monitor --duration 10
     svamaster fault inject --sensor position --kind ZERO_VOLT
     svamaster nmt reset
+    svamaster log                                # the stroke log (0x2600), by SDO block upload
     svamaster lss scan --first 0x20 --store --bus vcan0   # number the unconfigured nodes
 
 The bus: --bus (or python-can's -i/-c), else $SVA_BUS, else python-can's configuration
