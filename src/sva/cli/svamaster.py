@@ -81,6 +81,8 @@ EXIT_TIMEOUT = 4
 EXIT_UNEXPECTED = 5
 EXIT_INTERRUPTED = 130
 
+#: How long ``status`` waits for the TPDOs before it reads the objects of the missing ones.
+STATUS_PDO_WINDOW = 0.15
 S = State
 _MOVING_FAILURES = frozenset({S.S11_FAULT, S.S7_ESD, S.S8_SAFE})
 #: command word -> (command, states that complete it, states that fail it)
@@ -139,6 +141,19 @@ def _flow_parser(*, start: bool, wait: bool, timeout: str) -> argparse.ArgumentP
     return flow
 
 
+def _json_parser() -> argparse.ArgumentParser:
+    as_json = argparse.ArgumentParser(add_help=False)
+    as_json.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
+                         help="print the result as JSON (NDJSON, one object a line, for "
+                         "monitor, scan and dump)")
+    return as_json
+
+
+def _emit(args: argparse.Namespace, text: str, result: dict[str, object]) -> None:
+    """Print a result: the text, or with --json one JSON object on one line."""
+    print(json.dumps(result) if args.json else text, flush=True)
+
+
 def _positive_float(text: str) -> float:
     try:
         value = float(text)
@@ -164,11 +179,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_connection_options(parser, top=True)
     parser.add_argument("--timeout", type=_positive_float, metavar="S", default=60.0,
                         help="default of the sub-command's --timeout (default 60)")
-    parser.set_defaults(no_start=False, no_wait=False)
+    parser.set_defaults(no_start=False, no_wait=False, json=False)
     common = argparse.ArgumentParser(add_help=False)
     _add_connection_options(common, top=False)
-    actuator = [common, _flow_parser(start=True, wait=True, timeout="actuator")]
-    data = [common, _flow_parser(start=True, wait=False, timeout="data")]
+    as_json = _json_parser()
+    actuator = [common, _flow_parser(start=True, wait=True, timeout="actuator"), as_json]
+    data = [common, _flow_parser(start=True, wait=False, timeout="data"), as_json]
 
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     helps = {"open": "open the valve (-> S5)", "close": "close the valve (-> S4)",
@@ -179,30 +195,34 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser(word, parents=actuator, help=text, description=text)
     p = sub.add_parser("goto", parents=actuator, help="move to a position (deg)")
     p.add_argument("degrees", type=float, metavar="DEG", help="target position, deg")
-    p = sub.add_parser("status", parents=data, help="show the actuator status")
-    p.add_argument("--json", action="store_true", help="print JSON")
+    sub.add_parser("status", parents=data, help="show the actuator status (from the PDOs on "
+                   "the bus and a few SDO reads)")
     p = sub.add_parser("monitor", parents=data, help="live process data from the PDOs")
     p.add_argument("--duration", type=_positive_float, metavar="S",
                    help="stop after S seconds (default: at Ctrl-C)")
     p.add_argument("--interval", type=_positive_float, default=0.1, metavar="S",
                    help="at most one line per S seconds (default 0.1)")
-    p = sub.add_parser("fault", parents=[common],
+    p = sub.add_parser("fault", parents=[common, as_json],
                        help="inject or clear a sensor fault (node in --test-mode)")
     fault = p.add_subparsers(dest="fault_action", metavar="ACTION", required=True)
-    inject = fault.add_parser("inject", parents=[common], help="inject a sensor fault")
+    inject = fault.add_parser("inject", parents=[common, as_json], help="inject a sensor fault")
     inject.add_argument("--sensor", choices=SENSOR_NAMES, required=True)
     inject.add_argument("--kind", type=_fault_kind, required=True,
                         help=f"fault kind: {', '.join(FAULT_KINDS)}")
     inject.add_argument("--value", type=float, default=0.0,
                         help="fault value: stuck value, bias, amplitude... (default 0)")
-    clear = fault.add_parser("clear", parents=[common], help="clear an injected sensor fault")
+    clear = fault.add_parser("clear", parents=[common, as_json],
+                             help="clear an injected sensor fault")
     clear.add_argument("--sensor", choices=SENSOR_NAMES, required=True)
     p = sub.add_parser("nmt", parents=[common, _flow_parser(start=False, wait=True,
-                                                            timeout="nmt")],
+                                                            timeout="nmt"), as_json],
                        help="send an NMT command")
     p.add_argument("nmt_command", choices=list(NMT_COMMANDS), metavar="NMT",
                    help=" | ".join(NMT_COMMANDS))
+    p.add_argument("--all", dest="nmt_all", action="store_true",
+                   help="broadcast to every node (node-ID 0); does not wait")
     _add_lss_parser(sub, common)
+    _add_raw_parsers(sub, common, as_json)
     return parser
 
 
@@ -303,7 +323,7 @@ def _run_actuator_command(master: SvaMaster, args: argparse.Namespace) -> int:
     target = args.degrees if args.command == "goto" else None
     master.command(command, target)
     if args.no_wait:
-        print(f"{args.command}: accepted")
+        _emit(args, f"{args.command}: accepted", {"command": args.command, "accepted": True})
         return EXIT_OK
     progress = Progress(args.command, sys.stderr)
     try:
@@ -311,19 +331,20 @@ def _run_actuator_command(master: SvaMaster, args: argparse.Namespace) -> int:
     finally:
         progress.done()
     data = master.process_data
-    print(f"{args.command}: {state.name} after {time.monotonic() - progress.start:.1f} s, "
-          f"position {_num(data.position).strip()} deg ({_src(data.position_source)})")
+    elapsed = time.monotonic() - progress.start
+    _emit(args, f"{args.command}: {state.name} after {elapsed:.1f} s, "
+          f"position {_num(data.position).strip()} deg ({_src(data.position_source)})",
+          {"command": args.command, "state": state.name, "elapsed_s": round(elapsed, 3),
+           "position": data.position, "position_source": _src(data.position_source)})
     return EXIT_OK
 
 
 def _run_status(master: SvaMaster, args: argparse.Namespace) -> int:
     if not args.no_start:
         master.ensure_operational(timeout=min(args.timeout, 10.0))
-    try:
-        master.wait_for_process_data(timeout=min(args.timeout, 2.0))
-    except Timeout as exc:
-        logger.warning("%s: showing what was received", exc)
-    st = master.status()
+    # the TPDOs that do not come within the window (TPDO2 is sent every 500 ms) are read by
+    # SDO instead of waited for: a status in well under 0.3 s (scripts/bench_status.py)
+    st = master.status(pdo_window=min(args.timeout, STATUS_PDO_WINDOW))
     if args.json:
         print(json.dumps(st.to_dict(), indent=2))
     else:
@@ -342,8 +363,9 @@ def _run_monitor(master: SvaMaster, args: argparse.Namespace) -> int:
         logger.warning("%s", exc)
     start = time.monotonic()
     end = math.inf if args.duration is None else start + args.duration
-    print(f"{'time':>8}  {'state':<15} {'position (deg), source':<24}  "
-          f"{'torque (Nm), source':<24}  twin position, torque", flush=True)
+    if not args.json:
+        print(f"{'time':>8}  {'state':<15} {'position (deg), source':<24}  "
+              f"{'torque (Nm), source':<24}  twin position, torque", flush=True)
     last_seq = -1
     last_line = -math.inf
     try:
@@ -357,12 +379,15 @@ def _run_monitor(master: SvaMaster, args: argparse.Namespace) -> int:
                 continue
             finally:
                 while not emcy.empty():
-                    print(f"{time.monotonic() - start:8.2f}  {emcy.get()}", flush=True)
+                    _print_emcy(args, time.monotonic() - start, emcy.get())
             last_seq = data.seq
             now = time.monotonic()
             if now - last_line >= args.interval:
                 last_line = now
-                print(_monitor_line(now - start, data), flush=True)
+                if args.json:
+                    print(json.dumps(_monitor_record(now - start, data)), flush=True)
+                else:
+                    print(_monitor_line(now - start, data), flush=True)
     except KeyboardInterrupt:
         pass
     finally:
@@ -370,22 +395,42 @@ def _run_monitor(master: SvaMaster, args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _print_emcy(args: argparse.Namespace, t: float, rec: EmcyRecord) -> None:
+    if args.json:
+        print(json.dumps({"t": round(t, 3), "emcy": str(rec)}), flush=True)
+    else:
+        print(f"{t:8.2f}  {rec}", flush=True)
+
+
+def _monitor_record(t: float, d: ProcessData) -> dict[str, object]:
+    """One NDJSON line of ``monitor --json``."""
+    return {"t": round(t, 3), "state": _state(d.state), "position": d.position,
+            "position_source": _src(d.position_source), "torque": d.torque,
+            "torque_source": _src(d.torque_source), "twin_position": d.twin_position,
+            "twin_torque": d.twin_torque}
+
+
 def _run_fault(master: SvaMaster, args: argparse.Namespace) -> int:
     if args.fault_action == "inject":
         master.inject_fault(args.sensor, args.kind, args.value)
-        print(f"fault {args.kind} ({args.value:g}) injected on the {args.sensor} sensor")
+        _emit(args, f"fault {args.kind} ({args.value:g}) injected on the {args.sensor} sensor",
+              {"fault": args.kind, "value": args.value, "sensor": args.sensor})
     else:
         master.clear_fault(args.sensor)
-        print(f"fault cleared on the {args.sensor} sensor")
+        _emit(args, f"fault cleared on the {args.sensor} sensor",
+              {"fault": None, "sensor": args.sensor})
     return EXIT_OK
 
 
 def _run_nmt(master: SvaMaster, args: argparse.Namespace) -> int:
     master.nmt(args.nmt_command, wait=not args.no_wait, timeout=args.timeout)
     if args.no_wait:
-        print(f"nmt {args.nmt_command}: sent")
+        _emit(args, f"nmt {args.nmt_command}: sent",
+              {"nmt": args.nmt_command, "node_id": args.node_id, "sent": True})
     else:
-        print(f"nmt {args.nmt_command}: node 0x{args.node_id:02X} {master.nmt_state}")
+        state = master.nmt_state
+        _emit(args, f"nmt {args.nmt_command}: node 0x{args.node_id:02X} {state}",
+              {"nmt": args.nmt_command, "node_id": args.node_id, "nmt_state": state})
     return EXIT_OK
 
 
@@ -494,6 +539,160 @@ def _run_lss(bus: can.BusABC, args: argparse.Namespace, eds: object) -> int:
     return EXIT_OK
 
 
+# -- raw CANopen: sdo, scan, dump, nmt --all ---------------------------------------------
+def _number(high: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text, 0)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r} (decimal or 0x..)") \
+                from None
+        if not 0 <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be 0..0x{high:X}, got {text!r}")
+        return value
+    return parse
+
+
+def _data_type(text: str) -> int:
+    from sva.master.raw import parse_type
+
+    try:
+        return parse_type(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _add_raw_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser],
+                     common: argparse.ArgumentParser, as_json: argparse.ArgumentParser) -> None:
+    from sva.master.raw import TYPE_NAMES
+
+    types = ", ".join(TYPE_NAMES)
+    p = sub.add_parser("sdo", parents=[common], help="read or write any object by SDO",
+                       description="SDO upload/download of any object, as cocomm does. TYPE "
+                       f"is an EDS type name ({types}; U8, I16, R32... too); without it the "
+                       "EDS's type decodes/encodes the value. DOMAIN and OCTET_STRING values "
+                       "are hex bytes.")
+    sdo = p.add_subparsers(dest="sdo_action", metavar="ACTION", required=True)
+    read = sdo.add_parser("read", parents=[common, as_json], help="read IDX SUB [TYPE]")
+    write = sdo.add_parser("write", parents=[common, as_json],
+                           help="write IDX SUB [TYPE] VALUE")
+    for q in (read, write):
+        q.add_argument("index", type=_number(0xFFFF), metavar="IDX", help="index, e.g. 0x1018")
+        q.add_argument("subindex", type=_number(0xFF), metavar="SUB", help="sub-index")
+    read.add_argument("data_type", type=_data_type, nargs="?", metavar="TYPE",
+                      help="data type (default: the EDS's)")
+    write.add_argument("words", nargs="+", metavar="[TYPE] VALUE",
+                       help="data type (default: the EDS's) and the value")
+    p = sub.add_parser("scan", parents=[common, as_json],
+                       help="which node-IDs answer on the bus, with their identity (0x1018)")
+    p.add_argument("--timeout", dest="scan_timeout", type=_positive_float, default=0.5,
+                   metavar="S", help="seconds to collect the answers (default 0.5)")
+    p = sub.add_parser("dump", parents=[common, as_json],
+                       help="print the frames on the bus, decoded with the EDS's names",
+                       description="like candump, with the CANopen meaning of each frame: "
+                       "NMT, SYNC, EMCY, heartbeat/boot-up, SDO and PDO (of --node-id, with "
+                       "the EDS's default mapping) by COB-ID")
+    p.add_argument("--duration", type=_positive_float, metavar="S",
+                   help="stop after S seconds (default: at Ctrl-C or --count)")
+    p.add_argument("--count", type=_number(1 << 31), metavar="N", help="stop after N frames")
+
+
+def _raw_runner(args: argparse.Namespace
+                ) -> Callable[[can.BusABC, argparse.Namespace], int] | None:
+    """The runner of a raw command (it needs the bus, not an :class:`SvaMaster`)."""
+    if args.command == "nmt" and args.nmt_all:
+        return _run_nmt_all
+    return {"sdo": _run_sdo, "scan": _run_scan, "dump": _run_dump}.get(args.command)
+
+
+def _run_sdo(bus: can.BusABC, args: argparse.Namespace) -> int:
+    from sva.master.connection import Connection
+    from sva.master.raw import RawSdo, parse_type
+
+    data_type = getattr(args, "data_type", None)
+    if args.sdo_action == "write":
+        if len(args.words) > 2:
+            print("svamaster: sdo write: give IDX SUB [TYPE] VALUE", file=sys.stderr)
+            return EXIT_USAGE
+        if len(args.words) == 2:
+            try:
+                data_type = parse_type(args.words[0])
+            except ValueError as exc:
+                print(f"svamaster: sdo write: {exc}", file=sys.stderr)
+                return EXIT_USAGE
+    connection = Connection(bus, args.node_id, args.eds, sdo_timeout=args.sdo_timeout,
+                            notifier_cycle=0.05)
+    connection.open()
+    try:
+        raw = RawSdo(connection)
+        if args.sdo_action == "read":
+            result = raw.read(args.index, args.subindex, data_type)
+        else:
+            try:
+                result = raw.write(args.index, args.subindex, args.words[-1], data_type)
+            except ValueError as exc:
+                print(f"svamaster: sdo write: {exc} (nothing written)", file=sys.stderr)
+                return EXIT_USAGE
+    finally:
+        connection.close()
+    where = f"0x{result.index:04X}:{result.subindex:02X}"
+    label = " ".join(x for x in (where, result.name, result.type_name) if x)
+    verb = "=" if args.sdo_action == "read" else "written:"
+    _emit(args, f"{label} {verb} {result.value_text()}", result.to_dict())
+    return EXIT_OK
+
+
+def _run_scan(bus: can.BusABC, args: argparse.Namespace) -> int:
+    from sva.master.raw import scan
+
+    found = scan(bus, args.scan_timeout, sdo_timeout=args.sdo_timeout)
+
+    def hex32(value: int | None) -> str:
+        return "-" if value is None else f"0x{value:08X}"
+
+    for r in found:
+        i = r.identity
+        _emit(args, f"node 0x{r.node_id:02X}  device type {hex32(r.device_type)}  vendor "
+              f"{hex32(i.vendor_id)}  product {hex32(i.product_code)}  revision "
+              f"{hex32(i.revision)}  serial {hex32(i.serial_number)}", r.to_dict())
+    if not args.json:
+        print(f"scan: {len(found)} node(s) answered within {args.scan_timeout:g} s")
+    return EXIT_OK
+
+
+def _run_dump(bus: can.BusABC, args: argparse.Namespace) -> int:
+    import canopen
+
+    from sva.master.dump import FrameDecoder
+
+    decoder = FrameDecoder(canopen.import_od(str(args.eds), args.node_id), args.node_id)
+    end = math.inf if args.duration is None else time.monotonic() + args.duration
+    count = 0
+    try:
+        while args.count is None or count < args.count:
+            left = end - time.monotonic()
+            if left <= 0:
+                break
+            msg = bus.recv(timeout=min(left, 0.5))
+            if msg is None:
+                continue
+            count += 1
+            frame = decoder.decode(msg)
+            print(json.dumps(frame.to_dict()) if args.json else frame.line(), flush=True)
+    except KeyboardInterrupt:
+        pass
+    return EXIT_OK
+
+
+def _run_nmt_all(bus: can.BusABC, args: argparse.Namespace) -> int:
+    from sva.master.raw import nmt_broadcast
+
+    nmt_broadcast(bus, NMT_COMMANDS[args.nmt_command])
+    _emit(args, f"nmt {args.nmt_command}: sent to all nodes",
+          {"nmt": args.nmt_command, "node_id": 0, "sent": True})
+    return EXIT_OK
+
+
 def _bus_text(spec: BusSpec) -> str:
     return str(spec) if spec.source == "spec" else f"{spec} (named by {spec.origin})"
 
@@ -519,6 +718,9 @@ def _run(bus: can.BusABC, spec: BusSpec, args: argparse.Namespace) -> int:
     try:
         if args.command == "lss":  # LSS addresses nodes by identity, not by node-ID
             return _run_lss(bus, args, args.eds)
+        raw = _raw_runner(args)
+        if raw is not None:
+            return raw(bus, args)
         with SvaMaster(bus, args.node_id, args.eds, sdo_timeout=args.sdo_timeout) as master:
             return _RUNNERS[args.command](master, args)
     except CommandRefused as exc:

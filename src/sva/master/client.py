@@ -341,9 +341,11 @@ class SvaMaster:
         """The device's pre-defined error field 0x1003 (newest first; code in bits 0-15)."""
         return self._status.error_history()
 
-    def status(self, *, parameters: bool = True) -> Status:
+    def status(self, *, parameters: bool = True, pdo_window: float | None = None) -> Status:
         """A status snapshot (see :class:`~sva.master.records.Status`); with
-        ``parameters=False`` nothing is read by SDO except unmapped status objects."""
+        ``parameters=False`` nothing is read by SDO except unmapped status objects; with
+        ``pdo_window`` the objects of a TPDO not received within that many seconds are read
+        by SDO (see :meth:`sva.master.status.StatusReader.status`)."""
         self._receiver.refresh()  # before the NMT state: a boot-up re-reads the mapping
         return self._status.status(self.node_id, self.nmt_state, self.emcy_history,
-                                   parameters=parameters)
+                                   parameters=parameters, pdo_window=pdo_window)

@@ -1,7 +1,11 @@
 """TPDO reception: canopen's PDO maps decode, the master keeps a thread-safe process image.
 
-The mapping is never assumed. :meth:`TpdoReceiver.read_configuration` has canopen read it
-from the device (``node.tpdo.read()``, by SDO), which also subscribes each enabled
+The mapping is never assumed blindly. :meth:`TpdoReceiver.refresh` first makes a quick check
+(:meth:`TpdoReceiver.matches_defaults`: each TPDO's COB-ID and number of mapped objects, one
+SDO read each) and, when the device has the EDS's defaults, has canopen take the mapping from
+the EDS (``node.tpdo.read(from_od=True)``); otherwise, and always in
+:meth:`TpdoReceiver.read_configuration`, canopen reads it from the device
+(``node.tpdo.read()``, by SDO). Both subscribe each enabled
 :class:`canopen.pdo.PdoMap` to its COB-ID; the receiver adds one callback to every map.
 canopen's ``PdoMap.on_message`` stores the frame and calls it on the notifier thread, and
 the callback reads the mapped :class:`canopen.pdo.PdoVariable` values (canopen's own bit
@@ -30,7 +34,7 @@ from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 
 import canopen
-from canopen.objectdictionary import ODVariable
+from canopen.objectdictionary import ODArray, ODRecord, ODVariable
 from canopen.pdo.base import PdoMap, PdoVariable
 
 from sva.master.connection import Connection
@@ -127,6 +131,17 @@ def _tpdo_maps(node: canopen.RemoteNode) -> Mapping[int, PdoMap]:
     return maps
 
 
+def _default(od: canopen.ObjectDictionary, index: int, subindex: int) -> int | None:
+    """The EDS's default value of an integer sub-object (None when it has none)."""
+    try:
+        record = od[index]
+        var = record[subindex] if isinstance(record, ODRecord | ODArray) else None
+    except KeyError:
+        return None
+    return var.default if isinstance(var, ODVariable) and isinstance(var.default, int) \
+        else None
+
+
 class TpdoReceiver:
     """The TPDO side of the master: configuration (read and write by SDO) and decoding."""
 
@@ -148,8 +163,10 @@ class TpdoReceiver:
         self._stale = True
 
     def refresh(self) -> None:
+        """Install the mapping if it is stale: the EDS's default mapping when a quick check
+        says the device still has it, else the full configuration read by SDO."""
         if self._stale:
-            self.read_configuration()
+            self.read_configuration(quick=True)
 
     def layouts(self) -> list[TpdoLayout]:
         return sorted(self._layouts.values(), key=lambda lay: lay.number)
@@ -163,14 +180,41 @@ class TpdoReceiver:
         return {key for lay in self._layouts.values() for key in lay.keys}
 
     # -- reading the configuration ---------------------------------------------------------
-    def read_configuration(self) -> dict[int, tuple[ObjectKey, ...]]:
-        """Read the TPDO configuration by SDO and decode the enabled TPDOs with it."""
+    def matches_defaults(self) -> bool:
+        """The quick check: one SDO read of each TPDO's COB-ID (0x1800+n sub 1) and, for the
+        enabled ones, of its number of mapped objects (0x1A00+n sub 0), compared with the
+        EDS's default values. At most 2 reads per TPDO (7 with the SVA's EDS: TPDO4 is
+        disabled by default), instead of 32-44 for the full configuration. A remapping with
+        the same number of objects and the same COB-ID passes it; the length check of every
+        received frame (``bad_frames``) still catches one that changes the frame length, and
+        :meth:`read_configuration` without ``quick`` reads everything."""
+        od = self._connection.node.object_dictionary
+        for number in sorted(_tpdo_maps(self._connection.node)):
+            comm, mapping = pdo_communication("tpdo", number), pdo_mapping("tpdo", number)
+            cob_default = _default(od, comm, PdoParameter.COB_ID)
+            count_default = _default(od, mapping, 0)
+            if cob_default is None or count_default is None:
+                return False  # the EDS gives no default to compare with
+            if int(self._sdo.read(comm, PdoParameter.COB_ID)) != cob_default:
+                return False
+            if cob_default & COB_ID_INVALID:
+                continue  # disabled as by default: its mapping does not matter
+            if int(self._sdo.read(mapping, 0)) != count_default:
+                return False
+        return True
+
+    def read_configuration(self, *, quick: bool = False) -> dict[int, tuple[ObjectKey, ...]]:
+        """Read the TPDO configuration by SDO and decode the enabled TPDOs with it; with
+        ``quick``, take the EDS's default mapping when :meth:`matches_defaults`."""
         node = self._connection.node
         self._stale = True  # until the read is through (it may fail half-way)
         self._layouts = {}  # frames during the read have an unknown mapping: ignored
         with self._sdo.mapped_errors("upload of the TPDO configuration",
                                      pdo_communication("tpdo", 1)):
-            node.tpdo.read()
+            from_od = quick and self.matches_defaults()
+            node.tpdo.read(from_od=from_od)
+        logger.info("TPDO mapping %s", "of the EDS (the device has its defaults)" if from_od
+                    else "read from the device")
         layouts: dict[int, TpdoLayout] = {}
         for number, pdo_map in _tpdo_maps(node).items():
             if self._on_map not in pdo_map.callbacks:

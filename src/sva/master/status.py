@@ -76,25 +76,47 @@ class StatusReader:
         count = int(self._sdo.read(index, 0))
         return tuple(int(self._sdo.read(index, sub)) for sub in range(1, count + 1))
 
-    def _merged(self) -> tuple[ProcessData, list[ObjectKey]]:
-        """The process image plus the unmapped status objects, read by SDO now."""
+    def _parameters(self) -> tuple[TwinEstimates, int, tuple[int, ...]]:
+        """Estimates, error register and error history, by SDO."""
+        return (self.estimates(), int(self._sdo.get(Cia301.ERROR_REGISTER)),
+                self.error_history())
+
+    def _wait_for_pdos(self, window: float) -> None:
+        """Wait up to ``window`` s until every enabled TPDO was received once."""
+        image, cob_ids = self._image, [lay.cob_id for lay in self._receiver.layouts()]
+        with image.cond:
+            image.cond.wait_for(lambda: all(image.frames(c) for c in cob_ids), window)
+
+    def _merged(self, *, fill_missing: bool) -> tuple[ProcessData, list[ObjectKey]]:
+        """The process image plus the unmapped status objects, read by SDO now; with
+        ``fill_missing`` also the mapped ones whose TPDO has not come yet."""
         data = self._image.snapshot()
         mapped = self._receiver.mapped_objects()
         samples = dict(data.samples)
         by_sdo: list[ObjectKey] = []
         for key, may_read in _STATUS_KEYS:
-            if key in mapped or not may_read:
+            received = key in samples and samples[key].seq > 0
+            if not may_read or (key in mapped and (received or not fill_missing)):
                 continue
             samples[key] = Sample(self._sdo.read(*key), time.time(), time.monotonic(), 0, 0)
             by_sdo.append(key)
         return ProcessData(samples, data.seq, data.received), by_sdo
 
     def status(self, node_id: int, nmt_state: str, emcy: tuple[EmcyRecord, ...], *,
-               parameters: bool = True) -> Status:
+               parameters: bool = True, pdo_window: float | None = None) -> Status:
         """A status snapshot; with ``parameters=False`` nothing is read by SDO except
-        unmapped status objects."""
+        unmapped status objects.
+
+        With ``pdo_window`` (s), the parameters are read first (their SDO transfers take the
+        time the TPDOs need to come), then the status waits what is left of the window for
+        every enabled TPDO and reads the objects of those that did not come by SDO: a slow
+        TPDO (TPDO2, 500 ms) does not set the time of the call."""
         self._receiver.refresh()
-        merged, by_sdo = self._merged()
+        start = time.monotonic()
+        params = self._parameters() if parameters else None
+        if pdo_window is not None:
+            self._wait_for_pdos(max(0.0, pdo_window - (time.monotonic() - start)))
+        merged, by_sdo = self._merged(fill_missing=pdo_window is not None)
         twin_via: str | None = None
         if KEY_TWIN_POSITION in by_sdo or KEY_TWIN_TORQUE in by_sdo:
             twin_via = "sdo"
@@ -117,9 +139,9 @@ class StatusReader:
             twin_position=merged.twin_position,
             twin_torque=merged.twin_torque,
             twin_via=twin_via,
-            estimates=self.estimates() if parameters else None,
-            error_register=int(self._sdo.get(Cia301.ERROR_REGISTER)) if parameters else None,
-            error_history=self.error_history() if parameters else (),
+            estimates=None if params is None else params[0],
+            error_register=None if params is None else params[1],
+            error_history=() if params is None else params[2],
             emcy=emcy,
             pdo_age=None if received is None else time.monotonic() - received,
             read_by_sdo=tuple(by_sdo),

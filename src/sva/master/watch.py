@@ -221,13 +221,13 @@ class NmtControl:
         """Read the PDO configuration if needed, start the node, wait until OPERATIONAL."""
         if self._receiver.stale:
             try:
-                self._receiver.read_configuration()
+                self._receiver.refresh()
             except SdoError as exc:
                 if exc.code is not None:
                     raise
                 logger.info("no SDO answer (node STOPPED?): starting it first")
                 self.nmt("start")
-                self._receiver.read_configuration()
+                self._receiver.refresh()
         image, hb = self._image, self._heartbeat
         with image.cond:
             mark = image.seq
