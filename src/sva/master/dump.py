@@ -10,6 +10,7 @@ with the EDS's type.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -202,7 +203,10 @@ class FrameDecoder:
             size = len(var) // 8
             if offset + size > len(data):
                 return "PDO", self._node_id, f"{head} (short: {len(data)} bytes)", {}
-            value = decode_value(var, data[offset:offset + size])
+            try:
+                value = decode_value(var, data[offset:offset + size])
+            except ValueError:
+                value = data[offset:offset + size]
             values[var.name] = value
             shown = f"{value:.6g}" if isinstance(value, float) else str(value)
             parts.append(f"{var.name}={shown}")
@@ -232,7 +236,10 @@ class FrameDecoder:
             size = 4 - ((data[0] >> 2) & 0x03) if data[0] & 0x01 else 4
             payload = data[4:4 + size]
             var = self._variable(index, subindex) if node_id == self._node_id else None
-            value: object = decode_value(var, payload) if var is not None else payload
+            value: object = payload
+            if var is not None:
+                with contextlib.suppress(ValueError):  # another size: shown as bytes
+                    value = decode_value(var, payload)
             values["value"] = value
             shown = value.hex(" ") if isinstance(value, bytes) else (
                 f"{value:.6g}" if isinstance(value, float) else str(value))

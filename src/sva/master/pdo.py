@@ -1,12 +1,12 @@
 """TPDO reception: canopen's PDO maps decode, the master keeps a thread-safe process image.
 
 The mapping is never assumed blindly. :meth:`TpdoReceiver.refresh` first makes a quick check
-(:meth:`TpdoReceiver.matches_defaults`: each TPDO's COB-ID and number of mapped objects, one
-SDO read each) and, when the device has the EDS's defaults, has canopen take the mapping from
-the EDS (``node.tpdo.read(from_od=True)``); otherwise, and always in
-:meth:`TpdoReceiver.read_configuration`, canopen reads it from the device
-(``node.tpdo.read()``, by SDO). Both subscribe each enabled
-:class:`canopen.pdo.PdoMap` to its COB-ID; the receiver adds one callback to every map.
+(:meth:`TpdoReceiver.matches_defaults`: each TPDO's COB-ID and mapping entries, one SDO read
+each, not the communication parameters) and, when the device has the EDS's defaults, has
+canopen take the mapping from the EDS (``node.tpdo.read(from_od=True)``); otherwise, and
+always in :meth:`TpdoReceiver.read_configuration`, canopen reads it from the device
+(``node.tpdo.read()``, by SDO). Both subscribe each enabled :class:`canopen.pdo.PdoMap` to
+its COB-ID; the receiver adds one callback to every map.
 canopen's ``PdoMap.on_message`` stores the frame and calls it on the notifier thread, and
 the callback reads the mapped :class:`canopen.pdo.PdoVariable` values (canopen's own bit
 unpacking) into the :class:`ProcessImage`: value, frame time stamp, receive time and the
@@ -181,13 +181,14 @@ class TpdoReceiver:
 
     # -- reading the configuration ---------------------------------------------------------
     def matches_defaults(self) -> bool:
-        """The quick check: one SDO read of each TPDO's COB-ID (0x1800+n sub 1) and, for the
-        enabled ones, of its number of mapped objects (0x1A00+n sub 0), compared with the
-        EDS's default values. At most 2 reads per TPDO (7 with the SVA's EDS: TPDO4 is
-        disabled by default), instead of 32-44 for the full configuration. A remapping with
-        the same number of objects and the same COB-ID passes it; the length check of every
-        received frame (``bad_frames``) still catches one that changes the frame length, and
-        :meth:`read_configuration` without ``quick`` reads everything."""
+        """The quick check: does the device have the EDS's default TPDO mapping? By SDO, each
+        TPDO's COB-ID (0x1800+n sub 1) and, for the enabled ones, its number of mapped
+        objects (0x1A00+n sub 0) and each entry, compared with the EDS's default values, up
+        to the first difference: 17 reads with the SVA's EDS (TPDO4 is disabled by default),
+        instead of the 32-44 of canopen's full read, which also reads the communication
+        parameters the decoding does not need. The entries are read too because a remapping
+        may keep the number and the length of the objects (TORQUE, POSITION for POSITION,
+        TORQUE): with the number alone, such a TPDO would be decoded wrongly."""
         od = self._connection.node.object_dictionary
         for number in sorted(_tpdo_maps(self._connection.node)):
             comm, mapping = pdo_communication("tpdo", number), pdo_mapping("tpdo", number)
@@ -201,6 +202,10 @@ class TpdoReceiver:
                 continue  # disabled as by default: its mapping does not matter
             if int(self._sdo.read(mapping, 0)) != count_default:
                 return False
+            for sub in range(1, count_default + 1):
+                entry = _default(od, mapping, sub)
+                if entry is None or int(self._sdo.read(mapping, sub)) != entry:
+                    return False
         return True
 
     def read_configuration(self, *, quick: bool = False) -> dict[int, tuple[ObjectKey, ...]]:

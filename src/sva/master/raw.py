@@ -17,7 +17,7 @@ from typing import Any
 
 import can
 import canopen
-from canopen.objectdictionary import ODVariable, datatypes
+from canopen.objectdictionary import ObjectDictionaryError, ODVariable, datatypes
 
 from sva.master.connection import Connection
 from sva.master.errors import MasterError, SdoError
@@ -94,13 +94,16 @@ def encode_text(var: ODVariable, text: str) -> bytes:
 
 
 def decode_value(var: ODVariable, data: bytes) -> int | float | str | bytes:
-    """Bytes -> the value of ``var``'s type (bytes as they came when they do not fit)."""
+    """Bytes -> the value of ``var``'s type; ``ValueError`` when they do not fit it (a
+    number of another size, a string that is not UTF-8/ASCII)."""
     if var.data_type in _HEX_TYPES:
         return bytes(data)
     try:
         value = var.decode_raw(data)
-    except (struct.error, ValueError, UnicodeDecodeError):
-        return bytes(data)
+    except (struct.error, ValueError, UnicodeDecodeError, ObjectDictionaryError):
+        size = f" takes {len(var) // 8} bytes" if len(var) else " does not fit them"
+        raise ValueError(f"{len(data)} byte(s) {data.hex(' ')}: {_type_name(var)}{size}") \
+            from None
     return value if isinstance(value, int | float | str) else bytes(value)
 
 
@@ -154,8 +157,11 @@ class RawSdo:
             data = bytes(self._connection.node.sdo.upload(index, subindex))
         if var is None:
             return SdoResult(index, subindex, None, None, data, data)
-        return SdoResult(index, subindex, _name(var, data_type), _type_name(var), data,
-                         decode_value(var, data))
+        try:
+            value = decode_value(var, data)
+        except ValueError as exc:
+            raise MasterError(f"{key_text((index, subindex))} read, but {exc}") from None
+        return SdoResult(index, subindex, _name(var, data_type), _type_name(var), data, value)
 
     def write(self, index: int, subindex: int, text: str,
               data_type: int | None = None) -> SdoResult:
