@@ -185,3 +185,15 @@ def test_monitor_json_is_ndjson(line: Line) -> None:
 def test_nmt_json(line: Line) -> None:
     record = json.loads(_ok(line.master("nmt", "start", "--json")))
     assert record == {"nmt": "start", "node_id": 0x20, "nmt_state": "OPERATIONAL"}
+
+
+def test_readme_raw_lines(line: Line) -> None:
+    # README, svamaster section, "Raw CANopen": the lines as written (SVA_BUS exported)
+    assert _ok(line.master("sdo", "read", "0x1018", "2")).strip() == \
+        "0x1018:02 Identity object.Product code UNSIGNED32 = 1398161665 (0x53564101)"
+    assert _ok(line.master("sdo", "write", "0x1017", "0", "UNSIGNED16", "500")).strip() == \
+        "0x1017:00 UNSIGNED16 written: 500 (0x01F4)"
+    out = _ok(line.master("sdo", "read", "0x6103", "1", "DOMAIN"))
+    assert out.startswith("0x6103:01 DOMAIN = ") and len(out.split("= ")[1].split()) == 4
+    serial = json.loads(_ok(line.master("sdo", "read", "0x1018", "4", "--json")))
+    assert serial["name"] == "Identity object.Serial number" and serial["value"] == 1

@@ -8,6 +8,11 @@
     svamaster fault inject --sensor position --kind ZERO_VOLT
     svamaster nmt reset
     svamaster lss scan --first 0x20 --store --bus vcan0   # number the unconfigured nodes
+    svamaster sdo read 0x1018 2                  # raw SDO, decoded by the EDS (or give TYPE)
+    svamaster sdo write 0x1017 0 UNSIGNED16 500
+    svamaster scan                               # node-IDs that answer, with their 0x1018
+    svamaster nmt start --all                    # NMT broadcast (node-ID 0)
+    svamaster dump --duration 10                 # candump, decoded with the EDS's names
 
 The bus: --bus (or python-can's -i/-c), else $SVA_BUS, else python-can's configuration
 (~/.canrc, CAN_INTERFACE/CAN_CHANNEL, ...); with none of them svamaster stops at once (exit 2)
