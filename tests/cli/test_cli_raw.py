@@ -197,3 +197,8 @@ def test_readme_raw_lines(line: Line) -> None:
     assert out.startswith("0x6103:01 DOMAIN = ") and len(out.split("= ")[1].split()) == 4
     serial = json.loads(_ok(line.master("sdo", "read", "0x1018", "4", "--json")))
     assert serial["name"] == "Identity object.Serial number" and serial["value"] == 1
+
+
+def test_lss_identify_json(line: Line) -> None:
+    record = json.loads(_ok(line.master("lss", "identify", "--json")))
+    assert record == {"in_range": 1, "unconfigured": 0}

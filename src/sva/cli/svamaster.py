@@ -226,7 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=" | ".join(NMT_COMMANDS))
     p.add_argument("--all", dest="nmt_all", action="store_true",
                    help="broadcast to every node (node-ID 0); does not wait")
-    _add_lss_parser(sub, common)
+    _add_lss_parser(sub, common, as_json)
     _add_raw_parsers(sub, common, as_json)
     return parser
 
@@ -468,7 +468,7 @@ def _u32(text: str) -> int:
 
 
 def _add_lss_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser],
-                    common: argparse.ArgumentParser) -> None:
+                    common: argparse.ArgumentParser, as_json: argparse.ArgumentParser) -> None:
     text = ("layer setting services (CiA 305): find and number nodes by their identity "
             "(0x1018: vendor, product, revision, serial); see docs/lss.md")
     p = sub.add_parser("lss", parents=[common], help="LSS: scan, set-id, store, identify",
@@ -477,18 +477,18 @@ def _add_lss_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser],
                    help="seconds to wait for each LSS answer (default 0.5; Fastscan costs one "
                    "per 1 bit of an address)")
     lss = p.add_subparsers(dest="lss_action", metavar="ACTION", required=True)
-    scan = lss.add_parser("scan", parents=[common], help="Fastscan the unconfigured nodes "
+    scan = lss.add_parser("scan", parents=[common, as_json], help="Fastscan the unconfigured nodes "
                           "and number them from --first on")
     scan.add_argument("--first", type=parse_node_id, help="first node-ID (default --node-id)")
     scan.add_argument("--count", type=int, help="stop after this many nodes")
     scan.add_argument("--store", action="store_true", help="store each node-ID in the node")
-    set_id = lss.add_parser("set-id", parents=[common],
+    set_id = lss.add_parser("set-id", parents=[common, as_json],
                             help="give one node (--serial, or --global) a node-ID")
     set_id.add_argument("new_node_id", type=parse_node_id, metavar="NODE_ID")
     set_id.add_argument("--store", action="store_true", help="store it in the node")
-    store = lss.add_parser("store", parents=[common],
+    store = lss.add_parser("store", parents=[common, as_json],
                            help="store a node's node-ID and bit timing in the node")
-    identify = lss.add_parser("identify", parents=[common], help="count the nodes within "
+    identify = lss.add_parser("identify", parents=[common, as_json], help="count the nodes within "
                               "identity ranges, and the unconfigured ones")
     for q in (set_id, store):
         q.add_argument("--serial", type=_u32, help="the node's serial number (0x1018 sub 4)")
@@ -523,21 +523,28 @@ def _run_lss(bus: can.BusABC, args: argparse.Namespace, eds: object) -> int:
             if args.lss_action == "scan":
                 first = args.node_id if args.first is None else args.first
                 found = tool.scan(first, count=args.count, store=args.store, on_found=lambda a, n:
-                                  print(f"found {a} -> node 0x{n:02X}", flush=True))
-                print(f"lss scan: {len(found)} node(s) numbered"
-                      f"{' and stored' if args.store and found else ''}")
+                                  _emit(args, f"found {a} -> node 0x{n:02X}",
+                                        {"found": str(a), "node_id": n}))
+                _emit(args, f"lss scan: {len(found)} node(s) numbered"
+                      f"{' and stored' if args.store and found else ''}",
+                      {"numbered": len(found), "stored": bool(args.store and found)})
             elif args.lss_action == "set-id":
                 old = tool.set_node_id(address, args.new_node_id, store=args.store)
                 was = "unconfigured" if old == 0xFF else f"0x{old:02X}"
-                print(f"lss set-id: node {was} -> 0x{args.new_node_id:02X}"
-                      f"{' (stored)' if args.store else ''}")
+                _emit(args, f"lss set-id: node {was} -> 0x{args.new_node_id:02X}"
+                      f"{' (stored)' if args.store else ''}",
+                      {"old_node_id": None if old == 0xFF else old,
+                       "node_id": args.new_node_id, "stored": bool(args.store)})
             elif args.lss_action == "store":
-                print(f"lss store: node 0x{tool.store(address):02X} stored its configuration")
+                stored = tool.store(address)
+                _emit(args, f"lss store: node 0x{stored:02X} stored its configuration",
+                      {"node_id": stored, "stored": True})
             else:
                 count = tool.identify(vendor, product, (args.revision_low, args.revision_high),
                                       (args.serial_low, args.serial_high))
-                print(f"lss identify: {count} node(s) in range, "
-                      f"{tool.identify_non_configured()} unconfigured")
+                unconfigured = tool.identify_non_configured()
+                _emit(args, f"lss identify: {count} node(s) in range, {unconfigured} "
+                      "unconfigured", {"in_range": count, "unconfigured": unconfigured})
     except LssFailure as exc:
         print(f"svamaster: lss {args.lss_action}: {exc}", file=sys.stderr)
         return EXIT_ERROR
