@@ -204,3 +204,9 @@ def test_quick_check_takes_the_eds_mapping_only_while_the_device_has_it(
     receiver.mark_stale()
     receiver.refresh()
     assert operational.tpdo_mapping[1] == (TORQUE, POSITION) != default
+
+
+def test_tpdo2_shows_the_state_by_name(decoder: FrameDecoder) -> None:
+    frame = decoder.decode(_frame(cob.TPDO_BASE[1] + NODE_ID, bytes([4, 0, 0, 0, 0, 0])))
+    assert "Actuator state=4 (S4_CLOSED)" in frame.text
+    assert "Last refusal reason=0 (NONE)" in frame.text and frame.values["Actuator state"] == 4

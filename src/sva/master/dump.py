@@ -19,7 +19,7 @@ from canopen.objectdictionary import ObjectDictionary, ODArray, ODRecord, ODVari
 from canopen.sdo.exceptions import SdoAbortedError
 
 from sva.master.raw import decode_value
-from sva.profile import Cia301, NmtCommand, NmtState, emcy_description
+from sva.profile import Cia301, NmtCommand, NmtState, Refusal, State, Sva, emcy_description
 from sva.profile.cob import (
     EMCY_BASE,
     HEARTBEAT_BASE,
@@ -49,6 +49,21 @@ _SCS = {0: "upload segment", 1: "download segment", 2: "upload response",
         3: "download response", 4: "abort", 5: "block download", 6: "block upload"}
 
 Field = tuple[ODVariable, int]  # a mapped variable and its byte offset
+#: Mapped objects whose value is shown by its enum name as well (``state=4 (S4_CLOSED)``).
+_ENUMS: dict[tuple[int, int], type[State] | type[Refusal]] = {Sva.STATE.key: State,
+                                                             Sva.REFUSAL.key: Refusal}
+
+
+def _shown(var: ODVariable, value: object) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    enum = _ENUMS.get((var.index, var.subindex))
+    if enum is not None and isinstance(value, int):
+        try:
+            return f"{value} ({enum(value).name})"
+        except ValueError:
+            pass  # a value the profile does not know: the number alone
+    return value.hex(" ") if isinstance(value, bytes) else str(value)
 
 
 @dataclass(frozen=True)
@@ -208,8 +223,7 @@ class FrameDecoder:
             except ValueError:
                 value = data[offset:offset + size]
             values[var.name] = value
-            shown = f"{value:.6g}" if isinstance(value, float) else str(value)
-            parts.append(f"{var.name}={shown}")
+            parts.append(f"{var.name}={_shown(var, value)}")
         return "PDO", self._node_id, f"{head}: {', '.join(parts)}", values
 
     def _sdo(self, node_id: int, data: bytes, *, response: bool
