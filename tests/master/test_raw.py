@@ -20,7 +20,7 @@ from sva.node.app import ActuatorNode
 from sva.node.od import default_eds_path
 from sva.profile import Cia301, EmcyCode, NmtCommand, Sva, cob
 
-from .conftest import NODE_ID, BusFactory
+from .conftest import NODE_ID, BusFactory, node_state
 
 POSITION = Sva.POSITION.value.key
 TORQUE = Sva.TORQUE.value.key
@@ -210,3 +210,19 @@ def test_tpdo2_shows_the_state_by_name(decoder: FrameDecoder) -> None:
     frame = decoder.decode(_frame(cob.TPDO_BASE[1] + NODE_ID, bytes([4, 0, 0, 0, 0, 0])))
     assert "Actuator state=4 (S4_CLOSED)" in frame.text
     assert "Last refusal reason=0 (NONE)" in frame.text and frame.values["Actuator state"] == 4
+
+
+def test_status_reads_the_objects_of_a_tpdo_that_did_not_come(operational: SvaMaster,
+                                                               node: ActuatorNode) -> None:
+    # a process image that received nothing: as if no TPDO came within the window
+    from sva.master.pdo import ProcessImage
+    from sva.master.records import KEY_POSITION, KEY_STATE, KEY_TWIN_POSITION
+    from sva.master.status import StatusReader
+
+    reader = StatusReader(operational._sdo, operational._receiver, ProcessImage())
+    waited = reader.status(NODE_ID, "OPERATIONAL", (), parameters=False, pdo_window=0.0)
+    assert KEY_STATE in waited.read_by_sdo and KEY_TWIN_POSITION in waited.read_by_sdo
+    assert waited.state == node_state(node) and waited.twin_via == "sdo"
+    assert KEY_POSITION not in waited.read_by_sdo and waited.position is None  # never polled
+    plain = reader.status(NODE_ID, "OPERATIONAL", (), parameters=False)
+    assert plain.read_by_sdo == () and plain.state is None
