@@ -16,7 +16,7 @@ actuator:
     eta_open_init: 0.72
     eta_close_init: 0.72
   estimator:
-    # The wear the operator designs for: 0.877 -> 0.80 over ~48 strokes is 0.0016 per stroke;
+    # The wear the operator designs for: 0.877 -> 0.757 over ~48 strokes is 0.0025 per stroke;
     # the estimators' process noise follows from it (sva.twin.wear).
     eta_wear_per_stroke: 0.0025
 cycle:                      # the paper's cycle: open, 20 s dwell, close, 20 s dwell
