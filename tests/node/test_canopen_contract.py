@@ -32,7 +32,7 @@ CANOPEN_PRIVATE = frozenset({"_node", "_buffer", "_toggle", "_index", "_subindex
 #: Private attributes sva.node.sdo adds itself (they must not collide with canopen's).
 OWN_PRIVATE = frozenset({"_device_node", "_downloading", "_server", "_is_served", "_clock",
                          "_timeout", "_announced", "_deadline", "_block", "_continues",
-                         "_send_all"})
+                         "_send_all", "_initiate_block"})
 TX_COBID = 0x585
 RX_COBID = 0x605
 

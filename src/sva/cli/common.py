@@ -299,3 +299,17 @@ def parse_node_id(text: str) -> int:
             f"node id {text!r} out of range: must be 1..127 (0x01..0x7F)"
         )
     return value
+
+
+def parse_u32(text: str) -> int:
+    """An UNSIGNED32 for argparse ``type=`` (an LSS identity field): any ``int(text, 0)`` form.
+
+    :raises argparse.ArgumentTypeError: naming the bad value.
+    """
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 <= value <= 0xFFFFFFFF:
+        raise argparse.ArgumentTypeError(f"must be 0..0xFFFFFFFF, got {text!r}")
+    return value

@@ -59,6 +59,7 @@ from sva.cli.common import (
     configure_logging,
     open_bus_spec,
     parse_node_id,
+    parse_u32,
     pipe_safe,
 )
 from sva.master import (
@@ -510,16 +511,6 @@ def _no_bus_message(spec: BusSpec) -> str:
 
 
 # -- lss (CiA 305) -------------------------------------------------------------------------
-def _u32(text: str) -> int:
-    try:
-        value = int(text, 0)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0 <= value <= 0xFFFFFFFF:
-        raise argparse.ArgumentTypeError(f"must be 0..0xFFFFFFFF, got {text!r}")
-    return value
-
-
 def _add_lss_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser],
                     common: argparse.ArgumentParser, as_json: argparse.ArgumentParser) -> None:
     text = ("layer setting services (CiA 305): find and number nodes by their identity "
@@ -544,15 +535,15 @@ def _add_lss_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser],
     identify = lss.add_parser("identify", parents=[common, as_json], help="count the nodes within "
                               "identity ranges, and the unconfigured ones")
     for q in (set_id, store):
-        q.add_argument("--serial", type=_u32, help="the node's serial number (0x1018 sub 4)")
+        q.add_argument("--serial", type=parse_u32, help="the node's serial number (0x1018 sub 4)")
         q.add_argument("--global", dest="all", action="store_true",
                        help="address every LSS node: only with one node on the bus")
     for q in (set_id, store, identify):
         for name in ("vendor", "product", "revision")[:2 if q is identify else 3]:
-            q.add_argument(f"--{name}", type=_u32, help=f"{name} (default: the EDS's)")
+            q.add_argument(f"--{name}", type=parse_u32, help=f"{name} (default: the EDS's)")
     for name in ("revision", "serial"):
-        identify.add_argument(f"--{name}-low", type=_u32, default=0, help=f"lowest {name}")
-        identify.add_argument(f"--{name}-high", type=_u32, default=0xFFFFFFFF,
+        identify.add_argument(f"--{name}-low", type=parse_u32, default=0, help=f"lowest {name}")
+        identify.add_argument(f"--{name}-high", type=parse_u32, default=0xFFFFFFFF,
                               help=f"highest {name}")
 
 

@@ -39,6 +39,7 @@ from sva.cli.common import (
     bus_from_args,
     configure_logging,
     parse_node_id,
+    parse_u32,
 )
 from sva.config.loader import ConfigError
 from sva.config.schema import ActuatorConfig
@@ -96,18 +97,8 @@ def parameter_file(args: argparse.Namespace) -> Path | None:
 
 
 # -- LSS (CiA 305) -------------------------------------------------------------------------------
-def _serial_number(text: str) -> int:
-    try:
-        value = int(text, 0)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0 <= value <= 0xFFFFFFFF:
-        raise argparse.ArgumentTypeError(f"must be 0..0xFFFFFFFF, got {text!r}")
-    return value
-
-
 def _add_lss_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--serial", type=_serial_number, default=EDS_SERIAL_NUMBER,
+    parser.add_argument("--serial", type=parse_u32, default=EDS_SERIAL_NUMBER,
                         metavar="N", help="serial number, 0x1018 sub 4, the node's LSS address "
                         "with the EDS identity; nodes on one bus need distinct ones (default "
                         f"{EDS_SERIAL_NUMBER})")

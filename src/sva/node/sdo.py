@@ -233,6 +233,16 @@ class DeviceSdoServer(SdoServer):
         if not self._buffer:
             self._buffer = None
 
+    def _initiate_block(self, data: bytearray, command_mask: int, kind: str) -> tuple[int, int]:
+        """A block initiate request: (index, subindex); an abort names that object. Anything
+        but an initiate, or an initiate while a block transfer is open, is refused."""
+        _command, index, subindex = SDO_STRUCT.unpack_from(data)
+        self._index, self._subindex = index, subindex
+        if data[0] & command_mask != INITIATE_BLOCK_TRANSFER or self._block is not None:
+            raise SdoAbort(AbortCode.INVALID_COMMAND, f"no block {kind} open")
+        self.reset()  # (keeps _index / _subindex)
+        return index, subindex
+
     def block_upload(self, data: bytearray) -> None:
         block = self._block
         if isinstance(block, BlockUpload):
@@ -241,13 +251,7 @@ class DeviceSdoServer(SdoServer):
                 self.reset()
             self._send_all(frames)
             return
-        _command, index, subindex = SDO_STRUCT.unpack_from(data)
-        self._index = index
-        self._subindex = subindex
-        if data[0] & 0x03 != INITIATE_BLOCK_TRANSFER or block is not None:
-            raise SdoAbort(AbortCode.INVALID_COMMAND, "no block upload open")
-        self.reset()
-        self._index, self._subindex = index, subindex
+        index, subindex = self._initiate_block(data, 0x03, "upload")
         value = self._node.get_data(index, subindex, check_readable=True)
         upload = BlockUpload(data, value)
         self._block = upload
@@ -264,13 +268,7 @@ class DeviceSdoServer(SdoServer):
                                     check_writable=True)
             self._send_all(frames)
             return
-        _command, index, subindex = SDO_STRUCT.unpack_from(data)
-        self._index = index
-        self._subindex = subindex
-        if data[0] & 0x01 != INITIATE_BLOCK_TRANSFER or block is not None:
-            raise SdoAbort(AbortCode.INVALID_COMMAND, "no block download open")
-        self.reset()
-        self._index, self._subindex = index, subindex
+        index, subindex = self._initiate_block(data, 0x01, "download")
         entry = self._device_node.check_download_target(index, subindex)
         download = BlockDownload(data, entry.size)
         if download.announced is not None:
