@@ -9,24 +9,14 @@ One loopback hub (in this process, 127.0.0.1, ephemeral port) and one ``svanode`
 
 from __future__ import annotations
 
-import contextlib
 import json
-import os
 import subprocess
-import sys
-import tempfile
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-
-import sva
-from sva.bus import Hub
-
-SRC_DIR = str(Path(sva.__file__).resolve().parents[1])
-TIMEOUT = 60.0  # an interpreter start with numpy and canopen on a loaded 2-core machine
+from toolproc import run_tool, svanode_on_hub, tool_env
 
 
 @dataclass
@@ -35,54 +25,13 @@ class Line:
     home: Path
 
     def master(self, *args: str) -> subprocess.CompletedProcess[str]:
-        env = {k: v for k, v in os.environ.items()
-               if k != "SVA_BUS" and not k.startswith("CAN_")}
-        path = os.pathsep.join(p for p in (SRC_DIR, os.environ.get("PYTHONPATH")) if p)
-        env.update(PYTHONPATH=path, HOME=str(self.home), SVA_BUS=self.url,
-                   SVA_STATE_DIR=str(self.home / "state"), PYTHONUNBUFFERED="1")
-        return subprocess.run([sys.executable, "-m", "sva.cli.svamaster", *args], env=env,
-                              stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                              timeout=TIMEOUT)
-
-
-def _wait_for_text(log: Path, text: str, proc: subprocess.Popen[bytes]) -> bool:
-    deadline = time.monotonic() + TIMEOUT
-    while time.monotonic() < deadline:
-        if text in log.read_text():
-            return True
-        if proc.poll() is not None:
-            return False
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(0.1)  # a bounded poll of the log, not a synchronisation
-    return False
+        return run_tool("svamaster", *args, env=tool_env(self.home, SVA_BUS=self.url))
 
 
 @pytest.fixture(scope="module")
 def line() -> Iterator[Line]:
-    with tempfile.TemporaryDirectory(prefix="sva-cli-raw-") as tmp, \
-            Hub(port=0, channel="cli-raw") as hub:
-        home = Path(tmp)
-        log = home / "node.log"
-        env = {k: v for k, v in os.environ.items() if k != "SVA_BUS"}
-        env.update(PYTHONPATH=os.pathsep.join(
-            p for p in (SRC_DIR, os.environ.get("PYTHONPATH")) if p), HOME=str(home),
-            SVA_STATE_DIR=str(home / "state"), PYTHONUNBUFFERED="1")
-        with log.open("w") as out:
-            node = subprocess.Popen(
-                [sys.executable, "-m", "sva.cli.svanode", "--node-id", "0x20", "--bus",
-                 hub.url, "--params", "none"],
-                env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
-        try:
-            if not _wait_for_text(log, "svanode: node 0x20 on ", node):
-                pytest.fail(f"svanode did not start: {log.read_text()}")
-            yield Line(hub.url, home)
-        finally:
-            node.terminate()
-            try:
-                node.wait(TIMEOUT)
-            except subprocess.TimeoutExpired:
-                node.kill()
-                node.wait()
+    with svanode_on_hub("cli-raw", "--params", "none") as (url, home, _log):
+        yield Line(url, home)
 
 
 def _ok(proc: subprocess.CompletedProcess[str]) -> str:

@@ -9,44 +9,19 @@ and whatever still runs at the end is killed.
 
 from __future__ import annotations
 
-import contextlib
-import os
 import subprocess
 import sys
-import tempfile
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from toolproc import TIMEOUT, run_tool, svanode_on_hub, tool_env
 
 import sva
-from sva.bus import Hub
 from sva.cli import svamaster
 
-SRC_DIR = str(Path(sva.__file__).resolve().parents[1])
-TIMEOUT = 60.0  # an interpreter start with numpy and canopen on a loaded 2-core machine
 TOOLS = ("svamaster", "svanode", "svasim", "svahub")
-
-
-def tool_env(home: Path, **extra: str) -> dict[str, str]:
-    """The environment of a child: this source tree, no bus named by the machine (no SVA_BUS,
-    no CAN_* variables, a HOME without python-can config files) and its own state dir."""
-    env = {k: v for k, v in os.environ.items()
-           if k != "SVA_BUS" and not k.startswith("CAN_")}
-    path = os.pathsep.join(p for p in (SRC_DIR, os.environ.get("PYTHONPATH")) if p)
-    env.update(PYTHONPATH=path, HOME=str(home), SVA_STATE_DIR=str(home / "state"),
-               PYTHONUNBUFFERED="1")
-    env.update(extra)
-    return env
-
-
-def run_tool(tool: str, *args: str, env: dict[str, str], timeout: float = TIMEOUT,
-             cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", f"sva.cli.{tool}", *args], env=env,
-                          stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                          timeout=timeout, cwd=cwd)
 
 
 def run_stdout_closed(tool: str, *args: str, env: dict[str, str]) -> tuple[int, str]:
@@ -143,43 +118,10 @@ class NodeLine:
 
 @pytest.fixture(scope="module")
 def line() -> Iterator[NodeLine]:
-    with tempfile.TemporaryDirectory(prefix="sva-cli-ux-") as tmp, \
-            Hub(port=0, channel="cli-ux") as hub:
-        home = Path(tmp)
-        log = home / "node.log"
-        # the node is named its bus by $SVA_BUS alone
-        env = tool_env(home, SVA_BUS=hub.url)
-        with log.open("w") as out:
-            node = subprocess.Popen(
-                [sys.executable, "-m", "sva.cli.svanode", "--node-id", "0x20", "--speed", "20",
-                 "--params", "none"],
-                env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
-        try:
-            banner = "svanode: node 0x20 on "
-            ready = NodeLine(hub.url, log, home)
-            if not _wait_for_text(log, banner, node):
-                pytest.fail(f"svanode did not start: {log.read_text()}")
-            yield ready
-        finally:
-            node.terminate()
-            try:
-                node.wait(TIMEOUT)
-            except subprocess.TimeoutExpired:
-                node.kill()
-                node.wait()
-
-
-def _wait_for_text(log: Path, text: str, proc: subprocess.Popen[bytes]) -> bool:
-    """Poll the node's log for ``text`` until it appears or the process ends (bounded)."""
-    deadline = time.monotonic() + TIMEOUT
-    while time.monotonic() < deadline:
-        if text in log.read_text():
-            return True
-        if proc.poll() is not None:
-            return False
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(0.1)  # a bounded poll interval, not a synchronisation
-    return False
+    # the node is named its bus by $SVA_BUS alone
+    with svanode_on_hub("cli-ux", "--speed", "20", "--params", "none",
+                        bus_by_env=True) as (url, home, log):
+        yield NodeLine(url, log, home)
 
 
 def test_sva_bus_names_the_bus_of_svamaster_and_svanode(line: NodeLine) -> None:
