@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -21,31 +20,21 @@ from .conftest import wait_until
 NODE = 0x20
 MASTER = 0x01
 HB_TIME_MS = 2000  # the loss comes about 2 s into a 10 s opening stroke (about 20 deg)
-_n = itertools.count()
+@pytest.fixture
+def master(bus_factory: Callable[[], can.BusABC]) -> can.BusABC:
+    return bus_factory()
 
 
 @pytest.fixture
-def channel() -> str:
-    return f"master-loss-{next(_n)}"
-
-
-@pytest.fixture
-def master(channel: str) -> Iterator[can.BusABC]:
-    b = can.Bus(interface="virtual", channel=channel)
-    yield b
-    b.shutdown()
-
-
-@pytest.fixture
-def make_node(channel: str) -> Iterator[Callable[..., tuple[ActuatorNode, FakeClock]]]:
-    made: list[tuple[ActuatorNode, can.BusABC]] = []
+def make_node(bus_factory: Callable[[], can.BusABC]
+              ) -> Iterator[Callable[..., tuple[ActuatorNode, FakeClock]]]:
+    made: list[ActuatorNode] = []
 
     def make(reaction: MasterLossReaction | None, *, configure: bool = True
              ) -> tuple[ActuatorNode, FakeClock]:
-        bus = can.Bus(interface="virtual", channel=channel)
         clock = FakeClock()
-        node = ActuatorNode(bus, NODE, default_eds_path(), io=World(), clock=clock)
-        made.append((node, bus))
+        node = ActuatorNode(bus_factory(), NODE, default_eds_path(), io=World(), clock=clock)
+        made.append(node)
         if configure:  # as saved with 0x1010: the power-on configuration
             node.device.set_value(*Sva.MASTER_NODE_ID.key, MASTER)
             node.device.set_value(*Sva.MASTER_HEARTBEAT_MS.key, HB_TIME_MS)
@@ -55,9 +44,8 @@ def make_node(channel: str) -> Iterator[Callable[..., tuple[ActuatorNode, FakeCl
         return node, clock
 
     yield make
-    for node, bus in made:
-        node.stop()
-        bus.shutdown()
+    for node in made:
+        node.stop()  # (bus_factory shuts the buses down after, and fails on a leak)
 
 
 def value(node: ActuatorNode, obj: Obj) -> Any:

@@ -3,9 +3,8 @@ binary layout, and the application's hook that fills it."""
 
 from __future__ import annotations
 
-import itertools
 import struct
-from collections.abc import Iterator
+from collections.abc import Callable
 
 import can
 import pytest
@@ -18,8 +17,6 @@ from sva.node.od import default_eds_path
 from sva.node.strokelog import StrokeLog
 from sva.profile import Command, Source, State, Sva
 from sva.world import World
-
-_n = itertools.count()
 
 
 def summary(i: int, kind: str = "open") -> StrokeSummary:
@@ -91,16 +88,10 @@ def test_capacity_is_checked() -> None:
         StrokeLog(capacity=0)
 
 
-@pytest.fixture
-def bus() -> Iterator[can.BusABC]:
-    b = can.Bus(interface="virtual", channel=f"strokelog-{next(_n)}")
-    yield b
-    b.shutdown()
-
-
-def test_the_node_logs_each_stroke_in_the_object(bus: can.BusABC) -> None:
+def test_the_node_logs_each_stroke_in_the_object(
+        bus_factory: Callable[[], can.BusABC]) -> None:
     clock = FakeClock()
-    node = ActuatorNode(bus, 0x20, default_eds_path(), io=World(), clock=clock)
+    node = ActuatorNode(bus_factory(), 0x20, default_eds_path(), io=World(), clock=clock)
     node.device.start()
     try:
         def log() -> list[strokelog.StrokeRecord]:
