@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import logging
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import can
@@ -143,6 +144,28 @@ def test_bus_from_args_opens_the_bus() -> None:
         assert recv_exactly(b, 1)[0].arbitration_id == 0x701
 
 
+@contextlib.contextmanager
+def _logging_restored(names: Sequence[str] = ()) -> Iterator[logging.Logger]:
+    """The root logger without pytest's handlers (kept out of basicConfig(force=True)); its
+    level and handlers, and the levels of the loggers ``names``, are restored after."""
+    root = logging.getLogger()
+    saved_level, saved_handlers = root.level, list(root.handlers)
+    saved = {name: logging.getLogger(name).level for name in names}
+    for handler in saved_handlers:
+        root.removeHandler(handler)
+    try:
+        yield root
+    finally:
+        for handler in list(root.handlers):
+            root.removeHandler(handler)
+            handler.close()
+        for handler in saved_handlers:
+            root.addHandler(handler)
+        root.setLevel(saved_level)
+        for name, saved_level_of in saved.items():
+            logging.getLogger(name).setLevel(saved_level_of)
+
+
 @pytest.mark.parametrize(
     ("argv", "default", "level"),
     [
@@ -157,21 +180,10 @@ def test_bus_from_args_opens_the_bus() -> None:
     ],
 )
 def test_configure_logging(argv: list[str], default: int, level: int) -> None:
-    root = logging.getLogger()
-    saved_level, saved_handlers = root.level, list(root.handlers)
-    for handler in saved_handlers:  # keep pytest's handlers out of basicConfig(force=True)
-        root.removeHandler(handler)
-    try:
+    with _logging_restored() as root:
         assert configure_logging(make_parser().parse_args(argv), default_level=default) == level
         assert root.level == level
         assert len(root.handlers) == 1
-    finally:
-        for handler in list(root.handlers):
-            root.removeHandler(handler)
-            handler.close()
-        for handler in saved_handlers:
-            root.addHandler(handler)
-        root.setLevel(saved_level)
 
 
 # -- which bus: --bus/-i/-c > $SVA_BUS > python-can configuration > default -----------------
@@ -241,10 +253,7 @@ def test_options_absent_leave_no_attribute() -> None:
 
 
 def test_third_party_loggers_stay_at_warning_unless_verbose() -> None:
-    root = logging.getLogger()
-    saved_level, saved_handlers = root.level, list(root.handlers)
-    saved = {name: logging.getLogger(name).level for name in THIRD_PARTY_LOGGERS}
-    try:
+    with _logging_restored(THIRD_PARTY_LOGGERS):
         configure_logging(make_parser().parse_args([]), default_level=logging.INFO)
         assert not logging.getLogger("canopen.sdo.server").isEnabledFor(logging.INFO)
         assert logging.getLogger("sva.node.app").isEnabledFor(logging.INFO)
@@ -252,15 +261,6 @@ def test_third_party_loggers_stay_at_warning_unless_verbose() -> None:
         assert logging.getLogger("canopen.sdo.server").isEnabledFor(logging.DEBUG)
         configure_logging(make_parser().parse_args(["-qq"]), default_level=logging.INFO)
         assert not logging.getLogger("canopen").isEnabledFor(logging.WARNING)
-    finally:
-        for handler in list(root.handlers):
-            root.removeHandler(handler)
-            handler.close()
-        for handler in saved_handlers:
-            root.addHandler(handler)
-        root.setLevel(saved_level)
-        for name, level in saved.items():
-            logging.getLogger(name).setLevel(level)
 
 
 def test_pipe_safe_turns_a_closed_stdout_into_status_0(monkeypatch: pytest.MonkeyPatch) -> None:
