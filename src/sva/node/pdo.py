@@ -227,9 +227,10 @@ class PdoService:
         return int(self._store.value(Cia301.SYNC_COB_ID.index)) & CAN_ID_MASK
 
     def valid_cob_ids(self) -> set[int]:
-        """The CAN-IDs of the valid PDOs, receive and transmit."""
+        """The CAN-IDs of the valid PDOs, receive and transmit (from the dictionary: also
+        right while the saved parameters are replayed, before the PDOs are configured)."""
         ids = set()
-        for pdo in self._by_index.values():
+        for pdo in self.tpdos + self.rpdos:
             cob_id = int(self._store.value(pdo.comm_index, 1))
             if not cob_id & COB_ID_INVALID:
                 ids.add(cob_id & CAN_ID_MASK)
