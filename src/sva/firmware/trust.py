@@ -33,6 +33,12 @@ log = logging.getLogger(__name__)
 _D = TypeVar("_D")
 
 
+#: The position tests that a change of the plant (a leak) trips as well as a drifting sensor
+#: (disagreement with the twin's level or rate, the efficiency step test): in motion they only
+#: make the sensor suspect, and the next rest decides which it was.
+PLANT_OR_SENSOR = frozenset({"twin", "rate", "step"})
+
+
 class TwinUncertainty:
     """Std (deg) of the twin's position error since its last anchoring."""
 
@@ -213,7 +219,7 @@ class Trust:
                 log.warning("t=%.2f efficiency step in motion: the plant, or the position "
                             "sensor drifting? (decided at rest)", t)
             event = None
-        in_motion_only = event is not None and set(event.detectors) <= {"twin", "rate"}
+        in_motion_only = event is not None and set(event.detectors) <= PLANT_OR_SENSOR
         if event is not None and in_motion_only and not at_rest:
             self.suspect_onset = event.t if event.onset is None else event.onset
             pos_ch.hold = True
@@ -221,7 +227,7 @@ class Trust:
                         "(decided at rest)", t)
         elif event is not None:
             self.undo_after("position", event)
-        elif self.suspect_onset is not None and pos_ch.tripped - {"twin", "rate", "step"}:
+        elif self.suspect_onset is not None and pos_ch.tripped - PLANT_OR_SENSOR:
             # Another detector objects too (e.g. the reading drifts at rest): a sensor fault.
             self.undo_after("position", RedundancyEvent(
                 t, "position", "fault", tuple(sorted(pos_ch.tripped)), self.suspect_onset))
@@ -249,7 +255,7 @@ class Trust:
         disagreeing with a twin that may be the one that is wrong (provisionally)."""
         ch = self.channels["position"]
         return ch.sample_ok or (self.suspect_onset is not None
-                                and ch.vouched_except("twin", "rate", "step"))
+                                and ch.vouched_except(*PLANT_OR_SENSOR))
 
     def undo_after(self, sensor: str, event: RedundancyEvent) -> None:
         """The fault began at ``event.onset``: what its samples fed since is taken back."""
@@ -319,7 +325,7 @@ class Trust:
         provisional estimates kept (the estimators' step test sees the change)."""
         pos_ch = self.channels["position"]
         rest = self.rest_detector()
-        if rest.reference is None or not pos_ch.vouched_except("twin", "rate", "step"):
+        if rest.reference is None or not pos_ch.vouched_except(*PLANT_OR_SENSOR):
             self._vouched_since = None
             return
         if self._vouched_since is None:
