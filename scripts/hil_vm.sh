@@ -51,8 +51,11 @@ fi
 
 # Only a few variables reach the VM (see the VM tool), so the settings go in the command.
 # $VM_OUT is defined inside the VM only: hence the inner bash -c.
+# SVA_CANOPENLINUX (a CANopenLinux build, scripts/build_canopenlinux.sh) is passed on for
+# tests/hil/test_canopenlinux.py; empty, that test skips.
 inner='exec env SVA_HIL_SPEED="$1" SVA_HIL_TIMEOUT_SCALE="$2" PYTHONPATH="$3" \
-  PYTHONDONTWRITEBYTECODE=1 .venv/bin/python -m pytest -p no:cacheprovider -m socketcan \
-  tests/hil -q -rA --junitxml="$VM_OUT/hil-vm.xml" "${@:4}"'
+  SVA_CANOPENLINUX="$4" PYTHONDONTWRITEBYTECODE=1 .venv/bin/python -m pytest \
+  -p no:cacheprovider -m socketcan tests/hil -q -rA --junitxml="$VM_OUT/hil-vm.xml" "${@:5}"'
 exec "$vm" -t "${HIL_VM_TIMEOUT:-900}" bash -c "$inner" hil_vm \
-  "${SVA_HIL_SPEED:-2}" "${SVA_HIL_TIMEOUT_SCALE:-10}" "$site:$PWD/src" "${args[@]}"
+  "${SVA_HIL_SPEED:-2}" "${SVA_HIL_TIMEOUT_SCALE:-10}" "$site:$PWD/src" \
+  "${SVA_CANOPENLINUX:-}" "${args[@]}"
