@@ -40,9 +40,10 @@ pytestmark = pytest.mark.socketcan
 
 SERIAL = 0x00C0FFEE
 NODE_ID = 0x31
-#: Fastscan waits this long for "no answer" at each of its 128+ steps: the node runs under
-#: emulation in the VM, so the 100 ms CANopenNode default is too short for it.
-FASTSCAN_TIMEOUT_MS = 400
+#: Fastscan waits this long for "no answer" at each of its 128+ steps: CANopenNode's 100 ms
+#: default, stretched like every other timeout (in the VM the node runs under emulation, and
+#: 400 ms was once too short for its answer).
+FASTSCAN_TIMEOUT_MS = round(scaled(0.1) * 1000)
 HB_OPERATIONAL = 0x05
 
 
