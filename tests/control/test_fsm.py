@@ -64,11 +64,11 @@ def test_full_life_cycle_covers_the_normal_transitions() -> None:
 
 
 def test_fault_transitions_and_reset() -> None:
-    cfg = ActuatorConfig(controller=ControllerParams(stroke_timeout=2.0, preload_timeout=1.0,
+    cfg = ActuatorConfig(controller=ControllerParams(stroke_timeout=5.0, preload_timeout=1.0,
                                                      esd_timeout=3.0))
     a = Actuator(cfg)
     assert a.command(Command.OPEN) == Refusal.NONE
-    until(a, in_state(S.S11_FAULT), 5.0)  # T18 stroke timeout
+    until(a, in_state(S.S11_FAULT), 8.0)  # T18 stroke timeout (5 s: the least the EDS allows)
     assert a.command(Command.OPEN) == Refusal.FAULT_ACTIVE
     assert a.command(Command.RESET) == Refusal.NONE  # T19
     assert a.state == S.S2_INITIALISING
@@ -81,7 +81,7 @@ def test_fault_transitions_and_reset() -> None:
 
 def test_initialisation_fails_when_the_valve_does_not_close() -> None:
     plant = dataclasses.replace(PlantParams(), failsafe=FailSafeParams(orifice_area=1e-12))
-    cfg = ActuatorConfig(plant=plant, controller=ControllerParams(stroke_timeout=2.0,
+    cfg = ActuatorConfig(plant=plant, controller=ControllerParams(stroke_timeout=5.0,
                                                                  esd_timeout=3.0))
     a = Actuator(cfg)
     a.command(Command.OPEN)

@@ -4,7 +4,7 @@
     svasim run my-scenario.yaml --config actuator.yaml
     svasim list
     svasim config            # the default configuration as YAML (every key, documented units)
-    svasim validate FILE     # check a scenario or --config file without running it
+    svasim validate FILE     # check a scenario, --config or sweep file without running it
     svasim sweep examples/sweep-drift.yaml --out results/drift   # Monte-Carlo sweep
 """
 
@@ -111,16 +111,10 @@ def _cmd_config(_: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    try:
-        load_scenario(args.file)
-        kind = "scenario"
-    except ConfigError as first:
-        try:
-            load_config(args.file)
-            kind = "actuator configuration"
-        except ConfigError:
-            raise first from None
-    print(f"{args.file}: valid {kind}")
+    from sva.cli.filekinds import validate_file
+
+    kind = validate_file(args.file, args.kind)
+    print(f"{args.file}: valid {kind.noun}")
     return 0
 
 
@@ -147,8 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("list", help="list built-in scenarios").set_defaults(func=_cmd_list)
     sub.add_parser("config", help="print the default configuration").set_defaults(
         func=_cmd_config)
-    val = sub.add_parser("validate", help="check a scenario or configuration file")
+    val = sub.add_parser("validate", help="check a scenario, actuator configuration or sweep file")
     val.add_argument("file")
+    val.add_argument("--kind", choices=("scenario", "actuator", "sweep"),
+                     help="what the file is (default: the kind its keys show, else scenario)")
     val.set_defaults(func=_cmd_validate)
     sw = sub.add_parser("sweep", help="Monte-Carlo sweep of a scenario (parallel, resumable)")
     sw.add_argument("file", help="sweep file (YAML: base, runs, seed, fault, axes)")

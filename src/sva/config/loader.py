@@ -9,6 +9,7 @@ pointing at the mapping that produced the object.
 from __future__ import annotations
 
 import dataclasses
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -123,7 +124,7 @@ def _build(cls: type[T], node: yaml.MappingNode, prefix: str, ctx: _Ctx,
             raise ctx.error(f"unknown key (expected one of: {known})", knode, key)
         if name in kwargs:
             raise ctx.error("duplicate key", knode, key)
-        sub_base = getattr(base, name) if base is not None else None
+        sub_base = getattr(base, name) if base is not None else _default(fields[name])
         tp = hints[name]
         if (sub_base is not None and dataclasses.is_dataclass(sub_base)
                 and isinstance(vnode, yaml.MappingNode)):
@@ -138,8 +139,40 @@ def _build(cls: type[T], node: yaml.MappingNode, prefix: str, ctx: _Ctx,
     except TypeError as exc:  # missing required fields
         raise ctx.error(str(exc), node, prefix) from None
     except ValueError as exc:
-        raise ctx.error(str(exc), node, prefix) from None
+        raise ctx.error(str(exc), _named_key(node, str(exc)), prefix) from None
     return obj
+
+
+def _default(f: dataclasses.Field[Any]) -> Any:
+    """The field's default when it is a dataclass instance, else None.
+
+    A partial mapping for such a field is merged into its default, key by key, at every level
+    (``sensors: {position: {noise_std: 0.05}}`` is the default position sensor with one value
+    changed); the field's class defaults alone would lose the values its factory sets (the
+    position sensor's range has no class default at all).
+    """
+    if f.default_factory is not dataclasses.MISSING:
+        value = f.default_factory()
+    elif f.default is not dataclasses.MISSING:
+        value = f.default
+    else:
+        return None
+    return value if dataclasses.is_dataclass(value) else None
+
+
+_LEADING_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _named_key(node: yaml.MappingNode, message: str) -> yaml.Node:
+    """The key node of the field a validation message begins with (``max_speed_rpm must be
+    in 100..3000``, ``failsafe.spring_area * ...``), so that the error has that key's line;
+    the mapping itself when the message names none of its keys."""
+    match = _LEADING_NAME.match(message)
+    if match is not None:
+        for knode, _ in node.value:
+            if isinstance(knode, yaml.ScalarNode) and knode.value == match.group():
+                return knode
+    return node
 
 
 def load_node(cls: type[T], node: yaml.Node, *, source: str = "<config>", key: str = "",

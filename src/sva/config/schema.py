@@ -36,6 +36,45 @@ def _fraction(obj: object, *names: str) -> None:
             raise ValueError(f"{name} must be in (0, 1] (got {value!r})")
 
 
+@dataclass(frozen=True, slots=True)
+class StatedRange:
+    """A closed range a document states for a key (the live settings' objects in the EDS and
+    docs/object-dictionary.md): the configuration refuses what the object would refuse."""
+
+    lo: float
+    hi: float
+    unit: str
+    source: str
+
+    def check(self, name: str, value: float) -> None:
+        if not self.lo <= value <= self.hi:
+            raise ValueError(f"{name} must be in {self.lo:g}..{self.hi:g}{self.unit} "
+                             f"(got {value!r}; {self.source})")
+
+
+_OD = "the range of the object {} in the EDS, docs/object-dictionary.md"
+#: ``section.key`` -> its stated range, in the configuration's units (the objects hold
+#: milliseconds where the configuration has seconds); tests/config checks them against the EDS.
+STATED_RANGES: dict[str, StatedRange] = {
+    "controller.max_speed_rpm": StatedRange(100.0, 3000.0, " rpm", _OD.format("Sva.MAX_SPEED_RPM")),
+    "controller.eos_tolerance_deg": StatedRange(0.05, 5.0, " deg",
+                                                _OD.format("Sva.EOS_TOLERANCE_DEG")),
+    "controller.stroke_timeout": StatedRange(5.0, 600.0, " s", _OD.format("Sva.STROKE_TIMEOUT_S")),
+    "detector.stuck_window": StatedRange(0.02, 5.0, " s", _OD.format("Sva.STUCK_WINDOW_MS")),
+    "detector.recovery_time": StatedRange(0.1, 600.0, " s", _OD.format("Sva.RECOVERY_TIME_MS")),
+    "detector.range_debounce": StatedRange(1, 50, " samples", _OD.format("Sva.RANGE_DEBOUNCE")),
+    "sensors.*.adc_bits": StatedRange(4, 24, " bits", "the ADC of every sensor"),
+}
+
+
+def _stated(obj: object, section: str) -> None:
+    """Check every field of ``obj`` that has a stated range under ``section``."""
+    for path, rng in STATED_RANGES.items():
+        head, _, name = path.rpartition(".")
+        if head == section:
+            rng.check(name, getattr(obj, name))
+
+
 # --------------------------------------------------------------------------------------------
 # Plant (the "Real Twin")
 # --------------------------------------------------------------------------------------------
@@ -253,8 +292,7 @@ class SensorParams:
         if not self.range_hi > self.range_lo:
             raise ValueError("range_hi must be > range_lo")
         _non_negative(self, "noise_std")
-        if not 4 <= self.adc_bits <= 24:
-            raise ValueError("adc_bits must be in 4..24")
+        _stated(self, "sensors.*")
 
     @property
     def quantum(self) -> float:
@@ -312,6 +350,7 @@ class ControllerParams:
     preloaded_margin_bar: float = 2.0
 
     def __post_init__(self) -> None:
+        _stated(self, "controller")  # first: its message gives the whole range
         _positive(self, "period", "max_speed_rpm", "creep_speed_rpm", "slow_zone_deg",
                   "accel_rpm_per_s", "eos_tolerance_deg", "stroke_timeout", "preload_speed_rpm",
                   "preload_timeout", "esd_timeout", "closed_tolerance_deg", "stall_dp_bar",
@@ -321,7 +360,8 @@ class ControllerParams:
         if self.plant_substeps < 1:
             raise ValueError("plant_substeps must be >= 1")
         if self.creep_speed_rpm > self.max_speed_rpm:
-            raise ValueError("creep_speed_rpm must be <= max_speed_rpm")
+            raise ValueError(f"creep_speed_rpm ({self.creep_speed_rpm:g}) must be <= "
+                             f"max_speed_rpm ({self.max_speed_rpm:g})")
         if not self.close_target_deg < self.open_target_deg:
             raise ValueError("close_target_deg must be < open_target_deg")
         if self.settle_window < self.period:
@@ -456,6 +496,7 @@ class DetectorParams:
     trust_window: float = 1.0
 
     def __post_init__(self) -> None:
+        _stated(self, "detector")  # first: its message gives the whole range
         if self.stuck_threshold_deg is not None and not self.stuck_threshold_deg > 0.0:
             raise ValueError(f"stuck_threshold_deg must be > 0 (got {self.stuck_threshold_deg!r})")
         _positive(self, "stuck_window", "stuck_min_motion_deg",
@@ -469,8 +510,6 @@ class DetectorParams:
                   "rest_reference_time", "agreement_window", "agreement_sigmas",
                   "agreement_vouch_sigmas", "rate_window", "rate_long_window",
                   "roughness_block", "trust_window")
-        if self.range_debounce < 1:
-            raise ValueError("range_debounce must be >= 1")
 
 
 @dataclass(frozen=True, slots=True)
