@@ -234,8 +234,13 @@ def tool_version(prog: str) -> str:
 
 
 def add_version_argument(parser: argparse.ArgumentParser) -> None:
-    """Add ``--version`` (prints :func:`tool_version` and exits 0)."""
+    """Add ``--version`` (prints :func:`tool_version` and exits 0) and ``--print-completion
+    SHELL`` (a completion script generated from the tool's parser: :mod:`sva.cli.completion`),
+    the two options every tool has on its main parser."""
+    from sva.cli.completion import add_completion_argument
+
     parser.add_argument("--version", action="version", version=tool_version(parser.prog))
+    add_completion_argument(parser)
 
 
 class ToolMain(Protocol):

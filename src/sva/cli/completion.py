@@ -1,0 +1,156 @@
+"""Shell completion for the sva tools, generated from their own argparse parsers.
+
+``svamaster --print-completion bash`` prints a bash completion script (``zsh``: the same
+script behind zsh's ``bashcompinit``); every tool has the option (:func:`sva.cli.common.
+add_version_argument` adds it)::
+
+    source <(svamaster --print-completion bash)            # this shell
+    svamaster --print-completion bash > ~/.local/share/bash-completion/completions/svamaster
+
+The script is static: it completes sub-commands (at every level: ``svamaster sdo <TAB>``),
+the options of the sub-command typed so far, the choices of an option (``--kind``,
+``--sensor``, ``-i``) and file names for options and arguments that take a file. A static
+script costs nothing at each TAB; argcomplete would start the tool (python, canopen and
+python-can imported: about half a second) at every TAB and needs a hook in each tool, and
+shtab is one more dependency for a job this small (the parsers hold everything the script
+needs). The script is regenerated from the parsers, so it cannot go stale as long as it is
+printed by the installed tool.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import shlex
+import sys
+from dataclasses import dataclass, field
+
+SHELLS = ("bash", "zsh")
+#: Option destinations and metavars that name a file (completed with file names).
+_FILE_WORDS = re.compile(r"(^|_)(file|config|eds|report|plot|params|out|prefix|scenario)($|_)",
+                         re.IGNORECASE)
+
+
+@dataclass(slots=True)
+class Level:
+    """One parser: its sub-commands, its options, and what their values complete to."""
+
+    commands: list[str] = field(default_factory=list)
+    options: list[str] = field(default_factory=list)
+    choices: dict[str, list[str]] = field(default_factory=dict)  # option -> its choices
+    files: list[str] = field(default_factory=list)  # options whose value is a file
+    positional_files: bool = False
+
+
+def _takes_file(action: argparse.Action) -> bool:
+    names = [action.dest, str(action.metavar or "")]
+    return any(_FILE_WORDS.search(n) for n in names if n)
+
+
+def levels(parser: argparse.ArgumentParser, path: str = "") -> dict[str, Level]:
+    """Every parser under ``parser`` by its sub-command path ("" is the tool itself,
+    "sdo read" a sub-sub-command)."""
+    level = Level()
+    found = {path: level}
+    for action in parser._actions:
+        if action.help == argparse.SUPPRESS:
+            continue
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                level.commands.append(name)
+                found.update(levels(sub, f"{path} {name}".strip()))
+            continue
+        if not action.option_strings:
+            if action.choices is not None:
+                level.commands.extend(str(c) for c in action.choices)
+            elif _takes_file(action):
+                level.positional_files = True
+            continue
+        level.options.extend(action.option_strings)
+        if action.nargs == 0:
+            continue
+        for opt in action.option_strings:
+            if action.choices is not None:
+                level.choices[opt] = [str(c) for c in action.choices]
+            elif _takes_file(action):
+                level.files.append(opt)
+    return found
+
+
+def _words(items: list[str]) -> str:
+    return shlex.quote(" ".join(items))
+
+
+def bash_script(parser: argparse.ArgumentParser) -> str:
+    """A bash completion script for ``parser`` (``complete -F`` on its prog name)."""
+    prog = parser.prog
+    func = "_sva_complete_" + re.sub(r"\W", "_", prog)
+    table = levels(parser)
+    walk = [f'      "{path}|{cmd}") path="${{path:+$path }}{cmd}" ;;'
+            for path, level in table.items() for cmd in level.commands
+            if f"{path} {cmd}".strip() in table]
+    # what an option's value completes to, with the paths where the option has it
+    completions: dict[str, dict[str, list[str]]] = {}
+    for path, level in table.items():
+        for opt, choices in level.choices.items():
+            reply = f"compgen -W {_words(choices)} -- \"$cur\""
+            completions.setdefault(opt, {}).setdefault(reply, []).append(path)
+        for opt in level.files:
+            completions.setdefault(opt, {}).setdefault('compgen -f -- "$cur"', []).append(path)
+    values = []
+    for opt, replies in completions.items():
+        for reply, paths in replies.items():
+            # one meaning at every level (the bus options): one pattern for all of them
+            pattern = f'*"|{opt}"' if len(replies) == 1 else "|".join(
+                f'"{p}|{opt}"' for p in paths)
+            values.append(f"      {pattern}) COMPREPLY=($({reply})); return ;;")
+    words = [f'      "{path}") words={_words(level.commands + level.options)}; '
+             f'files={int(level.positional_files)} ;;' for path, level in table.items()]
+    return "\n".join([
+        f"# bash completion for {prog}, generated by `{prog} --print-completion bash`",
+        f"{func}() {{",
+        '  local cur=${COMP_WORDS[COMP_CWORD]} prev=${COMP_WORDS[COMP_CWORD-1]}',
+        '  local path="" words="" files=0 i',
+        "  for ((i = 1; i < COMP_CWORD; i++)); do",
+        '    case "$path|${COMP_WORDS[i]}" in',
+        *walk,
+        "    esac",
+        "  done",
+        '  case "$path|$prev" in',
+        *values,
+        "  esac",
+        '  case "$path" in',
+        *words,
+        "  esac",
+        '  COMPREPLY=($(compgen -W "$words" -- "$cur"))',
+        '  if [[ $files == 1 && $cur != -* ]]; then COMPREPLY+=($(compgen -f -- "$cur")); fi',
+        "}",
+        f"complete -F {func} {prog}",
+        "",
+    ])
+
+
+def script(parser: argparse.ArgumentParser, shell: str) -> str:
+    """The completion script of ``parser`` for ``shell`` (one of :data:`SHELLS`)."""
+    if shell == "bash":
+        return bash_script(parser)
+    if shell == "zsh":  # zsh runs bash completion functions through bashcompinit
+        return ("# zsh completion: bash's, through bashcompinit\n"
+                "autoload -U +X bashcompinit && bashcompinit\n" + bash_script(parser))
+    raise ValueError(f"no completion for shell {shell!r} (one of {', '.join(SHELLS)})")
+
+
+class PrintCompletion(argparse.Action):
+    """``--print-completion SHELL``: print the script for the whole tool and exit 0."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        sys.stdout.write(script(parser, str(values)))
+        parser.exit(0)
+
+
+def add_completion_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--print-completion", choices=SHELLS, action=PrintCompletion,
+                        metavar="SHELL",
+                        help="print a shell completion script (bash or zsh) and exit: "
+                             f"source <({parser.prog} --print-completion bash)")
