@@ -3,38 +3,48 @@
 #   1. the paper's two scenarios with svasim (reports and figures in out/);
 #   2. a loopback CAN hub, one svanode (4x real time, test mode) and svamaster driving it:
 #      open/close cycles, a position-sensor fault (0 V) with the twin taking over, recovery.
+#
+# Every step prints a numbered line with the time since the start ("-- step 7 [41 s]: ..."),
+# so a slow step shows which one it is; steps added later use step() too.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+start=$SECONDS
+steps=0
+step() { steps=$((steps + 1)); echo; echo "-- step $steps [$((SECONDS - start)) s]: $*"; }
+section() { echo; echo "== $*"; }
+
+step "bootstrap: .venv with the project installed (the first time: a minute or two)"
 scripts/bootstrap.sh
 BIN=.venv/bin
 mkdir -p out
 
-echo "== 1. svasim: the paper's scenarios, faster than real time"
+section "1. svasim: the paper's scenarios, faster than real time"
 for s in paper-1 paper-2; do
+  step "svasim run $s (reports and figures in out/)"
   "$BIN/svasim" run "$s" --report "out/$s.json" --plot "out/$s.png"
 done
 
-echo
-echo "== 2. svanode + svamaster on a loopback hub"
+section "2. svanode + svamaster on a loopback hub"
 pids=()
 cleanup() {
   for pid in "${pids[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
   for pid in "${pids[@]}"; do wait "$pid" 2>/dev/null || true; done
 }
 trap cleanup EXIT
+step "svahub on a free loopback port"
 "$BIN/svahub" --port 0 > out/hub.url 2> out/hub.log &
 pids+=($!)
 for _ in $(seq 100); do [[ -s out/hub.url ]] && break; sleep 0.1; done
 URL=$(head -n1 out/hub.url)
 [[ $URL == ws://127.0.0.1:* ]] || { echo "hub did not start (see out/hub.log)"; exit 1; }
 echo "hub: $URL"
+step "svanode 0x20 on the hub (4x real time, test mode)"
 "$BIN/svanode" --bus "$URL" --node-id 0x20 --speed 4 --test-mode -q > out/node.log 2>&1 &
 pids+=($!)
 for _ in $(seq 300); do grep -q "^svanode: node" out/node.log && break; sleep 0.1; done
 grep -q "^svanode: node" out/node.log || { echo "node did not start (see out/node.log)"; exit 1; }
 head -n1 out/node.log
 M=("$BIN/svamaster" --bus "$URL" --node-id 0x20 --timeout 60)
-step() { echo; echo "-- $*"; }
 
 step "status of the fresh node"
 "${M[@]}" status
@@ -67,3 +77,5 @@ step "emergency shutdown, then preload the spring again"
 "${M[@]}" preload
 "${M[@]}" status --json > out/status.json
 echo "final status: out/status.json"
+echo
+echo "demo: $steps steps in $((SECONDS - start)) s"
