@@ -177,3 +177,15 @@ def test_the_ranges_are_those_of_the_eds() -> None:
             (setting.to_config(low), setting.to_config(high)), rel=1e-6)
         default = getattr(getattr(ActuatorConfig(), setting.section), setting.key)
         assert rng.lo <= default <= rng.hi
+
+
+@pytest.mark.parametrize("text", [
+    "controller: {open_target_deg: 95}\n",  # beyond the stop at 91 deg
+    "plant: {kinematics: {angle_min_deg: 2}}\n",  # the closed target 0 below the stop
+])
+def test_the_travel_lies_inside_the_mechanical_stops(text: str) -> None:
+    with pytest.raises(ConfigError, match=r"cfg.yaml:1: controller: the travel 0\.\.9\d deg must "
+                                          r"lie inside plant.kinematics' stops"):
+        load_text(ActuatorConfig, text, source="cfg.yaml")
+    assert load_text(ActuatorConfig, "controller: {open_target_deg: 91}\n").controller \
+        .open_target_deg == 91.0

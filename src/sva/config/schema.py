@@ -526,6 +526,15 @@ class ActuatorConfig:
     start_preloaded: bool = True  # start in S4 (closed, spring preloaded) instead of S1 (off)
 
     def __post_init__(self) -> None:
+        # KinematicsParams: the valve's travel lies inside the mechanical stops, or a stroke
+        # to a target beyond one never ends (and stalls on the stop)
+        kin, ctl = self.plant.kinematics, self.controller
+        if not kin.angle_min_deg <= ctl.close_target_deg < ctl.open_target_deg \
+                <= kin.angle_max_deg:
+            raise ValueError(
+                f"controller: the travel {ctl.close_target_deg:g}..{ctl.open_target_deg:g} deg "
+                f"must lie inside plant.kinematics' stops {kin.angle_min_deg:g}.."
+                f"{kin.angle_max_deg:g} deg")
         tq = self.sensors.torque
         if not self.detector.torque_valid_abs < min(-tq.range_lo, tq.range_hi):
             raise ValueError("detector.torque_valid_abs must be inside the torque sensor's "
