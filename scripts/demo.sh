@@ -27,8 +27,11 @@ done
 section "2. svanode + svamaster on a loopback hub"
 pids=()
 cleanup() {
+  local status=$?
   for pid in "${pids[@]}"; do kill -TERM "$pid" 2>/dev/null || true; done
   for pid in "${pids[@]}"; do wait "$pid" 2>/dev/null || true; done
+  echo
+  echo "demo: $steps steps in $((SECONDS - start)) s (exit status $status)"
 }
 trap cleanup EXIT
 step "svahub on a free loopback port"
@@ -77,5 +80,3 @@ step "emergency shutdown, then preload the spring again"
 "${M[@]}" preload
 "${M[@]}" status --json > out/status.json
 echo "final status: out/status.json"
-echo
-echo "demo: $steps steps in $((SECONDS - start)) s"

@@ -138,8 +138,8 @@ SVAMASTER = Run(where=NODE)
 #: Every command of the README, by its text.
 COMMANDS: dict[str, Run | Bounded | Skip] = {
     "scripts/demo.sh": Skip("the whole demo: bootstrap.sh installs the project into .venv with "
-                            "pip (network, 1-2 min), then svasim, svahub, svanode, svamaster; "
-                            "each of its steps is a command of this table"),
+                            "pip (network, 1-2 min the first time), then 80-90 s of svasim, "
+                            "svahub, svanode and svamaster steps, each the tools run here too"),
     "scripts/test.sh": Skip("this test suite itself"),
     "svasim run paper-1 --report report.json --plot out.png": Run(
         check=("scenario paper-1: 250 s simulated",)),
