@@ -3,6 +3,7 @@
     svanode --bus vcan0 --node-id 0x20
     svanode --bus ws://127.0.0.1:54701/ --test-mode     # several processes through svahub
     svanode --bus virtual --speed 10 --duration 60      # in-process, 10x faster than real time
+    svanode --bus vcan0 --bus vcan1 --node-id 0x20      # two CAN lines: A default, B redundant
 
 Parameters saved with 0x1010 go to --params FILE, by default node-0xNN.json (per node-ID) in
 $SVA_STATE_DIR, else $XDG_STATE_HOME/sva, else ~/.local/state/sva; with --params none a save is
@@ -36,15 +37,16 @@ from sva.cli.common import (
     add_bus_arguments,
     add_logging_arguments,
     add_version_argument,
-    bus_from_args,
     configure_logging,
     parse_node_id,
     parse_u32,
 )
+from sva.cli.lines import open_lines, repeatable_bus
 from sva.config.loader import ConfigError
 from sva.config.schema import ActuatorConfig
 from sva.node.app import ActuatorNode
 from sva.node.errors import NodeError
+from sva.node.lines import NodeLines
 from sva.node.lss import LssStore, default_lss_file, default_serial_parameter_file
 from sva.node.storage import default_parameter_file
 from sva.profile.lss import UNCONFIGURED
@@ -61,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_version_argument(parser)
     add_bus_arguments(parser)
+    repeatable_bus(parser)  # --bus twice: two CAN lines (sva.node.lines)
     parser.add_argument("--node-id", type=parse_node_id, default=None,
                         help="CANopen node-ID, 1..127, decimal or 0x.. (default: the one the LSS "
                         "store keeps, else unconfigured, waiting for LSS)")
@@ -140,20 +143,22 @@ def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser,
     --reconnect-timeout) stops svanode, as a signal would."""
     if args.reconnect_timeout is not None and not args.reconnect_timeout >= 0:
         parser.error("--reconnect-timeout must be >= 0")
-    bus = bus_from_args(args, parser, reconnect=True, reconnect_timeout=args.reconnect_timeout)
-    gave_up = getattr(bus, "gave_up", None)
-    if isinstance(gave_up, threading.Event):
-        def _watch_bus() -> None:
-            gave_up.wait()
-            stop.set()
+    bus = open_lines(args, parser, NodeLines, reconnect=True,
+                     reconnect_timeout=args.reconnect_timeout)
+    for line in getattr(bus, "lines", (bus,)):  # two lines: either one giving up stops too
+        gave_up = getattr(line, "gave_up", None)
+        if isinstance(gave_up, threading.Event):
+            def _watch_bus(gave_up: threading.Event = gave_up) -> None:
+                gave_up.wait()
+                stop.set()
 
-        threading.Thread(target=_watch_bus, name="sva-watch-bus", daemon=True).start()
+            threading.Thread(target=_watch_bus, name="sva-watch-bus", daemon=True).start()
     return bus
 
 
 def _bus_gave_up(bus: can.BusABC) -> bool:
-    gave_up = getattr(bus, "gave_up", None)
-    return isinstance(gave_up, threading.Event) and gave_up.is_set()
+    return any(isinstance(gave_up := getattr(line, "gave_up", None), threading.Event)
+               and gave_up.is_set() for line in getattr(bus, "lines", (bus,)))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -26,6 +26,7 @@ from sva.node.dispatch import FrameDispatcher
 from sva.node.emcy import ActiveError, EmcyProducer
 from sva.node.errors import NodeError, SdoAbort
 from sva.node.heartbeat import HeartbeatConsumer, HeartbeatProducer
+from sva.node.lines import LineObjects, NodeLines
 from sva.node.lss import LssSlave, LssStore, rebase_node_id, set_serial_number, valid_node_id
 from sva.node.nmt import NmtSlave, StateListener
 from sva.node.objects import ObjectStore, Origin, WriteVeto
@@ -184,6 +185,8 @@ class CanopenDevice:
         self._storage.load()
         self._store.reload(ALL_INDICES, self._storage.saved)  # power-on values
         self._store.add_observer(self._on_object_written)
+        # Two CAN lines (CiA 302-6): 0x1F60 / 0x6012 and the line-fault EMCY, in sva.node.lines.
+        self.lines = LineObjects(self, bus) if isinstance(bus, NodeLines) else None
 
     # -- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:

@@ -46,3 +46,10 @@ def sdo_rx(node_id: int) -> int:
 
 def sdo_tx(node_id: int) -> int:
     return SDO_TX_BASE + node_id
+
+
+#: CiA 302-6 "indicate active interface": no data; a node takes the line it arrived on as its
+#: active line, and announces its own line switches with it (docs/line-redundancy.md).
+INDICATE_ACTIVE_INTERFACE = 0x07F
+#: CiA 301 TIME (only from the active line, like SYNC).
+TIME = 0x100

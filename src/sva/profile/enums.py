@@ -179,6 +179,7 @@ class EmcyCode(IntEnum):
     POSITION_SENSOR = 0x5001  # position sensor declared faulty, substituted by the twin
     TORQUE_SENSOR = 0x5002  # torque sensor declared faulty, substituted by the twin
     DEVICE_SOFTWARE = 0x6000  # the application loop failed
+    COMMUNICATION = 0x8100  # generic communication error: a CAN line failed (line switch)
     CAN_OVERRUN = 0x8110
     CAN_ERROR_PASSIVE = 0x8120
     HEARTBEAT = 0x8130  # life guard / heartbeat consumer timeout
@@ -207,6 +208,7 @@ EMCY_TEXT: dict[int, str] = {
     EmcyCode.CAN_ERROR_PASSIVE: "CAN error passive",
     EmcyCode.HEARTBEAT: "life guard / heartbeat error",
     EmcyCode.BUS_OFF_RECOVERED: "recovered from bus-off",
+    EmcyCode.COMMUNICATION: "communication: a CAN line failed, the node switched lines",
     EmcyCode.PDO_LENGTH: "PDO not processed: length error",
     EmcyCode.PDO_LENGTH_EXCEEDED: "PDO length exceeded",
     EmcyCode.RPDO_TIMEOUT: "RPDO timeout",
@@ -304,3 +306,23 @@ class WearFlags(IntFlag):
 
     OPEN_STEP = 0x01
     CLOSE_STEP = 0x02
+
+
+# -- bus-line redundancy (docs/line-redundancy.md) ---------------------------------------------
+class Line(IntEnum):
+    """A CAN line of a two-line (CiA 302-6) node: 0x6012 sub 7, the EMCY line-fault bytes."""
+
+    A = 0  # the default line (the first --bus)
+    B = 1  # the redundant line
+
+    @property
+    def other(self) -> Line:
+        return Line.B if self is Line.A else Line.A
+
+
+class LineFault(IntEnum):
+    """Byte 3 (first manufacturer byte) of the line-fault EMCY 0x8100: why the line was left."""
+
+    TX_ERRORS = 1  # the channel error counter reached 0x1F60 sub 4 (sends failing)
+    SILENT = 2  # heartbeats heard on the other line only, for a whole evaluation window
+    EVALUATION = 3  # the power-on / reset-communication evaluation chose the other line

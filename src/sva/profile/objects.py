@@ -219,6 +219,16 @@ class Sva:
 
     HARDWARE_MODULE_VERSION = Obj("hardware_module_version", 0x6001, 1, U32)
 
+    # CiA 443 0x6012 CAN error counters, two lines (layout assumed: docs/line-redundancy.md).
+    LINE_A_TX_ERRORS = Obj("line_a_tx_errors", 0x6012, 1, U32)
+    LINE_A_RX_ERRORS = Obj("line_a_rx_errors", 0x6012, 2, U32)
+    LINE_A_BUS_OFF = Obj("line_a_bus_off", 0x6012, 3, U32)
+    LINE_B_TX_ERRORS = Obj("line_b_tx_errors", 0x6012, 4, U32)
+    LINE_B_RX_ERRORS = Obj("line_b_rx_errors", 0x6012, 5, U32)
+    LINE_B_BUS_OFF = Obj("line_b_bus_off", 0x6012, 6, U32)
+    ACTIVE_LINE = Obj("active_line", 0x6012, 7, U8)  # Line: 0 = A (default), 1 = B
+    LINE_SWITCHES = Obj("line_switches", 0x6012, 8, U16)
+
     # CiA 443 process channels.
     P_A = Channel("p_a", 0x6100, 1)  # chamber A, bar abs
     P_B = Channel("p_b", 0x6100, 2)  # chamber B
@@ -263,6 +273,13 @@ class Cia301:
     TPDO_MAPPING = 0x1A00
     PROGRAM_IDENTIFICATION = 0x1F56  # ARRAY (CiA 302-3)
     FLASH_STATUS = 0x1F57
+    # -- bus-line redundancy (CiA 302-6 as [BG] codes it; units: docs/line-redundancy.md) --
+    REDUNDANCY = 0x1F60  # RECORD
+    MAX_TX_DELAY_MS = Obj("max_tx_delay_ms", 0x1F60, 1, U16, Access.RW)
+    EVALUATION_POWER_ON_MS = Obj("evaluation_power_on_ms", 0x1F60, 2, U16, Access.RW)
+    EVALUATION_RESET_MS = Obj("evaluation_reset_ms", 0x1F60, 3, U16, Access.RW)
+    CHANNEL_ERROR_THRESHOLD = Obj("channel_error_threshold", 0x1F60, 4, U8, Access.RW)
+    CHANNEL_ERROR_COUNTER = Obj("channel_error_counter", 0x1F60, 5, U8)
 
 
 class PdoParameter(IntEnum):
@@ -302,6 +319,7 @@ COMMUNICATION_INDICES: frozenset[int] = frozenset({
     *(Cia301.TPDO_COMMUNICATION + n for n in range(PDO_COUNT)),
     *(Cia301.TPDO_MAPPING + n for n in range(PDO_COUNT)),
     Cia301.PROGRAM_IDENTIFICATION, Cia301.FLASH_STATUS,
+    Cia301.REDUNDANCY,  # bus-line redundancy (docs/line-redundancy.md)
 })
 
 
