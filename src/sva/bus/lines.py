@@ -92,7 +92,7 @@ class FaultyBus(can.BusABC):
         self.channel_info = f"faulty {inner.channel_info}"
         self._mode = LineFaultMode.NONE
         self.dropped = 0  # frames the fault ate (received or sent)
-        super().__init__(channel=getattr(inner, "channel", None), **kwargs)
+        super().__init__(channel=getattr(inner, "channel", None) or "faulty", **kwargs)
 
     @property
     def mode(self) -> LineFaultMode:
@@ -107,13 +107,13 @@ class FaultyBus(can.BusABC):
         self.fail(LineFaultMode.NONE)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        mode = self._mode
-        if mode == LineFaultMode.JAM:
+        if self._mode == LineFaultMode.JAM:
             # The real frames are lost under the flood; the wait bounds the flood to about
             # 500 frames/s (a 50 kbit/s line carries some 400) instead of a busy loop.
             self.inner.recv(0.002)
             return babble_frame(), False
         msg = self.inner.recv(timeout)
+        mode = self._mode  # as it is now that the frame is in (the wait may have been long)
         if msg is None or mode == LineFaultMode.NONE:
             return msg, False
         self.dropped += 1

@@ -14,6 +14,8 @@
     svamaster scan                               # node-IDs that answer, with their 0x1018
     svamaster nmt start --all                    # NMT broadcast (node-ID 0)
     svamaster dump --duration 10                 # candump, decoded with the EDS's names
+    svamaster --bus vcan0 --bus vcan1 line       # two lines: where each node is, its counters
+    svamaster --bus vcan0 --bus vcan1 line --use B   # move the nodes to line B (0x07F)
 
 The bus: --bus (or python-can's -i/-c), else $SVA_BUS, else python-can's configuration
 (~/.canrc, CAN_INTERFACE/CAN_CHANNEL, ...); with none of them svamaster stops at once (exit 2)
@@ -57,11 +59,11 @@ from sva.cli.common import (
     add_version_argument,
     bus_spec_from_args,
     configure_logging,
-    open_bus_spec,
     parse_node_id,
     parse_u32,
     pipe_safe,
 )
+from sva.cli.lines import add_line_parser, open_master_bus, repeatable_bus, run_line
 from sva.master import (
     NMT_COMMANDS,
     CommandRefused,
@@ -232,6 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "SDO block upload")
     _add_lss_parser(sub, common, as_json)
     _add_raw_parsers(sub, common, as_json)
+    add_line_parser(sub, common, as_json)  # two CAN lines (sva.cli.lines)
+    repeatable_bus(parser)
+    repeatable_bus(common)  # the sub-commands share its --bus action
     return parser
 
 
@@ -774,6 +779,8 @@ def _run(bus: can.BusABC, spec: BusSpec, args: argparse.Namespace) -> int:
     try:
         if args.command == "lss":  # LSS addresses nodes by identity, not by node-ID
             return _run_lss(bus, args, args.eds)
+        if args.command == "line":
+            return run_line(bus, args)
         args.bus_spec = spec
         raw = _raw_runner(args)
         if raw is not None:
@@ -821,7 +828,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"svamaster: {_no_bus_message(spec)}", file=sys.stderr)
         return EXIT_USAGE
     try:
-        bus = open_bus_spec(spec, args)
+        bus = open_master_bus(spec, args)  # --bus twice: both lines, with failover
     except can.CanError as exc:
         text = str(exc)
         if str(spec) not in text or spec.source != "spec":

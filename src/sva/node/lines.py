@@ -113,6 +113,10 @@ class LineSelector:
     def window(self) -> str | None:
         return self._window.kind if self._window is not None else None
 
+    def window_counts(self, line: Line) -> dict[int, int]:
+        """Heartbeats per node counted on ``line`` in the current window (a copy)."""
+        return dict(self._window.counts[line]) if self._window is not None else {}
+
     def heartbeat_lines(self) -> tuple[Line, ...]:
         """The lines the heartbeat goes on: both, except one whose channel error counter
         reached the threshold ([BG]: heartbeat stopped there), never none."""
@@ -234,6 +238,7 @@ class NodeLines(TwoLineBus):
         self.selector = LineSelector(config)
         self._clock = clock
         self._reply_line: dict[int, Line] = {}
+        self._deferred: list[LineEvent] = []  # events of sends, handled by the next tick
         self._listeners: list[LineListener] = []
         #: Called before the boot-up goes out, to re-read 0x1F60 (a reset reloads it).
         self.config_source: Callable[[], LineConfig] | None = None
@@ -251,6 +256,10 @@ class NodeLines(TwoLineBus):
     def configure(self, config: LineConfig) -> None:
         with self._lock:
             self.selector.config = config
+
+    def window_counts(self, line: Line) -> dict[int, int]:
+        with self._lock:
+            return self.selector.window_counts(line)
 
     def counters(self) -> tuple[Line, LineCounters, LineCounters, int]:
         """(active line, line A, line B, switches), copies."""
@@ -299,7 +308,9 @@ class NodeLines(TwoLineBus):
     def tick(self, now: float | None = None) -> None:
         """End a due evaluation window; then :attr:`on_tick` (the counters' publisher)."""
         with self._lock:
-            events = self.selector.process(self._clock() if now is None else now)
+            events = [*self._deferred, *self.selector.process(self._clock() if now is None
+                                                                else now)]
+            self._deferred.clear()
         self._handle(events)
         if self.on_tick is not None:
             try:
@@ -330,7 +341,11 @@ class NodeLines(TwoLineBus):
                 sent = ok = True
             with self._lock:
                 events += self.selector.on_tx(line, ok)
-        self._handle(events)
+        if events:
+            # Not here: the sender may hold a lock of its own around this send (canopen's
+            # Network.send_lock), which the EMCY of the event would need. The next tick.
+            with self._lock:
+                self._deferred += events
         if not sent:
             raise can.CanOperationError(
                 f"0x{can_id:03X} not sent on line {'/'.join(t.name for t in targets)}: {error}")
