@@ -62,6 +62,7 @@ from can.interfaces.virtual import channels_lock as virtual_channels_lock
 from can_remote.protocol import RemoteProtocolBase
 from can_remote.websocket import WebsocketClosed, get_accept_key
 
+from .lines import LineFaultMode, babble_frame, error_frame, fault_mode
 from .spec import DEFAULT_HUB_HOST, hub_url, is_loopback_host
 from .wire import (
     BadMessage,
@@ -183,6 +184,7 @@ class Hub:
         self._sessions: set[_HubSession] = set()
         self._accepting = False
         self._stats = HubStats()
+        self._line = _LineFault(self)  # fail_line(): the whole hub is one CAN line
 
     # -- state ---------------------------------------------------------------------------
 
@@ -314,6 +316,18 @@ class Hub:
         """
         kwargs.setdefault("rx_queue_size", 0)
         return _HubBus(self, **kwargs)
+
+    # -- line failure, for tests (sva.bus.lines) ------------------------------------------
+    def fail_line(self, mode: str = "drop") -> None:
+        """Fail the hub's line for every client, from now on: ``drop`` (nothing is delivered),
+        ``corrupt`` (each frame arrives as a CAN error frame), ``jam`` (a babbling node floods
+        CAN-ID 0x001, the clients' frames are lost); ``none`` restores the line. Clients'
+        sends still succeed (a hub client has no CAN controller to report Tx errors)."""
+        self._line.set(mode)
+
+    @property
+    def line_fault(self) -> str:
+        return self._line.mode.value
 
     # -- used by the sessions --------------------------------------------------------------
 
@@ -487,6 +501,8 @@ class _HubBus(VirtualBus):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
+        if not self._hub._line.passes(self, msg):  # Hub.fail_line()
+            return
         timestamp = time.time()
         with virtual_channels_lock:  # shutdown() of another bus edits the list
             queues = list(self.channel)
@@ -798,3 +814,50 @@ def _check_filters(filters: Any) -> None:
 
 def _is_int(value: object) -> TypeGuard[int]:
     return isinstance(value, int) and not isinstance(value, bool)
+
+
+class _LineFault:
+    """:meth:`Hub.fail_line`: what happens to the frames of a failed hub line."""
+
+    #: Frames a jam floods per second (a 50 kbit/s line carries some 400).
+    JAM_RATE = 500
+
+    def __init__(self, hub: Hub) -> None:
+        self._hub = hub
+        self.mode = LineFaultMode.NONE
+        self._jammer: threading.Thread | None = None
+        self._jam_bus: _HubBus | None = None
+        self._lock = threading.Lock()
+
+    def set(self, mode: str) -> None:
+        with self._lock:
+            self.mode = fault_mode(mode)
+            logger.warning("CAN hub %r: line fault %s", self._hub.channel, self.mode.value)
+            if self.mode == LineFaultMode.JAM and self._jammer is None:
+                self._jam_bus = _HubBus(self._hub, rx_queue_size=1)
+                self._jammer = threading.Thread(target=self._jam, name="sva-hub jam",
+                                                daemon=True)
+                self._jammer.start()
+
+    def passes(self, bus: _HubBus, msg: can.Message) -> bool:
+        """Whether ``msg`` goes out as it is; a corrupted one goes out as an error frame."""
+        mode = self.mode
+        if mode == LineFaultMode.NONE or bus is self._jam_bus:
+            return True
+        if mode == LineFaultMode.CORRUPT:
+            if msg.is_error_frame:  # what a corrupted frame became (just below)
+                return True
+            bus.send(error_frame(msg))
+        return False
+
+    def _jam(self) -> None:
+        bus, wait = self._jam_bus, threading.Event()
+        assert bus is not None
+        try:
+            while self.mode == LineFaultMode.JAM and self._hub.running:
+                bus.send(babble_frame())
+                wait.wait(1.0 / self.JAM_RATE)  # the flood's rate, not synchronisation
+        finally:
+            with self._lock:
+                self._jammer, self._jam_bus = None, None
+            bus.shutdown()

@@ -1,0 +1,149 @@
+"""Line A dies mid-stroke: the stroke completes, the master carries on on line B.
+
+The node is a real :class:`~sva.node.app.ActuatorNode` (loop in a thread, at ``SVA_HIL_SPEED``)
+on two lines (:class:`~sva.node.lines.NodeLines`); the master is :class:`~sva.master.SvaMaster`
+on :class:`~sva.master.connection.MasterLines`, producing its heartbeat on both lines as a
+SIIS master does. Line A is a :class:`~sva.bus.lines.FaultyBus` that the test kills.
+"""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+
+import can
+import pytest
+from can.interfaces import virtual
+
+from canutil import vcan_available
+from hil.conftest import EDS, NODE_ID, SPEED, TIMEOUT_SCALE
+from sva.bus.lines import FaultyBus
+from sva.master import SvaMaster
+from sva.master.connection import MasterLines
+from sva.node import strokelog
+from sva.node.app import ActuatorNode
+from sva.node.lines import NodeLines
+from sva.profile import Cia301, Command, EmcyCode, Line, LineFault, State, Sva
+from sva.world import World
+
+MASTER_ID = 0x01
+SDO_TIMEOUT = 0.5 * TIMEOUT_SCALE  # the master's wait before it fails over
+EVALUATION_MS = 300  # 0x1F60 sub 3: the node's supervision window
+_numbers = itertools.count()
+
+
+@dataclass
+class TwoLineRig:
+    node: ActuatorNode
+    node_lines: NodeLines
+    line_a: FaultyBus  # the node's end of line A
+    bus: MasterLines
+    master: SvaMaster
+
+
+def _wait(condition: Callable[[], bool], timeout: float) -> None:
+    event, waited = threading.Event(), 0.0
+    while not condition():
+        assert waited < timeout, "condition not met in time"
+        event.wait(0.005)
+        waited += 0.005
+
+
+def _rig(open_line: Callable[[int], can.BusABC]) -> Iterator[TwoLineRig]:
+    line_a = FaultyBus(open_line(0))
+    node_lines = NodeLines([line_a, open_line(1)])
+    node = ActuatorNode(node_lines, NODE_ID, EDS, io=World(), speed=SPEED)
+    bus = MasterLines([open_line(0), open_line(1)])
+    node.start()
+    master = SvaMaster(bus, NODE_ID, EDS, sdo_timeout=SDO_TIMEOUT).connect()
+    try:
+        bus.start_heartbeat(MASTER_ID, 0.05)
+        master.sdo_write(Cia301.EVALUATION_RESET_MS.index, Cia301.EVALUATION_RESET_MS.subindex,
+                         EVALUATION_MS)
+        master.sdo_write(Cia301.HEARTBEAT_PRODUCER.index, 0, 50)
+        master.ensure_operational(timeout=5.0 * TIMEOUT_SCALE)
+        master.wait_for_process_data(timeout=5.0 * TIMEOUT_SCALE)
+        yield TwoLineRig(node, node_lines, line_a, bus, master)
+    finally:
+        master.close()
+        node.stop()
+        bus.shutdown()
+        node_lines.shutdown()
+
+
+@pytest.fixture
+def two_lines() -> Iterator[TwoLineRig]:
+    n = next(_numbers)
+    channels = (f"sva-hil-line-{n}-A", f"sva-hil-line-{n}-B")
+    yield from _rig(lambda line: can.Bus(interface="virtual", channel=channels[line]))
+    assert not set(channels) & set(virtual.channels), "a line was not shut down"
+
+
+def _stroke_log(master: SvaMaster) -> list[strokelog.StrokeRecord]:
+    with master.node.sdo[Sva.STROKE_LOG.index].open("rb", block_transfer=True) as stream:
+        return strokelog.decode(stream.read())
+
+
+def _line_dies_mid_stroke(rig: TwoLineRig) -> None:
+    master, bus = rig.master, rig.bus
+    timeout = 30.0 * TIMEOUT_SCALE
+    strokes_before = len(_stroke_log(master))
+    master.command(Command.OPEN)  # sent on line A, answered on line A
+    master.wait_until(lambda d: d.state == State.S10_OPENING, timeout)
+    rig.line_a.fail("drop")  # line A dies: nothing arrives, sends vanish (no Tx error)
+    died = time.monotonic()
+    # The node hears the master's heartbeat on B only, for a window: it switches and says so.
+    _wait(lambda: rig.node_lines.active == Line.B, 4 * EVALUATION_MS / 1000 * TIMEOUT_SCALE)
+    emcy = master.wait_for_emcy(EmcyCode.COMMUNICATION, timeout)
+    assert emcy.manufacturer[:3] == bytes([LineFault.SILENT, Line.A, Line.B])
+    # The stroke completes, reported by the TPDOs now on line B.
+    master.wait_for(State.S5_OPEN, timeout)
+    # The master's next SDO goes on A, gets no answer in SDO_TIMEOUT, is re-sent on B.
+    assert master.sdo_read(Sva.ACTIVE_LINE.index, Sva.ACTIVE_LINE.subindex) == Line.B
+    assert bus.current == Line.B and bus.failovers == 1
+    assert bus.heard(since=died)[NODE_ID] == {Line.B}  # its heartbeat, on B only now
+    # Nothing lost: the stroke is in the log, complete, at the open end.
+    strokes = _stroke_log(master)
+    assert len(strokes) == strokes_before + 1
+    assert strokes[-1].kind == "open" and strokes[-1].end_state == State.S5_OPEN
+    assert strokes[-1].end_position == pytest.approx(90.0, abs=2.0)
+    assert master.sdo_read(Sva.LAST_COMMAND.index, Sva.LAST_COMMAND.subindex) == Command.OPEN
+    assert master.sdo_read(Sva.LINE_SWITCHES.index, Sva.LINE_SWITCHES.subindex) >= 1
+
+
+def test_line_a_dies_mid_stroke_and_nothing_is_lost(two_lines: TwoLineRig) -> None:
+    _line_dies_mid_stroke(two_lines)
+
+
+def test_a_command_sent_on_a_dead_line_is_re_sent_on_the_other(two_lines: TwoLineRig) -> None:
+    rig, master = two_lines, two_lines.master
+    rig.line_a.fail("drop")  # dead before the command: the node never sees the first copy
+    master.command(Command.OPEN)  # no answer on A in SDO_TIMEOUT -> re-sent on B, answered
+    assert rig.bus.failovers == 1 and rig.bus.current == Line.B
+    _wait(lambda: rig.node_lines.active == Line.B, 2.0 * TIMEOUT_SCALE)  # the master's 0x07F
+    master.wait_for(State.S5_OPEN, 30.0 * TIMEOUT_SCALE)
+    assert master.sdo_read(Sva.LAST_COMMAND.index, Sva.LAST_COMMAND.subindex) == Command.OPEN
+    # Moved by the master's indication, not by a fault of its own: no EMCY for it.
+    assert EmcyCode.COMMUNICATION not in rig.node.device.active_errors
+
+
+@pytest.mark.socketcan
+@pytest.mark.skipif(not (vcan_available("vcan0") and vcan_available("vcan1")),
+                    reason="needs SocketCAN vcan0 and vcan1 (run in the vcan VM)")
+def test_line_failure_on_socketcan_vcan0_vcan1() -> None:
+    def open_line(line: int) -> can.BusABC:
+        return can.Bus(interface="socketcan", channel=f"vcan{line}")
+
+    for rig in _rig(open_line):
+        _line_dies_mid_stroke(rig)
+
+
+def test_the_master_sees_the_node_on_both_lines_before_the_fault(two_lines: TwoLineRig) -> None:
+    bus = two_lines.bus
+    two_lines.master.sdo_write(Cia301.HEARTBEAT_PRODUCER.index, 0, 50)
+    _wait(lambda: bus.heard().get(NODE_ID) == {Line.A, Line.B}, 3.0 * TIMEOUT_SCALE)
+    assert bus.failovers == 0 and bus.current == Line.A
+    assert two_lines.master.sdo_read(Sva.ACTIVE_LINE.index, Sva.ACTIVE_LINE.subindex) == Line.A
