@@ -9,17 +9,25 @@ SIIS master does. Line A is a :class:`~sva.bus.lines.FaultyBus` that the test ki
 from __future__ import annotations
 
 import itertools
+import json
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import can
 import pytest
 from can.interfaces import virtual
 
 from canutil import vcan_available
+from cli.toolproc import TIMEOUT as TOOL_TIMEOUT
+from cli.toolproc import run_tool, tool_env, wait_for_text
 from hil.conftest import EDS, NODE_ID, SPEED, TIMEOUT_SCALE
+from sva.bus import Hub, open_bus
 from sva.bus.lines import FaultyBus
 from sva.master import SvaMaster
 from sva.master.connection import MasterLines
@@ -88,17 +96,24 @@ def _stroke_log(master: SvaMaster) -> list[strokelog.StrokeRecord]:
 
 
 def _line_dies_mid_stroke(rig: TwoLineRig) -> None:
-    master, bus = rig.master, rig.bus
+    _stroke_survives(rig.master, rig.bus, lambda: rig.line_a.fail("drop"),
+                     lambda: rig.node_lines.active == Line.B)
+
+
+def _stroke_survives(master: SvaMaster, bus: MasterLines, kill_line_a: Callable[[], None],
+                     node_on_b: Callable[[], bool]) -> None:
     timeout = 30.0 * TIMEOUT_SCALE
     strokes_before = len(_stroke_log(master))
     master.command(Command.OPEN)  # sent on line A, answered on line A
     master.wait_until(lambda d: d.state == State.S10_OPENING, timeout)
-    rig.line_a.fail("drop")  # line A dies: nothing arrives, sends vanish (no Tx error)
+    kill_line_a()  # line A dies: nothing arrives, sends vanish (no Tx error)
     died = time.monotonic()
     # The node hears the master's heartbeat on B only, for a window: it switches and says so.
-    _wait(lambda: rig.node_lines.active == Line.B, 4 * EVALUATION_MS / 1000 * TIMEOUT_SCALE)
+    _wait(node_on_b, 4 * EVALUATION_MS / 1000 * TIMEOUT_SCALE + 2.0)
     emcy = master.wait_for_emcy(EmcyCode.COMMUNICATION, timeout)
-    assert emcy.manufacturer[:3] == bytes([LineFault.SILENT, Line.A, Line.B])
+    # SILENT, or EVALUATION when the power-on window (0x1F60 sub 2) was still open.
+    assert emcy.manufacturer[0] in (LineFault.SILENT, LineFault.EVALUATION)
+    assert emcy.manufacturer[1:3] == bytes([Line.A, Line.B])
     # The stroke completes, reported by the TPDOs now on line B.
     master.wait_for(State.S5_OPEN, timeout)
     # The master's next SDO goes on A, gets no answer in SDO_TIMEOUT, is re-sent on B.
@@ -147,3 +162,66 @@ def test_the_master_sees_the_node_on_both_lines_before_the_fault(two_lines: TwoL
     _wait(lambda: bus.heard().get(NODE_ID) == {Line.A, Line.B}, 3.0 * TIMEOUT_SCALE)
     assert bus.failovers == 0 and bus.current == Line.A
     assert two_lines.master.sdo_read(Sva.ACTIVE_LINE.index, Sva.ACTIVE_LINE.subindex) == Line.A
+
+
+# -- across processes: svanode on two loopback hubs (one hub = one line) ---------------------------
+def _svamaster(env: dict[str, str], urls: tuple[str, str], *args: str) -> dict[str, Any]:
+    done = run_tool("svamaster", "--bus", urls[0], "--bus", urls[1], "--node-id", "0x20",
+                    *args, env=env)
+    assert done.returncode == 0, done.stderr
+    result: dict[str, Any] = json.loads(done.stdout)
+    result["_stderr"] = done.stderr
+    return result
+
+
+def test_line_failure_across_processes_on_two_hubs(tmp_path: Path) -> None:
+    with Hub(port=0, channel="line-a") as hub_a, Hub(port=0, channel="line-b") as hub_b:
+        urls = (hub_a.url, hub_b.url)
+        env = tool_env(tmp_path)
+        log = tmp_path / "node.log"
+        with log.open("w") as out:
+            node = subprocess.Popen(
+                [sys.executable, "-m", "sva.cli.svanode", "--node-id", "0x20", "--bus", urls[0],
+                 "--bus", urls[1], "--speed", str(SPEED), "--params", "none",
+                 "--lss-store", "none"],
+                env=env, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT)
+        try:
+            assert wait_for_text(log, "svanode: node 0x20 on ", node), log.read_text()
+            _across_processes(hub_a, urls, env)
+        finally:
+            node.terminate()
+            try:
+                node.wait(TOOL_TIMEOUT)
+            except subprocess.TimeoutExpired:
+                node.kill()
+                node.wait()
+
+
+def _across_processes(hub_a: Hub, urls: tuple[str, str], env: dict[str, str]) -> None:
+    shown = _svamaster(env, urls, "line", "--json", "--listen", "1.5")
+    (entry,) = [n for n in shown["nodes"] if n["node_id"] == NODE_ID]
+    assert entry["heartbeat_lines"] == ["A", "B"] and entry["active_line"] == Line.A
+    moved = _svamaster(env, urls, "line", "--use", "B", "--json", "--listen", "0.2")
+    assert [n["active_line"] for n in moved["nodes"] if n["node_id"] == NODE_ID] == [Line.B]
+    back = _svamaster(env, urls, "line", "--use", "A", "--json", "--listen", "0.2")
+    assert [n["active_line"] for n in back["nodes"] if n["node_id"] == NODE_ID] == [Line.A]
+    bus = MasterLines([open_bus(urls[0]), open_bus(urls[1])])
+    try:
+        master = SvaMaster(bus, NODE_ID, EDS, sdo_timeout=SDO_TIMEOUT).connect()
+        try:
+            bus.start_heartbeat(MASTER_ID, 0.05)
+            master.sdo_write(Cia301.EVALUATION_RESET_MS.index,
+                             Cia301.EVALUATION_RESET_MS.subindex, EVALUATION_MS)
+            master.ensure_operational(timeout=5.0 * TIMEOUT_SCALE)
+            master.wait_for_process_data(timeout=5.0 * TIMEOUT_SCALE)
+            # The node's own switch shows as its 0x07F on line B.
+            _stroke_survives(master, bus, lambda: hub_a.fail_line("drop"),
+                             lambda: bus.indications[Line.B] > 0)
+        finally:
+            master.close()
+    finally:
+        bus.shutdown()
+    # svamaster's ordinary commands on the two lines: line A still dead, it fails over.
+    closed = _svamaster(env, urls, "--sdo-timeout", "0.5", "close", "--json")
+    assert closed["state"] == "S4_CLOSED"
+    assert "failing over to line B" in closed["_stderr"]
