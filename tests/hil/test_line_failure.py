@@ -8,6 +8,7 @@ SIIS master does. Line A is a :class:`~sva.bus.lines.FaultyBus` that the test ki
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import subprocess
@@ -60,6 +61,7 @@ def _wait(condition: Callable[[], bool], timeout: float) -> None:
         waited += 0.005
 
 
+@contextlib.contextmanager
 def _rig(open_line: Callable[[int], can.BusABC]) -> Iterator[TwoLineRig]:
     line_a = FaultyBus(open_line(0))
     node_lines = NodeLines([line_a, open_line(1)])
@@ -86,7 +88,8 @@ def _rig(open_line: Callable[[int], can.BusABC]) -> Iterator[TwoLineRig]:
 def two_lines() -> Iterator[TwoLineRig]:
     n = next(_numbers)
     channels = (f"sva-hil-line-{n}-A", f"sva-hil-line-{n}-B")
-    yield from _rig(lambda line: can.Bus(interface="virtual", channel=channels[line]))
+    with _rig(lambda line: can.Bus(interface="virtual", channel=channels[line])) as rig:
+        yield rig
     assert not set(channels) & set(virtual.channels), "a line was not shut down"
 
 
@@ -149,10 +152,13 @@ def test_a_command_sent_on_a_dead_line_is_re_sent_on_the_other(two_lines: TwoLin
 @pytest.mark.skipif(not (vcan_available("vcan0") and vcan_available("vcan1")),
                     reason="needs SocketCAN vcan0 and vcan1 (run in the vcan VM)")
 def test_line_failure_on_socketcan_vcan0_vcan1() -> None:
+    """In the VM: ``/work/shared/tools/vcan-vm/run -t 600 .venv/bin/pytest -m socketcan
+    tests/hil/test_line_failure.py`` (vcan0 and vcan1 must both exist). Line A is failed by a
+    FaultyBus around the node's vcan0 socket (nothing in vcan can cut a line)."""
     def open_line(line: int) -> can.BusABC:
         return can.Bus(interface="socketcan", channel=f"vcan{line}")
 
-    for rig in _rig(open_line):
+    with _rig(open_line) as rig:
         _line_dies_mid_stroke(rig)
 
 
