@@ -231,3 +231,32 @@ def _across_processes(hub_a: Hub, urls: tuple[str, str], env: dict[str, str]) ->
     closed = _svamaster(env, urls, "--sdo-timeout", "0.5", "close", "--json")
     assert closed["state"] == "S4_CLOSED"
     assert "failing over to line B" in closed["_stderr"]
+
+
+# -- bad input to the two-line command line ----------------------------------------------------
+def test_svamaster_line_needs_two_lines(capsys: pytest.CaptureFixture[str]) -> None:
+    from sva.cli import svamaster
+
+    assert svamaster.main(["--bus", "virtual:sva-line-one", "line"]) == 2
+    assert "line needs two lines" in capsys.readouterr().err
+
+
+def test_a_third_bus_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    from sva.cli import svanode
+
+    with pytest.raises(SystemExit) as exc:
+        svanode.build_parser().parse_args(["--bus", "vcan0", "--bus", "vcan1", "--bus", "vcan2"])
+    assert exc.value.code == 2
+    assert "--bus at most twice" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("listen", ["0", "-1", "61"])
+def test_svamaster_line_listen_out_of_range(listen: str,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    from sva.cli import svamaster
+
+    n = next(_numbers)
+    code = svamaster.main(["--bus", f"virtual:sva-ll-{n}-A", "--bus", f"virtual:sva-ll-{n}-B",
+                           "line", "--listen", listen])
+    assert code == 2
+    assert "--listen must be in (0, 60]" in capsys.readouterr().err
