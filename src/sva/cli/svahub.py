@@ -18,6 +18,7 @@ import argparse
 import logging
 import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 from sva.bus import (
@@ -61,9 +62,20 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"name of the hub's bus, shown to clients (default {DEFAULT_HUB_CHANNEL})",
     )
     _add_limit_arguments(parser)
+    _add_fault_arguments(parser)
     add_logging_arguments(parser)
     add_version_argument(parser)
     return parser
+
+
+def _add_fault_arguments(parser: argparse.ArgumentParser) -> None:
+    """For tests and demos of two CAN lines (one hub per line): fail this hub's line."""
+    group = parser.add_argument_group("line failure (tests; docs/line-redundancy.md)")
+    group.add_argument("--fail-after", type=float, metavar="S", default=None,
+                       help="fail the line S seconds after the start (see --fail-mode)")
+    group.add_argument("--fail-mode", choices=("drop", "corrupt", "jam"), default="drop",
+                       help="drop: nothing is delivered; corrupt: frames arrive as error "
+                       "frames; jam: a flood of CAN-ID 0x001 (default drop)")
 
 
 def _add_limit_arguments(parser: argparse.ArgumentParser) -> None:
@@ -134,6 +146,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         hub = Hub(args.host, args.port, args.channel, limits=limits)
     except ValueError as exc:
         parser.error(str(exc))
+    if args.fail_after is not None and not 0 <= args.fail_after < 1e6:
+        parser.error(f"--fail-after must be 0 or more seconds, not {args.fail_after:g}")
 
     # Block the stop signals in every thread (the hub's threads inherit the mask) and take
     # them with sigwait() in this one: a handler could run late, as a signal is delivered to
@@ -146,10 +160,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"svahub: error: {exc}", file=sys.stderr)
             return 1
         print(url, flush=True)
+        fault = None
+        if args.fail_after is not None:  # a timer thread: it inherits the blocked signals
+            fault = threading.Timer(args.fail_after, hub.fail_line, (args.fail_mode,))
+            fault.daemon = True
+            fault.start()
         try:
             signum = signal.sigwait(_STOP_SIGNALS)
             logger.info("got %s, stopping", signal.Signals(signum).name)
         finally:
+            if fault is not None:
+                fault.cancel()
             hub.stop()
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
