@@ -36,7 +36,7 @@ def _heartbeats(sel: LineSelector, line: Line, node: int, count: int, now: float
 
 def _booted(now: float = 0.0) -> LineSelector:
     sel = LineSelector(CONFIG)
-    assert sel.on_boot(now) == []
+    sel.on_boot(now)
     assert sel.window == "power-on"
     return sel
 

@@ -123,11 +123,9 @@ class LineSelector:
         good = tuple(line for line in Line if not self._tx_failed(line))
         return good or (self.active,)
 
-    def on_boot(self, now: float) -> list[LineEvent]:
-        """The node sent its boot-up: the power-on (first) or reset-communication window."""
-        events = []
-        if not self._booted and self.active != Line.A:  # pragma: no cover - defensive
-            events.append(self._switch(Line.A, None, announce=False))
+    def on_boot(self, now: float) -> None:
+        """The node sent its boot-up: the power-on (first) or reset-communication window.
+        (A reset keeps the active line; its window may bring the node back to line A.)"""
         kind = "reset" if self._booted else "power-on"
         self._booted = True
         for counters in self.lines:
@@ -135,7 +133,6 @@ class LineSelector:
         length = (self.config.evaluation_reset if kind == "reset"
                   else self.config.evaluation_power_on)
         self._window = _Window(kind, now + length)
-        return events
 
     def on_heartbeat(self, line: Line, node_id: int, now: float) -> None:
         if self._window is not None:
@@ -327,7 +324,7 @@ class NodeLines(TwoLineBus):
             with self._lock:
                 if config is not None:
                     self.selector.config = config
-                events += self.selector.on_boot(self._clock())
+                self.selector.on_boot(self._clock())
         with self._lock:
             targets = self._targets(can_id)
             delay = self.selector.config.max_tx_delay
