@@ -32,9 +32,10 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from os import PathLike
+from typing import Protocol
 
 import can
 
@@ -99,6 +100,8 @@ class ActuatorNode:
     :param node_id: 1..127, or 0xFF: unconfigured, waiting for a node-ID by LSS.
     :param serial_number: 0x1018 sub 4 (the LSS address); ``lss_store``: where LSS store
         configuration writes (see :mod:`sva.node.lss`).
+    :param use_notifier: False when something else feeds the device its frames (a
+        :class:`~sva.node.field.NodeSet`: one receive path for many nodes on one bus).
     """
 
     def __init__(self, bus: can.BusABC, node_id: int, eds_path: str | PathLike[str],
@@ -107,7 +110,7 @@ class ActuatorNode:
                  parameter_file: str | PathLike[str] | None = None,
                  clock: Callable[[], float] = time.monotonic, max_lag: float = 1.0,
                  publish_period: float = 0.01, serial_number: int | None = None,
-                 lss_store: LssStore | None = None) -> None:
+                 lss_store: LssStore | None = None, use_notifier: bool = True) -> None:
         if not speed > 0.0:
             raise ValueError("speed must be > 0")
         self.config = config or ActuatorConfig()
@@ -115,6 +118,7 @@ class ActuatorNode:
         self.speed = speed
         self.test_mode = test_mode
         self.max_lag = max_lag
+        self.use_notifier = use_notifier
         self.publish_period = publish_period
         self._clock = clock
         self._lock = threading.RLock()
@@ -127,7 +131,8 @@ class ActuatorNode:
         self.firmware = Firmware(self.config)
         self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
                                     parameter_file=parameter_file, write_veto=self._veto,
-                                    serial_number=serial_number, lss_store=lss_store)
+                                    serial_number=serial_number, lss_store=lss_store,
+                                    use_notifier=use_notifier)
         self.firmware = Firmware(self.config)
         # The node keeps the stroke history (object 0x2600); the firmware only reports.
         self.strokes = StrokeLog()
@@ -183,33 +188,16 @@ class ActuatorNode:
     # ---- the real-time loop ----------------------------------------------------------------
     def run(self, duration: float | None = None) -> None:
         """Step the actuator in (scaled) real time until :meth:`stop` or ``duration`` s."""
-        clock = self._clock
-        period = self.firmware.dt / self.speed
-        start = clock()
-        deadline = start + period
+        run_periods([self], self._clock, self._stop, self.max_lag, duration)
+
+    def begin_run(self, start: float) -> None:
+        """The loop starts at ``start``: the first step publishes (see :func:`run_periods`)."""
         self._next_publish = start
-        while not self._stop.is_set():
-            now = clock()
-            if duration is not None and now - start >= duration:
-                break
-            if now < deadline:
-                self.device.process(now)
-                self._stop.wait(min(deadline - now, 0.005))
-                continue
-            t0 = clock()
-            if not self.step(t0):
-                return
-            t1 = clock()
-            st = self.stats
-            st.max_step_us = max(st.max_step_us, round((t1 - t0) * 1e6))
-            deadline += period
-            if t1 > deadline:
-                st.overruns += 1
-                if t1 - deadline > self.max_lag:
-                    st.lag_resets += 1
-                    logger.warning("loop %.3f s behind real time: continuing from now",
-                                   t1 - deadline)
-                    deadline = t1
+
+    @property
+    def period(self) -> float:
+        """Wall-clock seconds of one control period (the firmware's, scaled by ``speed``)."""
+        return self.firmware.dt / self.speed
 
     def step(self, now: float | None = None) -> bool:
         """One control period at ``now`` (default: the node's clock): exchange with the I/O,
@@ -480,3 +468,66 @@ class ActuatorNode:
         self._initialise_objects()
         self._publish(self.status)
         logger.info("application reset: firmware booted in %s", self.firmware.state.name)
+
+
+class _Stepped(Protocol):
+    """What :func:`run_periods` steps: an :class:`ActuatorNode`."""
+
+    @property
+    def device(self) -> CanopenDevice: ...
+    @property
+    def stats(self) -> LoopStats: ...
+    @property
+    def period(self) -> float: ...
+    def begin_run(self, start: float) -> None: ...
+    def step(self, now: float | None = None) -> bool: ...
+
+
+def run_periods(nodes: Sequence[_Stepped], clock: Callable[[], float], stop: threading.Event,
+                max_lag: float, duration: float | None = None) -> None:
+    """The real-time loop of one node or of a set of nodes sharing one thread.
+
+    Every period each node runs one :meth:`ActuatorNode.step`, one after the other, in the
+    order given; between periods every node's device timers run (at least every 5 ms). Each
+    node counts its own overruns (its step ended after the start of the next period), so the
+    last nodes of a busy set show it first. Never skips a step: if the set falls more than
+    ``max_lag`` behind, it logs, counts a lag reset on every node and carries on from now. A
+    node whose step fails (see :meth:`ActuatorNode.step`) is stepped no more; the loop ends
+    when none is left, at ``duration`` seconds or when ``stop`` is set.
+    """
+    if not nodes:
+        return
+    period = nodes[0].period
+    if any(abs(n.period - period) > 1e-12 for n in nodes):
+        raise ValueError("the nodes of one loop need the same control period and speed")
+    active = list(nodes)
+    start = clock()
+    deadline = start + period
+    for node in active:
+        node.begin_run(start)
+    while active and not stop.is_set():
+        now = clock()
+        if duration is not None and now - start >= duration:
+            break
+        if now < deadline:
+            for node in active:
+                node.device.process(now)
+            stop.wait(min(deadline - now, 0.005))
+            continue
+        deadline += period
+        for node in list(active):
+            t0 = clock()
+            if not node.step(t0):
+                active.remove(node)
+                continue
+            t1 = clock()
+            st = node.stats
+            st.max_step_us = max(st.max_step_us, round((t1 - t0) * 1e6))
+            if t1 > deadline:
+                st.overruns += 1
+        late = clock() - deadline
+        if late > max_lag:
+            for node in active:
+                node.stats.lag_resets += 1
+            logger.warning("loop %.3f s behind real time: continuing from now", late)
+            deadline += late

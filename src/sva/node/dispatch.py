@@ -61,6 +61,11 @@ class FrameDispatcher(can.Listener):
                 handlers.pop(can_id, None)
             self._handlers = handlers
 
+    def wants(self, can_id: int) -> bool:
+        """Whether a handler is subscribed to ``can_id`` (for one receiver that routes the
+        frames of a bus to several devices: :mod:`sva.node.field`)."""
+        return can_id in self._handlers
+
     def clear(self) -> None:
         with self._subscriptions:
             self._handlers = {}
