@@ -3,6 +3,13 @@
     svanode --bus vcan0 --node-id 0x20
     svanode --bus ws://127.0.0.1:54701/ --test-mode     # several processes through svahub
     svanode --bus virtual --speed 10 --duration 60      # in-process, 10x faster than real time
+    svanode --bus ws://127.0.0.1:54701/ --node-id 0x20-0x2B   # 12 nodes in one process
+    svanode --bus ws://127.0.0.1:54701/ --field examples/field-tree.yaml
+
+With a node-ID range or a field file (docs/field.md) one process runs several complete nodes
+(each its own firmware, world, object dictionary, parameter and LSS files) on one bus, with
+one receive path and one loop thread; node i gets serial number --serial + i unless the field
+file gives one; --params and --lss-store then take a directory (or 'none').
 
 Parameters saved with 0x1010 go to --params FILE, by default node-0xNN.json (per node-ID) in
 $SVA_STATE_DIR, else $XDG_STATE_HOME/sva, else ~/.local/state/sva; with --params none a save is
@@ -22,6 +29,7 @@ control period of the configuration (100 Hz by default).  Ctrl-C or SIGTERM stop
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import signal
 import sys
@@ -41,10 +49,12 @@ from sva.cli.common import (
     parse_node_id,
     parse_u32,
 )
+from sva.config.field import FieldNode, FieldSpec, load_field, node_range
 from sva.config.loader import ConfigError
 from sva.config.schema import ActuatorConfig
 from sva.node.app import ActuatorNode
 from sva.node.errors import NodeError
+from sva.node.field import NodeSet
 from sva.node.lss import LssStore, default_lss_file, default_serial_parameter_file
 from sva.node.storage import default_parameter_file
 from sva.profile.lss import UNCONFIGURED
@@ -61,9 +71,11 @@ def build_parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_version_argument(parser)
     add_bus_arguments(parser)
-    parser.add_argument("--node-id", type=parse_node_id, default=None,
+    parser.add_argument("--node-id", type=_parse_node_ids, default=None,
                         help="CANopen node-ID, 1..127, decimal or 0x.. (default: the one the LSS "
-                        "store keeps, else unconfigured, waiting for LSS)")
+                        "store keeps, else unconfigured, waiting for LSS); FIRST-LAST (e.g. "
+                        "0x20-0x2B) runs one node per ID in this process")
+    _add_field_arguments(parser)
     _add_lss_arguments(parser)
     parser.add_argument("--config", metavar="FILE", help="actuator configuration YAML")
     parser.add_argument("--eds", metavar="FILE", help="EDS file (default eds/sva.eds)")
@@ -164,6 +176,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(args, default_level=logging.INFO)
     if not args.speed > 0:
         parser.error("--speed must be > 0")
+    if _is_node_set(args):
+        return run_node_set(args, parser)
     try:
         config = load_config(args.config) if args.config else ActuatorConfig()
         eds = args.eds or default_eds_path()
@@ -235,6 +249,159 @@ def main(argv: Sequence[str] | None = None) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     return status
+
+
+# -- many nodes in one process (sva.node.field) ----------------------------------------------
+class NodeRange(tuple[int, int]):
+    """``--node-id FIRST-LAST``."""
+
+    __slots__ = ()
+
+
+def _parse_node_ids(text: str) -> int | NodeRange:
+    """A node-ID (see :func:`parse_node_id`) or a range ``FIRST-LAST`` of them."""
+    if "-" not in text.strip():
+        return parse_node_id(text)
+    first_text, _, last_text = text.strip().partition("-")
+    first, last = parse_node_id(first_text), parse_node_id(last_text)
+    if first > last:
+        raise argparse.ArgumentTypeError(
+            f"node-ID range {text!r}: the first ID must not be above the last")
+    return NodeRange((first, last))
+
+
+def _add_field_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--field", metavar="FILE",
+                        help="field file (YAML, docs/field.md): the nodes this process runs, "
+                        "each with its node-ID, valve tag, configuration and faults")
+
+
+def _is_node_set(args: argparse.Namespace) -> bool:
+    return args.field is not None or isinstance(args.node_id, NodeRange)
+
+
+def _field_spec(args: argparse.Namespace, parser: argparse.ArgumentParser) -> FieldSpec:
+    if args.field is not None and args.node_id is not None:
+        parser.error("give --field or --node-id, not both (the field file names the nodes)")
+    base = load_config(args.config) if args.config else ActuatorConfig()
+    if args.field is not None:
+        spec = load_field(args.field, base)
+    else:
+        first, last = args.node_id
+        spec = node_range(first, last, base)
+    if args.start_off:
+        spec = dataclasses.replace(spec, nodes=tuple(
+            dataclasses.replace(n, start_off=True) for n in spec.nodes))
+    return spec
+
+
+def _state_dir(value: str | None, parser: argparse.ArgumentParser, option: str) -> Path | None:
+    """``--params`` / ``--lss-store`` of a node set: None (the per-node defaults), a
+    directory, or 'none' (returned as the empty path)."""
+    if value is None:
+        return None
+    if value.lower() == "none":
+        return Path()
+    path = Path(value)
+    if path.exists() and not path.is_dir():
+        parser.error(f"{option} of several nodes is a directory (one file per node) or "
+                     f"'none', and {value} is a file")
+    return path
+
+
+def _set_member(field: NodeSet, args: argparse.Namespace, fn: FieldNode, serial: int,
+                eds: str, dirs: tuple[Path | None, Path | None]) -> ActuatorNode:
+    """One node of the set, with its own world, parameter file and LSS store."""
+    params_dir, lss_dir = dirs
+    cfg = dataclasses.replace(fn.actuator, start_preloaded=False) if fn.start_off \
+        else fn.actuator
+    world = World(cfg)
+    for fault in fn.faults:
+        world.inject_fault(fault.sensor, fault.kind, fault.value)
+    name = f"node-0x{fn.node_id:02X}.json"
+    params = (default_parameter_file(fn.node_id) if params_dir is None
+              else None if params_dir == Path() else params_dir / name)
+    lss_name = default_lss_file(serial).name
+    store = (LssStore(default_lss_file(serial)) if lss_dir is None
+             else None if lss_dir == Path() else LssStore(lss_dir / lss_name))
+    return ActuatorNode(field.port(), fn.node_id, eds, cfg, io=world, speed=args.speed,
+                        test_mode=args.test_mode, parameter_file=params,
+                        serial_number=serial, lss_store=store, use_notifier=False)
+
+
+def run_node_set(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """svanode with a node-ID range or a field file: a :class:`NodeSet` on one bus."""
+    from sva.node.od import default_eds_path
+
+    try:
+        spec = _field_spec(args, parser)
+        eds = str(args.eds or default_eds_path())
+    except (ConfigError, FileNotFoundError, ValueError) as exc:
+        print(f"svanode: error: {exc}", file=sys.stderr)
+        return 2
+    dirs = (_state_dir(args.params, parser, "--params"),
+            _state_dir(args.lss_store, parser, "--lss-store"))
+    stop = threading.Event()
+    try:
+        bus = _open_bus(args, parser, stop)
+    except (can.CanError, OSError, ValueError) as exc:
+        print(f"svanode: error: cannot open the bus: {exc}", file=sys.stderr)
+        return 1
+    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    field = NodeSet(bus)
+    status = 0
+    try:
+        for i, fn in enumerate(spec.nodes):
+            serial = fn.serial if fn.serial is not None else (args.serial + i) & 0xFFFFFFFF
+            field.add(_set_member(field, args, fn, serial, eds, dirs))
+        field.start()
+        _print_set_started(field, spec, bus, args)
+        def _watch() -> None:  # every node's loop failed: svanode ends (non-zero)
+            field.failed.wait()
+            stop.set()
+
+        threading.Thread(target=_watch, name="sva-watch", daemon=True).start()
+        stop.wait(args.duration)
+        field.stop()
+        status = _report_set_stopped(field, spec, bus, args)
+    except (NodeError, ValueError, OSError, can.CanError) as exc:
+        print(f"svanode: error: {exc}", file=sys.stderr)
+        status = 1 if field.running else 2
+    finally:
+        field.stop()
+        bus.shutdown()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return status
+
+
+def _print_set_started(field: NodeSet, spec: FieldSpec, bus: can.BusABC,
+                       args: argparse.Namespace) -> None:
+    ids = [n.node_id for n in spec.nodes]
+    tags = ", ".join(n.tag for n in spec.nodes if n.tag)
+    first = field.nodes[0]
+    print(f"svanode: {len(field)} nodes 0x{min(ids):02X}..0x{max(ids):02X}"
+          f"{f' ({tags})' if tags else ''}{f' field {spec.name!r}' if spec.name else ''} "
+          f"on {bus.channel_info}, one loop {1 / first.firmware.dt:.0f} Hz "
+          f"x{args.speed:g}", flush=True)
+
+
+def _report_set_stopped(field: NodeSet, spec: FieldSpec, bus: can.BusABC,
+                        args: argparse.Namespace) -> int:
+    summary = field.summary()
+    worst = summary["worst"]
+    print(f"svanode: stopped {summary['nodes']} nodes after {worst['steps']} steps, worst "
+          f"node 0x{worst['node_id']:02X}: {worst['overruns']} overruns, max step "
+          f"{max(r['max_step_us'] for r in summary['per_node'])} us", flush=True)
+    failed = [n for n in field if n.failed.is_set()]
+    for node in failed:
+        print(f"svanode: error: node 0x{node.node_id:02X}: the actuator loop failed: "
+              f"{node.error!r}", file=sys.stderr)
+    if _bus_gave_up(bus):
+        print(f"svanode: error: lost the CAN hub and gave up reconnecting after "
+              f"{args.reconnect_timeout:g} s", file=sys.stderr)
+        return 1
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":  # pragma: no cover
