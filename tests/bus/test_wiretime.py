@@ -2,10 +2,17 @@
 
 from __future__ import annotations
 
+import http.client
+import json
+from urllib.parse import urlsplit
+
+import can
 import pytest
 
+from sva.bus import Hub, open_bus
 from sva.bus.bitrate import crc15, frame_bits, stuff_count
 from sva.bus.wiretime import Line, cob_class
+from sva.cli import svahub
 
 RATE = 50_000
 
@@ -166,3 +173,101 @@ def test_a_sender_that_leaves_loses_its_queue() -> None:
     (0x7E5, "LSS"), (0x100, "other")])
 def test_cob_classes(can_id: int, name: str) -> None:
     assert cob_class(can_id) == name
+
+
+# -- the hub with wire time ---------------------------------------------------------------------
+class _Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _drain(bus: can.BusABC) -> list[can.Message]:
+    out = []
+    while (msg := bus.recv(0)) is not None:
+        out.append(msg)
+    return out
+
+
+def test_the_hub_relays_a_frame_when_its_wire_time_has_passed() -> None:
+    clock = _Clock()
+    hub = Hub(line=Line(RATE), line_clock=clock)
+    a, b = hub.open_local_bus(), hub.open_local_bus()
+    try:
+        a.send(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False))
+        assert hub.pump_line() == 0 and _drain(b) == []  # still on the wire
+        clock.now = frame_bits(0x181, 8, bytes(8)) / RATE
+        assert hub.pump_line() == 1
+        [msg] = _drain(b)
+        assert (msg.arbitration_id, bytes(msg.data)) == (0x181, bytes(8))
+        assert _drain(a) == []  # not echoed to its sender
+        # Error frames are not modelled: relayed at once.
+        a.send(can.Message(is_error_frame=True))
+        assert len(_drain(b)) == 1
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_a_flooded_hub_line_saturates_with_growing_latency_and_losses() -> None:
+    """One client floods the hub's 50 kbit/s line at 1000 frames/s for 5 s (fake clock): the
+    other sees the line's capacity, not the flood; the hub's line statistics say why."""
+    clock = _Clock()
+    hub = Hub(line=Line(RATE, queue_limit=32), line_clock=clock)
+    flood, master = hub.open_local_bus(), hub.open_local_bus()
+    received = 0
+    try:
+        for i in range(5000):
+            clock.now = i * 0.001
+            flood.send(can.Message(arbitration_id=0x181, data=bytes([i & 0xFF] * 8),
+                                   is_extended_id=False))
+            hub.pump_line()
+            received += len(_drain(master))
+        st = hub.line_stats()
+        assert st is not None
+        assert st.load > 0.98
+        assert received == st.frames  # every frame the line carried reached the other
+        # The line's capacity, between the worst-case stuffing and none at all (111 bits).
+        assert 5 * RATE / frame_bits(0x181, 8) * 0.98 <= received <= 5 * RATE / 111
+        assert received == pytest.approx(5 * RATE / (st.bits / st.frames), rel=0.02)
+        assert st.dropped == 5000 - received - st.queued
+        lat = st.latency["TPDO1"]
+        assert lat.p50 > 30 * 111 / RATE  # a full queue's worth of waiting (32 frames)
+        assert st.as_dict()["dropped_by_sender"]  # the flooding client is named
+    finally:
+        flood.shutdown()
+        master.shutdown()
+
+
+def test_a_running_hub_with_wire_time_relays_and_serves_its_statistics() -> None:
+    with Hub(port=0, line=Line(RATE)) as hub:
+        a, b = open_bus(hub.url), open_bus(hub.url)
+        try:
+            a.send(can.Message(arbitration_id=0x701, data=b"\x05", is_extended_id=False))
+            msg = b.recv(5.0)
+            assert msg is not None and msg.arbitration_id == 0x701
+            parts = urlsplit(hub.url)
+            conn = http.client.HTTPConnection(parts.hostname or "", parts.port, timeout=5.0)
+            try:
+                conn.request("GET", "/stats")
+                doc = json.loads(conn.getresponse().read())
+            finally:
+                conn.close()
+            assert doc["line"]["bitrate"] == RATE and doc["line"]["frames"] >= 1
+            assert doc["line"]["latency_ms"]["HEARTBEAT"]["max"] > 0
+            assert doc["clients"] == 2
+        finally:
+            a.shutdown()
+            b.shutdown()
+    assert Hub().line_stats() is None
+
+
+def test_svahub_refuses_a_bad_bitrate_or_interval(capsys: pytest.CaptureFixture[str]) -> None:
+    for argv in (["--bitrate", "0"], ["--stats-interval", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            svahub.main(["--port", "0", *argv])
+        assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "bitrate must be a positive integer" in err and "--stats-interval" in err

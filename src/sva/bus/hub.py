@@ -36,6 +36,7 @@ from __future__ import annotations
 import contextlib
 import http.client
 import http.server
+import json
 import logging
 import math
 import mimetypes
@@ -48,8 +49,8 @@ import struct
 import threading
 import time
 import uuid
-from collections.abc import Mapping
-from dataclasses import dataclass, fields
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, fields
 from types import TracebackType
 from typing import Any, TypeGuard
 from urllib.parse import urlsplit
@@ -72,6 +73,7 @@ from .wire import (
     parse_json_event,
     parse_json_frame,
 )
+from .wiretime import Line, LineStats
 
 logger = logging.getLogger(__name__)
 
@@ -81,6 +83,8 @@ __all__ = ["DEFAULT_HUB_CHANNEL", "Hub", "HubError", "HubLimits", "HubStats", "w
 DEFAULT_HUB_CHANNEL = "sva-hub"
 #: Path answering 200 with a one-line status; used by :func:`wait_for_hub`.
 HEALTH_PATH = "/health"
+#: Path answering the hub's counters and the modelled line's statistics as JSON.
+STATS_PATH = "/stats"
 
 _WEB_ROOT = os.path.join(os.path.dirname(can_remote.server.__file__), "web")
 #: Bus options a client may choose; the others (bitrate, fd, ...) mean nothing on the hub.
@@ -144,6 +148,10 @@ class Hub:
         it cuts their connections.
     :param limits: the bounds enforced on clients (:class:`~sva.bus.wire.HubLimits`: message
         size, queue per client, periodic tasks, clients); the defaults when ``None``.
+    :param line: wire time (:class:`~sva.bus.wiretime.Line`): every frame waits for its turn
+        on a line of that bit rate and reaches the others when its transmission ends (see
+        :class:`_LineRelay`); ``None``: no wire time, frames are relayed at once.
+        ``line_clock`` drives it (a test passes a fake one and calls :meth:`pump_line`).
     :raises ValueError: if ``host`` is not a loopback address or ``port`` is out of range.
     """
 
@@ -162,6 +170,8 @@ class Hub:
         *,
         close_timeout: float = 1.0,
         limits: HubLimits | None = None,
+        line: Line | None = None,
+        line_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if not is_loopback_host(host):
             raise ValueError(
@@ -183,6 +193,7 @@ class Hub:
         self._sessions: set[_HubSession] = set()
         self._accepting = False
         self._stats = HubStats()
+        self._relay = _LineRelay(line, line_clock) if line is not None else None
 
     # -- state ---------------------------------------------------------------------------
 
@@ -220,6 +231,16 @@ class Hub:
         with self._lock:
             return HubStats(**{f.name: getattr(self._stats, f.name) for f in fields(HubStats)})
 
+    def line_stats(self) -> LineStats | None:
+        """Load, frames/s, latencies and drops of the modelled line (None: no wire time)."""
+        return self._relay.stats() if self._relay is not None else None
+
+    def pump_line(self, now: float | None = None) -> int:
+        """Relay the frames whose wire time ended by ``now`` (the line's clock by default);
+        how many. The hub's relay thread does this when it runs; a test on a fake clock
+        calls it itself."""
+        return self._relay.pump(now) if self._relay is not None else 0
+
     def __repr__(self) -> str:
         where = self.url if self.running else "stopped"
         return f"<{type(self).__name__} {self.channel!r} {where}>"
@@ -251,6 +272,8 @@ class Hub:
             )
             self._server, self._thread, self._accepting = server, thread, True
             thread.start()
+            if self._relay is not None:
+                self._relay.start()
         url = self.url
         try:
             wait_for_hub(url, timeout)
@@ -288,6 +311,8 @@ class Hub:
         for session in late:
             if not session.finished.wait(max(0.0, deadline - time.monotonic())):
                 logger.warning("CAN hub client %s did not finish", session.peer)
+        if self._relay is not None:
+            self._relay.stop()
         with self._lock:
             self._server = self._thread = None
         logger.info("CAN hub %r stopped", self.channel)
@@ -393,6 +418,8 @@ class _HubRequestHandler(can_remote.server.ClientRequestHandler):
             self.start_websocket()
         elif self.path.split("?", 1)[0] == HEALTH_PATH:
             self._send_text(200, self.server.hub._status_line())
+        elif self.path.split("?", 1)[0] == STATS_PATH:
+            self._send_text(200, json.dumps(_stats_document(self.server.hub)) + "\n")
         else:
             self.send_trace_webpage()
 
@@ -487,6 +514,13 @@ class _HubBus(VirtualBus):
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
+        relay = self._hub._relay
+        if relay is not None and relay.takes(msg):
+            relay.submit(self, msg)  # fanned out when its wire time has passed
+            return
+        self._fan_out(msg)
+
+    def _fan_out(self, msg: can.Message) -> None:
         timestamp = time.time()
         with virtual_channels_lock:  # shutdown() of another bus edits the list
             queues = list(self.channel)
@@ -798,3 +832,78 @@ def _check_filters(filters: Any) -> None:
 
 def _is_int(value: object) -> TypeGuard[int]:
     return isinstance(value, int) and not isinstance(value, bool)
+
+
+# -- wire time (sva.bus.wiretime) ------------------------------------------------------------
+class _LineRelay:
+    """The hub's line with wire time: each client's frames queue on the
+    :class:`~sva.bus.wiretime.Line` (one transmit queue per client, arbitration by
+    identifier); one thread fans each frame out when its transmission ends, in the order the
+    line carried them. A full transmit queue drops the frame (counted in the line's
+    statistics), as a CAN driver refuses it. Error and CAN FD frames are not modelled: they
+    are relayed at once.
+    """
+
+    def __init__(self, line: Line, clock: Callable[[], float]) -> None:
+        self.line = line
+        self._clock = clock
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._running = False
+
+    @staticmethod
+    def takes(msg: can.Message) -> bool:
+        return not (msg.is_error_frame or msg.is_fd)
+
+    def submit(self, bus: _HubBus, msg: can.Message) -> None:
+        frame = can.Message(arbitration_id=msg.arbitration_id, is_extended_id=msg.is_extended_id,
+                            is_remote_frame=msg.is_remote_frame, dlc=msg.dlc,
+                            data=bytes(msg.data))
+        data = None if msg.is_remote_frame else bytes(msg.data)
+        with self._cond:
+            self.line.submit(bus, msg.arbitration_id, msg.dlc, data, self._clock(),
+                             extended=msg.is_extended_id, frame=frame)
+            self._cond.notify()
+
+    def pump(self, now: float | None = None) -> int:
+        with self._cond:
+            done = self.line.advance(self._clock() if now is None else now)
+        for d in done:  # outside the lock: a fan-out may drop a slow client
+            if isinstance(d.sender, _HubBus):
+                d.sender._fan_out(d.frame)
+        return len(done)
+
+    def stats(self) -> LineStats:
+        with self._cond:
+            return self.line.stats(self._clock())
+
+    def start(self) -> None:
+        self._running = True
+        self._thread = threading.Thread(target=self._run, name="sva-hub-line", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        with self._cond:
+            self._running = False
+            self._cond.notify()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                if not self._running:
+                    return
+                end = self.line.next_event()
+                wait = Hub.POLL_PERIOD if end is None else end - self._clock()
+                if wait > 0:
+                    self._cond.wait(min(wait, Hub.POLL_PERIOD))
+                    continue
+            self.pump()
+
+
+def _stats_document(hub: Hub) -> dict[str, Any]:
+    line = hub.line_stats()
+    return {"clients": hub.client_count, "hub": asdict(hub.stats),
+            "line": line.as_dict() if line is not None else None}

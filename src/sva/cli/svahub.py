@@ -7,6 +7,12 @@ Processes on this machine share one CAN bus through it, without SocketCAN::
     $ svanode --bus ws://127.0.0.1:54701/ &      # or --bus hub://127.0.0.1:54701, --bus hub
     $ svamaster --bus ws://127.0.0.1:54701/
 
+With ``--bitrate 50000`` the hub is a CAN line with wire time (sva.bus.wiretime): each frame
+takes its bit-stuffed time on a line of that rate, the lowest identifier wins when the line
+goes idle, each client has a transmit queue of ``--tx-queue`` frames (a frame that does not fit
+is dropped); ``--stats-interval S`` logs the bus load, frames/s, latencies and drops every S
+seconds, and ``GET /stats`` on the hub's port answers them as JSON.
+
 The first line on stdout is the URL clients connect to (useful with ``--port 0``). The hub
 stops cleanly, with exit status 0, on Ctrl-C (SIGINT) or SIGTERM. POSIX only (it
 waits for those signals with :func:`signal.sigwait`).
@@ -28,6 +34,7 @@ from sva.bus import (
     HubError,
     HubLimits,
 )
+from sva.bus.wiretime import DEFAULT_QUEUE_LIMIT, Line
 from sva.cli.common import add_logging_arguments, add_version_argument, configure_logging
 
 logger = logging.getLogger(__name__)
@@ -61,6 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"name of the hub's bus, shown to clients (default {DEFAULT_HUB_CHANNEL})",
     )
     _add_limit_arguments(parser)
+    _add_line_arguments(parser)
     add_logging_arguments(parser)
     add_version_argument(parser)
     return parser
@@ -118,6 +126,43 @@ def _add_limit_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_line_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group(
+        "wire time", "Model a CAN line: frame times at a bit rate, arbitration by identifier, "
+        "transmit queues, bus load and latency statistics.")
+    group.add_argument("--bitrate", type=int, metavar="BIT/S",
+                       help="relay frames at the pace of a CAN line of this bit rate, e.g. "
+                       "50000 (default: no wire time, frames are relayed at once)")
+    group.add_argument("--tx-queue", type=int, metavar="FRAMES", default=DEFAULT_QUEUE_LIMIT,
+                       help="with --bitrate: frames one client may have waiting for the line; "
+                       f"more are dropped and counted (default {DEFAULT_QUEUE_LIMIT})")
+    group.add_argument("--stats-interval", type=float, metavar="SECONDS",
+                       help="log the hub's (and the line's) statistics every SECONDS")
+
+
+def _line(args: argparse.Namespace) -> Line | None:
+    if args.stats_interval is not None and not args.stats_interval > 0:
+        raise ValueError("--stats-interval must be > 0")
+    if args.bitrate is None:
+        return None
+    return Line(args.bitrate, queue_limit=args.tx_queue)
+
+
+def _wait_for_stop(hub: Hub, interval: float | None) -> int:
+    """The stop signal's number; meanwhile, every ``interval`` s, a statistics log line."""
+    if interval is None:
+        return signal.sigwait(_STOP_SIGNALS)
+    while True:
+        info = signal.sigtimedwait(_STOP_SIGNALS, interval)
+        if info is not None:
+            return info.si_signo
+        line = hub.line_stats()
+        st = hub.stats
+        logger.info("hub: %d client(s), %d frames in, %d slow clients dropped%s",
+                    hub.client_count, st.frames_in, st.slow_clients_dropped,
+                    f"; {line.line()}" if line is not None else "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -131,7 +176,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             max_clients=args.max_clients,
             send_buffer=args.send_buffer,
         )
-        hub = Hub(args.host, args.port, args.channel, limits=limits)
+        hub = Hub(args.host, args.port, args.channel, limits=limits, line=_line(args))
     except ValueError as exc:
         parser.error(str(exc))
 
@@ -147,7 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
         print(url, flush=True)
         try:
-            signum = signal.sigwait(_STOP_SIGNALS)
+            signum = _wait_for_stop(hub, args.stats_interval)
             logger.info("got %s, stopping", signal.Signals(signum).name)
         finally:
             hub.stop()
