@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import http.client
 import json
+import logging
+from collections.abc import Iterator
 from urllib.parse import urlsplit
 
 import can
@@ -264,7 +266,26 @@ def test_a_running_hub_with_wire_time_relays_and_serves_its_statistics() -> None
     assert Hub().line_stats() is None
 
 
-def test_svahub_refuses_a_bad_bitrate_or_interval(capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.fixture
+def restored_logging() -> Iterator[None]:
+    """The tool's configure_logging (basicConfig(force=True)) replaces the root logger's
+    handlers and level: put pytest's back afterwards."""
+    root = logging.getLogger()
+    level, handlers = root.level, list(root.handlers)
+    try:
+        yield
+    finally:
+        for handler in list(root.handlers):
+            if handler not in handlers:
+                root.removeHandler(handler)
+        for handler in handlers:
+            if handler not in root.handlers:
+                root.addHandler(handler)
+        root.setLevel(level)
+
+
+def test_svahub_refuses_a_bad_bitrate_or_interval(
+        capsys: pytest.CaptureFixture[str], restored_logging: None) -> None:
     for argv in (["--bitrate", "0"], ["--stats-interval", "0"]):
         with pytest.raises(SystemExit) as exc:
             svahub.main(["--port", "0", *argv])

@@ -2,21 +2,26 @@
 
 from __future__ import annotations
 
+import logging
 import struct
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import can
 import canopen
 import pytest
 
 from canutil import FakeClock, FrameLog
-from sva.config.schema import ActuatorConfig
+from sva.cli import svanode
+from sva.config.field import load_field, node_range
+from sva.config.loader import ConfigError
+from sva.config.schema import ActuatorConfig, LoadParams
 from sva.firmware.io import DriveCommand, Readings
 from sva.node.app import ActuatorNode
 from sva.node.field import NodeSet
-from sva.profile import NmtState
+from sva.profile import FaultKind, NmtState
 from sva.world import World
 
 from .conftest import EDS, TIMEOUT, wait_until
@@ -229,3 +234,133 @@ def test_an_overloaded_loop_shows_on_the_last_nodes_first(
     assert first.stats.overruns < last.stats.overruns == last.stats.steps
     assert first.stats.lag_resets == last.stats.lag_resets > 0
     assert "behind real time" in caplog.text
+
+
+# -- field files (sva.config.field) -------------------------------------------------------------
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "field-tree.yaml"
+
+
+def test_the_example_field_file_loads_with_merged_configurations() -> None:
+    spec = load_field(EXAMPLE)
+    assert [n.node_id for n in spec.nodes] == list(range(0x20, 0x2C))
+    assert spec.name == "tree-1" and spec.nodes[0].tag == "PMV"
+    xov, pcv, miv = spec.nodes[4], spec.nodes[8], spec.nodes[10]
+    assert xov.actuator.plant.load.coulomb == 220.0
+    assert xov.actuator.plant.load.viscous == LoadParams().viscous  # merged, not replaced
+    assert pcv.actuator.plant.pump.eta_ref == 0.80
+    assert [(f.sensor, f.kind, f.value) for f in miv.faults] == [("position", FaultKind.BIAS,
+                                                                   2.0)]
+    assert [n.actuator.seed for n in spec.nodes] == list(range(1, 13))  # own noise each
+    assert spec.nodes[-1].start_off and not spec.nodes[0].start_off
+
+
+def test_defaults_a_config_file_and_overrides_merge_in_that_order(tmp_path: Path) -> None:
+    (tmp_path / "slow.yaml").write_text("controller: {max_speed_rpm: 1500.0, "
+                                        "creep_speed_rpm: 800.0}\nseed: 40\n")
+    path = tmp_path / "f.yaml"
+    path.write_text(
+        "defaults: {controller: {max_speed_rpm: 2000.0, slow_zone_deg: 4.0}}\n"
+        "nodes:\n"
+        "  - {node_id: 1}\n"
+        "  - {node_id: 2, config: slow.yaml}\n"
+        "  - {node_id: 3, config: slow.yaml, actuator: {seed: 7, controller: "
+        "{creep_speed_rpm: 950.0}}}\n")
+    a, b, c = load_field(path).nodes
+    assert (a.actuator.controller.max_speed_rpm, a.actuator.controller.slow_zone_deg) == (
+        2000.0, 4.0)
+    assert (b.actuator.controller.max_speed_rpm, b.actuator.controller.slow_zone_deg,
+            b.actuator.seed) == (1500.0, 4.0, 41)  # the file's seed, plus the index
+    assert c.actuator.controller.creep_speed_rpm == 950.0
+    assert c.actuator.controller.max_speed_rpm == 1500.0 and c.actuator.seed == 7
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("nodes: []\n", "at least one node"),
+    ("nodes:\n  - {node_id: 1}\n  - {node_id: 1}\n", "two nodes have node_id 0x1"),
+    ("nodes:\n  - {node_id: 1, tag: A}\n  - {node_id: 2, tag: A}\n", "two nodes have tag 'A'"),
+    ("nodes:\n  - {node_id: 1, serial: 5}\n  - {node_id: 2, serial: 5}\n", "serial 0x5"),
+    ("nodes:\n  - {node_id: 128}\n", "node_id must be 1..127"),
+    ("nodes:\n  - {node_id: 1, colour: red}\n", ":2: nodes[0].colour: unknown key"),
+    ("nodes:\n  - node_id: 1\n    actuator: {plant: {pump: {eta_ref: 2.0}}}\n",
+     "nodes[0].actuator.plant.pump"),
+    ("nodes:\n  - node_id: 1\n    faults: [{sensor: nose, kind: BIAS}]\n", "'nose' is not one"),
+    ("nodes:\n  - node_id: 1\n    faults: [{sensor: torque, kind: NONE}]\n", "injects nothing"),
+    ("defaults: 3\nnodes:\n  - {node_id: 1}\n", "defaults: expected a mapping"),
+    ("- 1\n", "a mapping with a 'nodes' list"),
+])
+def test_a_bad_field_file_is_refused_naming_the_place(tmp_path: Path, text: str,
+                                                      message: str) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as exc:
+        load_field(path)
+    assert message in str(exc.value) and str(path) in str(exc.value)
+
+
+def test_node_ranges() -> None:
+    spec = node_range(0x20, 0x23, ActuatorConfig(seed=10))
+    assert [(n.node_id, n.actuator.seed) for n in spec.nodes] == [
+        (0x20, 10), (0x21, 11), (0x22, 12), (0x23, 13)]
+    for first, last in ((0x23, 0x20), (0, 3), (1, 128)):
+        with pytest.raises(ValueError, match="range"):
+            node_range(first, last)
+
+
+@pytest.fixture
+def restored_logging() -> Iterator[None]:
+    """The tool's configure_logging (basicConfig(force=True)) replaces the root logger's
+    handlers and level: put pytest's back afterwards."""
+    root = logging.getLogger()
+    level, handlers = root.level, list(root.handlers)
+    try:
+        yield
+    finally:
+        for handler in list(root.handlers):
+            if handler not in handlers:
+                root.removeHandler(handler)
+        for handler in handlers:
+            if handler not in root.handlers:
+                root.addHandler(handler)
+        root.setLevel(level)
+
+
+# -- svanode with a node set --------------------------------------------------------------------
+def test_svanode_runs_a_field_file_in_one_process(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], restored_logging: None) -> None:
+    path = tmp_path / "f.yaml"
+    path.write_text("name: pair\nnodes:\n  - {node_id: 0x30, tag: A}\n"
+                    "  - {node_id: 0x31, tag: B, serial: 0x77}\n")
+    rc = svanode.main(["--bus", "virtual:sva-test-field-cli", "--field", str(path),
+                       "--duration", "0.3", "--params", str(tmp_path),
+                       "--lss-store", "none", "-q"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "svanode: 2 nodes 0x30..0x31 (A, B) field 'pair' on" in out
+    assert "svanode: stopped 2 nodes after" in out
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--node-id", "0x30-0x20"], "must not be above"),
+    (["--node-id", "0x20-0x80"], "out of range"),
+    (["--node-id", "0x20-0x21", "--field", "x.yaml"], "not both"),
+])
+def test_svanode_refuses_bad_node_sets(
+        argv: list[str], message: str, capsys: pytest.CaptureFixture[str],
+        restored_logging: None) -> None:
+    with pytest.raises(SystemExit) as exc:
+        svanode.main(["--bus", "virtual:sva-test-field-bad", *argv])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_svanode_wants_a_directory_for_the_files_of_several_nodes(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], restored_logging: None) -> None:
+    a_file = tmp_path / "params.json"
+    a_file.write_text("{}")
+    with pytest.raises(SystemExit):
+        svanode.main(["--bus", "virtual:sva-test-field-dir", "--node-id", "0x20-0x21",
+                      "--params", str(a_file)])
+    assert "is a directory (one file per node)" in capsys.readouterr().err
+    missing = tmp_path / "none.yaml"
+    assert svanode.main(["--bus", "virtual:sva-test-field-dir", "--field", str(missing)]) == 2
+    assert "cannot read" in capsys.readouterr().err
