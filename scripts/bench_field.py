@@ -1,0 +1,285 @@
+#!/usr/bin/env python3
+"""Benchmarks of many nodes on one bus (not tests): all figures measured in one run.
+
+    PYTHONPATH=src .venv/bin/python scripts/bench_field.py [--seconds 4] [--max-n 127]
+        [--processes 2] [--skip-processes]
+
+1. **One process**: a :class:`~sva.node.field.NodeSet` of N nodes (N = 1, 2, 4, 8, 12, 16,
+   24, 32, 48, 64, 96, 127) on a python-can virtual bus, at 1x, operational (NMT start all,
+   default TPDOs), every valve opening (OPEN): CPU of the process per node (% of one
+   core), the worst node's loop overruns (% of its steps) and the largest step, over
+   ``--seconds`` wall seconds after a 1 s settle. The sweep stops after the first N whose
+   worst node overruns more than 10 % (a bound on the run time).
+2. **Across processes**: the same N split over ``--processes`` ``svanode --node-id RANGE``
+   processes on a loopback hub run in this process: CPU per node from the children's
+   /proc/PID/stat, the worst node's overruns from 0x2010 (read by SDO at the start and at the
+   end of the window; a node that does not answer counts as failing).
+3. **A 12-node line on the modelled 50 kbit/s hub** (``Hub(line=Line(50000))``, the nodes in
+   a NodeSet on a hub port, a master on another): bus load, frames/s (per node), latency
+   percentiles per COB-ID class and drops, at rest (operational, valves closed) and moving
+   (all opening at once).
+
+Absolute figures are noisy on a shared machine; the ratios between rows of one run are what
+to read. The largest N "under 1 %" is the largest N of the sweep whose worst node overran
+less than 1 % of its steps.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import can
+import canopen
+
+from sva.bus import Hub, open_bus
+from sva.bus.wiretime import Line
+from sva.config.schema import ActuatorConfig
+from sva.node.app import ActuatorNode
+from sva.node.field import NodeSet
+from sva.node.od import default_eds_path
+from sva.profile import Command
+from sva.world import World
+
+EDS = str(default_eds_path())
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+SWEEP = (1, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96, 127)
+FIRST_ID = 1
+OPEN = int(Command.OPEN)
+
+
+def _wait(seconds: float) -> None:
+    threading.Event().wait(seconds)  # a measuring interval, not a synchronisation
+
+
+def _build_set(bus: can.BusABC, n: int, bus_for_nodes: Callable[[NodeSet], can.BusABC] | None
+               = None) -> NodeSet:
+    field = NodeSet(bus)
+    for i in range(n):
+        cfg = ActuatorConfig(seed=i + 1)
+        port = field.port() if bus_for_nodes is None else bus_for_nodes(field)
+        field.add(ActuatorNode(port, FIRST_ID + i, EDS, cfg, io=World(cfg),
+                               use_notifier=False, serial_number=0x1000 + i))
+    return field
+
+
+def _start_and_open(send: Callable[[int, bytes], None], ids: range) -> None:
+    """NMT start all, then 0x2000 = OPEN to each node by expedited SDO download (unanswered
+    here: the answers are not waited for, the loop sees the commands)."""
+    send(0x000, bytes([0x01, 0x00]))
+    _wait(0.2)
+    for node_id in ids:
+        send(0x600 + node_id, bytes([0x2F, 0x00, 0x20, 0x00, OPEN, 0, 0, 0]))
+
+
+def one_process(n: int, seconds: float) -> dict[str, Any]:
+    channel = f"bench-field-{uuid.uuid4().hex}"
+    bus = can.Bus(interface="virtual", channel=channel)
+    master = can.Bus(interface="virtual", channel=channel)
+    field = _build_set(bus, n)
+    field.start()
+    try:
+        def send(can_id: int, data: bytes) -> None:
+            master.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+        _start_and_open(send, range(FIRST_ID, FIRST_ID + n))
+        master.shutdown()  # nobody reads it: do not let it queue every frame
+        _wait(1.0)
+        steps0 = [node.stats.steps for node in field]
+        over0 = [node.stats.overruns for node in field]
+        cpu0, t0 = time.process_time(), time.monotonic()
+        _wait(seconds)
+        cpu, wall = time.process_time() - cpu0, time.monotonic() - t0
+        steps = [node.stats.steps - s for node, s in zip(field, steps0, strict=True)]
+        over = [node.stats.overruns - o for node, o in zip(field, over0, strict=True)]
+        max_step = max(node.stats.max_step_us for node in field)
+    finally:
+        field.stop()
+        bus.shutdown()
+    worst = max(o / max(1, s) for o, s in zip(over, steps, strict=True))
+    return {"n": n, "cpu_pct_per_node": 100 * cpu / wall / n, "cpu_pct": 100 * cpu / wall,
+            "worst_overrun_pct": 100 * worst, "max_step_ms": max_step / 1000,
+            "steps_per_s": min(steps) / wall}
+
+
+def _proc_cpu(pid: int) -> float:
+    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _loop_counters(net: canopen.Network, od: canopen.ObjectDictionary,
+                   ids: range) -> dict[int, tuple[int, int] | None]:
+    out: dict[int, tuple[int, int] | None] = {}
+    for node_id in ids:
+        node = net.nodes.get(node_id)
+        if node is None:
+            node = canopen.RemoteNode(node_id, od)
+            node.sdo.RESPONSE_TIMEOUT = 2.0
+            net.add_node(node)
+        try:
+            steps = int.from_bytes(node.sdo.upload(0x2010, 2), "little")
+            over = int.from_bytes(node.sdo.upload(0x2010, 3), "little")
+            out[node_id] = (steps, over)
+        except (canopen.SdoCommunicationError, canopen.SdoAbortedError):
+            out[node_id] = None
+    return out
+
+
+def across_processes(n: int, seconds: float, processes: int) -> dict[str, Any]:
+    per = [n // processes + (1 if k < n % processes else 0) for k in range(processes)]
+    per = [p for p in per if p]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        p for p in (SRC, os.environ.get("PYTHONPATH")) if p))
+    od = canopen.import_od(EDS, FIRST_ID)
+    ids = range(FIRST_ID, FIRST_ID + n)
+    with Hub(port=0) as hub:
+        procs, first = [], FIRST_ID
+        for count in per:
+            procs.append(subprocess.Popen(
+                [sys.executable, "-m", "sva.cli.svanode", "--bus", hub.url, "--node-id",
+                 f"{first}-{first + count - 1}", "--serial", str(0x1000 + first),
+                 "--params", "none", "--lss-store", "none", "-q"],
+                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                text=True, env=env))
+            first += count
+        bus = open_bus(hub.url)
+        net = canopen.Network(bus)
+        net.connect()
+        try:
+            for proc in procs:  # the banner: every node of the process is up
+                line = proc.stdout.readline() if proc.stdout else ""
+                if not line.startswith("svanode:"):
+                    raise RuntimeError(f"svanode did not start: {line!r}")
+            _start_and_open(net.send_message, ids)
+            _wait(1.0)
+            c0 = _loop_counters(net, od, ids)
+            cpu0, t0 = sum(_proc_cpu(p.pid) for p in procs), time.monotonic()
+            _wait(seconds)
+            cpu, wall = sum(_proc_cpu(p.pid) for p in procs) - cpu0, time.monotonic() - t0
+            c1 = _loop_counters(net, od, ids)
+        finally:
+            net.disconnect()
+            bus.shutdown()
+            for proc in procs:
+                proc.terminate()
+            for proc in procs:
+                try:
+                    proc.communicate(timeout=20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.communicate()
+    worst, silent = 0.0, 0
+    for node_id in ids:
+        a, b = c0[node_id], c1[node_id]
+        if a is None or b is None:
+            silent += 1
+            continue
+        worst = max(worst, (b[1] - a[1]) / max(1, b[0] - a[0]))
+    return {"n": n, "processes": len(per), "cpu_pct_per_node": 100 * cpu / wall / n,
+            "worst_overrun_pct": 100 * worst if not silent else float("nan"),
+            "silent_nodes": silent}
+
+
+def line_load(seconds: float, n: int = 12, bitrate: int = 50_000) -> dict[str, Any]:
+    """Line statistics at rest and moving, with what the nodes offered in each window."""
+    line = Line(bitrate, window=seconds)
+    with Hub(port=0, line=line) as hub:
+        master = hub.open_local_bus()
+        nodes_bus = hub.open_local_bus()
+        field = _build_set(nodes_bus, n)
+        field.start()
+        out: dict[str, Any] = {"n": n, "bitrate": bitrate}
+        try:
+            def send(can_id: int, data: bytes) -> None:
+                master.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+            send(0x000, bytes([0x01, 0x00]))
+            for phase in ("rest", "moving"):
+                if phase == "moving":
+                    for node_id in range(FIRST_ID, FIRST_ID + n):
+                        send(0x600 + node_id, bytes([0x2F, 0x00, 0x20, 0x00, OPEN, 0, 0, 0]))
+                _wait(1.0)  # settle
+                a, t0 = hub.line_stats(), time.monotonic()
+                _wait(seconds)  # a stroke takes about 10 s: the valves move all along
+                b, t1 = hub.line_stats(), time.monotonic()
+                assert a is not None and b is not None
+                offered = (b.frames - a.frames + b.dropped - a.dropped) / (t1 - t0)
+                out[phase] = (b, offered)
+        finally:
+            field.stop()
+            master.shutdown()
+            nodes_bus.shutdown()
+    return out
+
+
+def _print_line(name: str, result: tuple[Any, float], n: int) -> None:
+    st, offered = result
+    lat = ", ".join(f"{k} p50 {v.p50 * 1e3:.0f}/p99 {v.p99 * 1e3:.0f}/max {v.max * 1e3:.0f}"
+                    for k, v in sorted(st.latency.items()) if k.startswith(("TPDO", "HEART")))
+    print(f"  {name:7s}: load {100 * st.load:5.1f} %, carried {st.frames_per_s:4.0f} frames/s "
+          f"({st.frames_per_s / n:4.1f} per node), offered {offered:4.0f} frames/s "
+          f"({offered / n:4.1f} per node), {st.dropped} dropped in all\n"
+          f"           latency ms: {lat}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seconds", type=float, default=4.0, help="measuring window per N")
+    p.add_argument("--max-n", type=int, default=127)
+    p.add_argument("--processes", type=int, default=2)
+    p.add_argument("--skip-processes", action="store_true")
+    args = p.parse_args(argv)
+    sweep = [n for n in SWEEP if n <= args.max_n]
+    print(f"CPU count {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}; "
+          f"{args.seconds:g} s per point, 1x, operational, valves opening")
+
+    print("\n1. One process (NodeSet, virtual bus):")
+    print("     N  CPU/node %  CPU total %  worst overruns %  max step ms  steps/s")
+    rows = []
+    for n in sweep:
+        r = one_process(n, args.seconds)
+        rows.append(r)
+        print(f"  {n:4d}  {r['cpu_pct_per_node']:9.2f}  {r['cpu_pct']:11.1f}  "
+              f"{r['worst_overrun_pct']:16.2f}  {r['max_step_ms']:11.1f}  "
+              f"{r['steps_per_s']:7.1f}", flush=True)
+        if r["worst_overrun_pct"] > 10.0:
+            break
+    ok = [r["n"] for r in rows if r["worst_overrun_pct"] < 1.0]
+    print(f"  largest N with worst-node overruns < 1 %: {max(ok) if ok else 'none'}")
+    base = rows[0]["cpu_pct_per_node"]
+    print("  CPU per node relative to N=1: " + ", ".join(
+        f"N={r['n']}: {r['cpu_pct_per_node'] / base:.2f}x" for r in rows))
+
+    if not args.skip_processes:
+        print(f"\n2. Across {args.processes} svanode processes on a loopback hub:")
+        print("     N  CPU/node %  worst overruns %  silent nodes")
+        prow = []
+        for n in [n for n in sweep if n >= args.processes]:
+            r = across_processes(n, args.seconds, args.processes)
+            prow.append(r)
+            print(f"  {n:4d}  {r['cpu_pct_per_node']:9.2f}  {r['worst_overrun_pct']:16.2f}  "
+                  f"{r['silent_nodes']:12d}", flush=True)
+            if not r["worst_overrun_pct"] <= 10.0:
+                break
+        ok = [r["n"] for r in prow if r["worst_overrun_pct"] < 1.0]
+        print(f"  largest N with worst-node overruns < 1 %: {max(ok) if ok else 'none'}")
+
+    print("\n3. A 12-node line on the modelled 50 kbit/s hub (default PDO configuration):")
+    ll = line_load(args.seconds)
+    _print_line("at rest", ll["rest"], ll["n"])
+    _print_line("moving", ll["moving"], ll["n"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
