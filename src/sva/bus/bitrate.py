@@ -13,7 +13,9 @@ from __future__ import annotations
 _TAIL_BITS = 10
 #: Interframe space: the intermission the line stays recessive between two frames.
 INTERFRAME_BITS = 3
-_CRC15_POLY = 0x4599
+#: x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1 (0x4599), in binary: it is no OD index.
+_CRC15_POLY = 0b100_0101_1001_1001
+_CRC15_MASK = (1 << 15) - 1
 
 
 def _header_bits(arbitration_id: int, dlc: int, extended: bool) -> list[int]:
@@ -39,7 +41,7 @@ def crc15(bits: list[int]) -> int:
     crc = 0
     for bit in bits:
         nxt = bit ^ ((crc >> 14) & 1)
-        crc = (crc << 1) & 0x7FFF
+        crc = (crc << 1) & _CRC15_MASK
         if nxt:
             crc ^= _CRC15_POLY
     return crc

@@ -37,6 +37,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 import can
 
@@ -163,6 +164,15 @@ def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser,
     return bus
 
 
+def _stop_on_signals(stop: threading.Event) -> dict[int, Any]:
+    """SIGINT and SIGTERM set ``stop``; the handlers they had, to restore."""
+    def _on_signal(signum: int, _frame: FrameType | None) -> None:
+        logger.info("signal %d: stopping", signum)
+        stop.set()
+
+    return {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+
+
 def _bus_gave_up(bus: can.BusABC) -> bool:
     gave_up = getattr(bus, "gave_up", None)
     return isinstance(gave_up, threading.Event) and gave_up.is_set()
@@ -190,10 +200,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = dataclasses.replace(config, start_preloaded=False)
     stop = threading.Event()
 
-    def _on_signal(signum: int, _frame: FrameType | None) -> None:
-        logger.info("signal %d: stopping", signum)
-        stop.set()
-
     try:
         bus = _open_bus(args, parser, stop)
     except can.CanError as exc:  # names the bus and, where it can, what to do
@@ -202,7 +208,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         print(f"svanode: error: cannot open the bus: {exc}", file=sys.stderr)
         return 1
-    old = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = _stop_on_signals(stop)
     node: ActuatorNode | None = None
     status = 0
     try:
@@ -347,7 +353,7 @@ def run_node_set(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
     except (can.CanError, OSError, ValueError) as exc:
         print(f"svanode: error: cannot open the bus: {exc}", file=sys.stderr)
         return 1
-    old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = _stop_on_signals(stop)
     field = NodeSet(bus)
     status = 0
     try:
