@@ -123,6 +123,37 @@ def test_nodes_of_a_set_hear_each_other(field_rig: FieldRig) -> None:
     assert not consumer.any_timed_out
 
 
+def test_each_node_of_a_set_keeps_its_own_parameter_file(
+        bus_factory: Callable[[], can.BusABC], tmp_path: Path) -> None:
+    """A save (0x1010) on one node writes its file only; the next set restores it there."""
+    def build() -> NodeSet:
+        clock = FakeClock()
+        field = NodeSet(bus_factory(), clock=clock)
+        for n, node_id in enumerate(IDS[:2]):
+            field.add(_node(field, node_id, n, clock,
+                            parameter_file=tmp_path / f"node-0x{node_id:02X}.json"))
+        return field
+
+    field = build()
+    network = canopen.Network(bus_factory())
+    network.connect()
+    remote = canopen.RemoteNode(0x22, canopen.import_od(str(EDS), 0x22))
+    remote.sdo.RESPONSE_TIMEOUT = TIMEOUT
+    network.add_node(remote)
+    field.start(thread=False)
+    try:
+        remote.sdo.download(0x1017, 0, struct.pack("<H", 321))
+        remote.sdo.download(0x1010, 1, struct.pack("<L", 0x65766173))  # "save"
+    finally:
+        field.stop()
+        network.disconnect()
+    assert (tmp_path / "node-0x22.json").exists()
+    assert not (tmp_path / "node-0x21.json").exists()
+    again = build()
+    assert again.node(0x22).device.get_value(0x1017) == 321
+    assert again.node(0x21).device.get_value(0x1017) != 321
+
+
 def test_step_steps_every_node_and_a_failing_node_fails_alone(field_rig: FieldRig,
                                                               caplog: pytest.LogCaptureFixture
                                                               ) -> None:
