@@ -223,6 +223,24 @@ def test_the_hub_relays_a_frame_when_its_wire_time_has_passed() -> None:
         b.shutdown()
 
 
+def test_a_client_that_leaves_the_hub_loses_its_queued_frames() -> None:
+    clock = _Clock()
+    hub = Hub(line=Line(RATE), line_clock=clock)
+    a, b = hub.open_local_bus(), hub.open_local_bus()
+    try:
+        for i in range(5):
+            a.send(can.Message(arbitration_id=0x181, data=bytes([i]), is_extended_id=False))
+        a.shutdown()  # one frame is on the wire, four wait
+        clock.now = 1.0
+        hub.pump_line()
+        assert [bytes(m.data) for m in _drain(b)] == [b"\x00"]
+        st = hub.line_stats()
+        assert st is not None and st.queued == 0 and st.frames == 1
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
 def test_a_flooded_hub_line_saturates_with_growing_latency_and_losses() -> None:
     """One client floods the hub's 50 kbit/s line at 1000 frames/s for 5 s (fake clock): the
     other sees the line's capacity, not the flood; the hub's line statistics say why."""

@@ -512,6 +512,11 @@ class _HubBus(VirtualBus):
         super().__init__(channel=hub._virtual_channel, preserve_timestamps=False, **kwargs)
         self._hub = hub
 
+    def shutdown(self) -> None:
+        if self._hub._relay is not None:  # a client that left sends no more: its queue goes
+            self._hub._relay.forget(self)
+        super().shutdown()
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self._check_if_open()
         relay = self._hub._relay
@@ -876,6 +881,10 @@ class _LineRelay:
     def stats(self) -> LineStats:
         with self._cond:
             return self.line.stats(self._clock())
+
+    def forget(self, bus: _HubBus) -> None:
+        with self._cond:
+            self.line.forget(bus)
 
     def start(self) -> None:
         self._running = True
