@@ -1,0 +1,370 @@
+"""The CAN line model (sva.bus.wiretime) and its bit counts (sva.bus.bitrate), on a fake clock."""
+
+from __future__ import annotations
+
+import http.client
+import json
+import logging
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import can
+import pytest
+
+import sva
+from sva.bus import Hub, open_bus
+from sva.bus.bitrate import crc15, frame_bits, stuff_count
+from sva.bus.wiretime import Line, cob_class
+from sva.cli import svahub
+
+RATE = 50_000
+SRC_DIR = str(Path(sva.__file__).resolve().parents[1])
+
+
+# -- frame bits ---------------------------------------------------------------------------------
+def test_worst_case_bits_of_standard_and_extended_frames() -> None:
+    # The textbook bounds: 8n + 47 + floor((34 + 8n - 1) / 4) standard, 8n + 67 + ... extended
+    # (interframe space included).
+    for n in range(9):
+        assert frame_bits(0x123, n) == 8 * n + 47 + (34 + 8 * n - 1) // 4
+        assert frame_bits(0x123, n, extended=True) == 8 * n + 67 + (54 + 8 * n - 1) // 4
+    assert frame_bits(0x7FF, 8) == 135
+
+
+def test_exact_stuffing_lies_between_the_unstuffed_and_the_worst_case() -> None:
+    for can_id, data in ((0x000, b"\x00" * 8), (0x7FF, b"\xff" * 8), (0x555, b"\x55" * 8),
+                         (0x1A0, bytes(range(8))), (0x700, b"\x05")):
+        exact = frame_bits(can_id, len(data), data)
+        assert 47 + 8 * len(data) <= exact <= frame_bits(can_id, len(data))
+    # All zeros: a stuff bit after every 4 bits of the long dominant runs.
+    assert frame_bits(0x000, 8, b"\x00" * 8) > frame_bits(0x555, 8, b"\x55" * 8)
+    # Alternating bits need no stuffing in the data; the frame is then near the minimum.
+    assert frame_bits(0x555, 8, b"\x55" * 8) <= 47 + 64 + 4
+
+
+def test_stuff_count_counts_the_stuff_bit_in_the_next_run() -> None:
+    assert stuff_count([0] * 5) == 1
+    assert stuff_count([0] * 9) == 1  # 00000 (1) 0000: the stuff bit breaks the run
+    assert stuff_count([0] * 10) == 2  # ... and the fifth zero after it needs another
+    assert stuff_count([0, 0, 0, 0, 0, 1, 1, 1, 1]) == 2  # the stuffed 1 starts a run of 5
+    assert stuff_count([0, 1] * 10) == 0
+
+
+def test_crc15_of_a_known_vector() -> None:
+    # CRC-15/CAN of the ASCII "123456789" is 0x059E (the catalogue check value).
+    bits = [(byte >> (7 - i)) & 1 for byte in b"123456789" for i in range(8)]
+    assert crc15(bits) == 0x059E
+
+
+@pytest.mark.parametrize("args", [(0x800, 0, None, False), (-1, 0, None, False),
+                                  (1 << 29, 0, None, True), (0x100, 9, None, False),
+                                  (0x100, 2, b"\x00", False)])
+def test_impossible_frames_are_refused(args: tuple[int, int, bytes | None, bool]) -> None:
+    with pytest.raises(ValueError):
+        frame_bits(*args)
+
+
+# -- the line -----------------------------------------------------------------------------------
+def _t(can_id: int, dlc: int = 8) -> float:
+    return frame_bits(can_id, dlc) / RATE
+
+
+def test_a_frame_takes_its_wire_time_and_arrives_at_its_end() -> None:
+    line = Line(RATE)
+    data = bytes(8)
+    assert line.submit("a", 0x181, 8, data, 10.0, frame="f")
+    assert line.advance(10.001) == []  # still on the wire
+    end = line.next_event()
+    assert end == pytest.approx(10.0 + frame_bits(0x181, 8, data) / RATE)
+    [d] = line.advance(end)
+    assert (d.frame, d.sender, d.can_id, d.start, d.end) == ("f", "a", 0x181, 10.0, end)
+    assert d.latency == pytest.approx(end - 10.0)
+    assert line.next_event() is None
+
+
+def test_lowest_identifier_wins_when_the_line_goes_idle() -> None:
+    line = Line(RATE)
+    line.submit("a", 0x700, 1, None, 0.0)  # takes the idle line at once
+    line.submit("b", 0x581, 8, None, 0.0001)
+    line.submit("c", 0x181, 8, None, 0.0002)
+    line.submit("d", 0x000, 2, None, 0.0003)
+    order = [d.can_id for d in line.advance(1.0)]
+    assert order == [0x700, 0x000, 0x181, 0x581]
+
+
+def test_a_sender_queue_is_fifo_and_only_its_head_competes() -> None:
+    line = Line(RATE)
+    line.submit("busy", 0x100, 0, None, 0.0)
+    line.submit("a", 0x600, 8, None, 0.0)
+    line.submit("a", 0x080, 8, None, 0.0)  # behind 0x600 in its own queue
+    line.submit("b", 0x300, 8, None, 0.0)
+    order = [d.can_id for d in line.advance(1.0)]
+    assert order == [0x100, 0x300, 0x600, 0x080]
+
+
+def test_a_full_transmit_queue_drops_and_counts() -> None:
+    line = Line(RATE, queue_limit=3)
+    results = [line.submit("a", 0x181, 8, None, 0.0) for _ in range(6)]
+    # One on the wire, three waiting, two refused.
+    assert results == [True, True, True, True, False, False]
+    assert line.dropped == 2
+    assert line.stats(0.0).dropped_by_sender == {"a": 2}
+    assert line.submit("b", 0x182, 8, None, 0.0)  # another sender's queue is its own
+
+
+def test_flooded_line_saturates_and_latency_grows() -> None:
+    """One client floods a 50 kbit/s line at 1000 frames/s (about 2.7 times what it carries):
+    the measured load saturates near 100 %, frames/s stay at the line's capacity, latency
+    grows to the full queue's length and the surplus is dropped."""
+    line = Line(RATE, queue_limit=64, window=1.0)
+    now = 0.0
+    latencies: list[float] = []
+    for _ in range(5000):  # 5 s
+        line.submit("flood", 0x181, 8, None, now)
+        latencies += [d.latency for d in line.advance(now)]
+        now += 0.001
+    st = line.stats(now)
+    assert st.load > 0.98
+    capacity = RATE / frame_bits(0x181, 8)
+    assert st.frames_per_s == pytest.approx(capacity, rel=0.02)
+    assert latencies[-1] > 50 * latencies[0]
+    assert latencies[-1] == pytest.approx(64 * _t(0x181), rel=0.05)  # a full queue ahead
+    assert st.dropped > 5000 - 5 * capacity - 64 - 10
+    lat = st.latency["TPDO1"]
+    assert lat.p50 <= lat.p99 <= lat.max
+    assert lat.max == pytest.approx(max(latencies))
+
+
+def test_a_quiet_line_reports_its_load() -> None:
+    line = Line(RATE, window=1.0)
+    now = 0.0
+    for _ in range(100):  # 100 heartbeats/s of 1 byte
+        line.submit("n", 0x720, 1, b"\x05", now)
+        line.advance(now)
+        now += 0.01
+    st = line.stats(now)
+    expected = 100 * frame_bits(0x720, 1, b"\x05") / RATE
+    assert st.load == pytest.approx(expected, rel=0.03)
+    assert st.frames_per_s == pytest.approx(100, abs=1)
+    assert st.latency["HEARTBEAT"].max == pytest.approx(frame_bits(0x720, 1, b"\x05") / RATE)
+    assert "load" in st.line() and st.as_dict()["load_percent"] == round(100 * st.load, 2)
+
+
+def test_the_clock_must_not_go_back_and_bad_parameters_are_refused() -> None:
+    line = Line(RATE)
+    line.advance(5.0)
+    with pytest.raises(ValueError, match="went back"):
+        line.submit("a", 0x100, 0, None, 4.0)
+    assert line.queued == 0
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError):
+            Line(bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError):
+        Line(RATE, queue_limit=0)
+
+
+def test_a_sender_that_leaves_loses_its_queue() -> None:
+    line = Line(RATE)
+    for _ in range(4):
+        line.submit("a", 0x181, 8, None, 0.0)
+    assert line.forget("a") == 3  # the first is on the wire already
+    assert [d.can_id for d in line.advance(1.0)] == [0x181]
+
+
+@pytest.mark.parametrize(("can_id", "name"), [
+    (0x000, "NMT"), (0x080, "SYNC"), (0x0A0, "EMCY"), (0x1A0, "TPDO1"), (0x4A0, "TPDO4"),
+    (0x220, "RPDO1"), (0x5A0, "SDO-tx"), (0x620, "SDO-rx"), (0x720, "HEARTBEAT"),
+    (0x7E5, "LSS"), (0x100, "other")])
+def test_cob_classes(can_id: int, name: str) -> None:
+    assert cob_class(can_id) == name
+
+
+# -- the hub with wire time ---------------------------------------------------------------------
+class _Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _drain(bus: can.BusABC) -> list[can.Message]:
+    out = []
+    while (msg := bus.recv(0)) is not None:
+        out.append(msg)
+    return out
+
+
+def test_the_hub_relays_a_frame_when_its_wire_time_has_passed() -> None:
+    clock = _Clock()
+    hub = Hub(line=Line(RATE), line_clock=clock)
+    a, b = hub.open_local_bus(), hub.open_local_bus()
+    try:
+        a.send(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False))
+        assert hub.pump_line() == 0 and _drain(b) == []  # still on the wire
+        clock.now = frame_bits(0x181, 8, bytes(8)) / RATE
+        assert hub.pump_line() == 1
+        [msg] = _drain(b)
+        assert (msg.arbitration_id, bytes(msg.data)) == (0x181, bytes(8))
+        assert _drain(a) == []  # not echoed to its sender
+        # Error frames are not modelled: relayed at once.
+        a.send(can.Message(is_error_frame=True))
+        assert len(_drain(b)) == 1
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_a_client_that_leaves_the_hub_loses_its_queued_frames() -> None:
+    clock = _Clock()
+    hub = Hub(line=Line(RATE), line_clock=clock)
+    a, b = hub.open_local_bus(), hub.open_local_bus()
+    try:
+        for i in range(5):
+            a.send(can.Message(arbitration_id=0x181, data=bytes([i]), is_extended_id=False))
+        a.shutdown()  # one frame is on the wire, four wait
+        clock.now = 1.0
+        hub.pump_line()
+        assert [bytes(m.data) for m in _drain(b)] == [b"\x00"]
+        st = hub.line_stats()
+        assert st is not None and st.queued == 0 and st.frames == 1
+    finally:
+        a.shutdown()
+        b.shutdown()
+
+
+def test_a_flooded_hub_line_saturates_with_growing_latency_and_losses() -> None:
+    """One client floods the hub's 50 kbit/s line at 1000 frames/s for 5 s (fake clock): the
+    other sees the line's capacity, not the flood; the hub's line statistics say why."""
+    clock = _Clock()
+    hub = Hub(line=Line(RATE, queue_limit=32), line_clock=clock)
+    flood, master = hub.open_local_bus(), hub.open_local_bus()
+    received = 0
+    try:
+        for i in range(5000):
+            clock.now = i * 0.001
+            flood.send(can.Message(arbitration_id=0x181, data=bytes([i & 0xFF] * 8),
+                                   is_extended_id=False))
+            hub.pump_line()
+            received += len(_drain(master))
+        st = hub.line_stats()
+        assert st is not None
+        assert st.load > 0.98
+        assert received == st.frames  # every frame the line carried reached the other
+        # The line's capacity, between the worst-case stuffing and none at all (111 bits).
+        assert 5 * RATE / frame_bits(0x181, 8) * 0.98 <= received <= 5 * RATE / 111
+        assert received == pytest.approx(5 * RATE / (st.bits / st.frames), rel=0.02)
+        assert st.dropped == 5000 - received - st.queued
+        lat = st.latency["TPDO1"]
+        assert lat.p50 > 30 * 111 / RATE  # a full queue's worth of waiting (32 frames)
+        assert st.as_dict()["dropped_by_sender"]  # the flooding client is named
+    finally:
+        flood.shutdown()
+        master.shutdown()
+
+
+def test_a_running_hub_with_wire_time_relays_and_serves_its_statistics() -> None:
+    with Hub(port=0, line=Line(RATE)) as hub:
+        a, b = open_bus(hub.url), open_bus(hub.url)
+        try:
+            a.send(can.Message(arbitration_id=0x701, data=b"\x05", is_extended_id=False))
+            msg = b.recv(5.0)
+            assert msg is not None and msg.arbitration_id == 0x701
+            parts = urlsplit(hub.url)
+            conn = http.client.HTTPConnection(parts.hostname or "", parts.port, timeout=5.0)
+            try:
+                conn.request("GET", "/stats")
+                doc = json.loads(conn.getresponse().read())
+            finally:
+                conn.close()
+            assert doc["line"]["bitrate"] == RATE and doc["line"]["frames"] >= 1
+            assert doc["line"]["latency_ms"]["HEARTBEAT"]["max"] > 0
+            assert doc["clients"] == 2
+        finally:
+            a.shutdown()
+            b.shutdown()
+    assert Hub().line_stats() is None
+
+
+@pytest.fixture
+def restored_logging() -> Iterator[None]:
+    """The tool's configure_logging (basicConfig(force=True)) replaces the root logger's
+    handlers and level: put pytest's back afterwards."""
+    root = logging.getLogger()
+    level, handlers = root.level, list(root.handlers)
+    try:
+        yield
+    finally:
+        for handler in list(root.handlers):
+            if handler not in handlers:
+                root.removeHandler(handler)
+        for handler in handlers:
+            if handler not in root.handlers:
+                root.addHandler(handler)
+        root.setLevel(level)
+
+
+def test_svahub_refuses_a_bad_bitrate_or_interval(
+        capsys: pytest.CaptureFixture[str], restored_logging: None) -> None:
+    for argv in (["--bitrate", "0"], ["--stats-interval", "0"]):
+        with pytest.raises(SystemExit) as exc:
+            svahub.main(["--port", "0", *argv])
+        assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "bitrate must be a positive integer" in err and "--stats-interval" in err
+
+
+def test_svahub_with_a_bitrate_logs_the_line_statistics() -> None:
+    """``svahub --bitrate 50000 --stats-interval 0.2`` as a child: frames pass, the stats log
+    line names the line's load and the frames it carried, SIGTERM ends it with status 0."""
+    path = os.pathsep.join(p for p in (SRC_DIR, os.environ.get("PYTHONPATH")) if p)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sva.cli.svahub", "--port", "0", "--bitrate", "50000",
+         "--stats-interval", "0.2"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=path))
+    errors: queue.Queue[str] = queue.Queue()
+
+    def read_stderr() -> None:
+        assert proc.stderr is not None
+        for text in proc.stderr:
+            errors.put(text)
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
+    try:
+        assert proc.stdout is not None
+        url = proc.stdout.readline().strip()
+        assert url.startswith("ws://127.0.0.1:"), url
+        a, b = open_bus(url), open_bus(url)
+        try:
+            for i in range(3):
+                a.send(can.Message(arbitration_id=0x181, data=bytes([i]), is_extended_id=False))
+                msg = b.recv(10.0)
+                assert msg is not None and bytes(msg.data) == bytes([i])
+        finally:
+            a.shutdown()
+            b.shutdown()
+        deadline = time.monotonic() + 15.0
+        while True:  # a log line written after the frames went through
+            text = errors.get(timeout=max(0.01, deadline - time.monotonic()))
+            if "3 frames in" in text and "line 50000 bit/s: load" in text:
+                break
+        assert "dropped" in text and "frames/s" in text
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(15.0) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(15.0)
+        reader.join(5.0)
+        for stream in (proc.stdout, proc.stderr):
+            if stream is not None:
+                stream.close()
