@@ -58,10 +58,15 @@ def step(node: ActuatorNode, clock: FakeClock) -> None:
 
 def heartbeat(master: can.BusABC, node: ActuatorNode, clock: FakeClock) -> None:
     """One master heartbeat, received (the fake clock stands still meanwhile)."""
+    before = node.device.stats.frames_received
     master.send(can.Message(arbitration_id=0x700 + MASTER, data=[0x05], is_extended_id=False))
     consumer = node.device.heartbeat_consumer
-    wait_until(lambda: consumer.remote_state(MASTER) == 0x05
-               and consumer.last_heard(MASTER) == clock())
+    # Received means handed over: its receive time is the fake clock's now less the frame's
+    # (real, small) age, no longer exactly now.
+    wait_until(lambda: node.device.stats.frames_received > before
+               and consumer.remote_state(MASTER) == 0x05)
+    heard = consumer.last_heard(MASTER)
+    assert heard is not None and 0.0 <= clock() - heard < 1.0
 
 
 def open_until_master_lost(node: ActuatorNode, clock: FakeClock, master: can.BusABC

@@ -32,12 +32,15 @@ def configure_master(rig: Rig, node_id: int = MASTER, time_ms: int = HB_TIME_MS)
 
 
 def master_heartbeat(rig: Rig, state: int = 0x05) -> None:
-    """The master's heartbeat, received (the device stamps it with its fake clock, which
-    stands still meanwhile)."""
+    """The master's heartbeat, received: handed over to the device, which stamps it with its
+    fake clock (standing still meanwhile) less the frame's real age at the handover."""
+    before = rig.device.stats.frames_received
     rig.send(0x700 + MASTER, bytes([state]))
     consumer = rig.device.heartbeat_consumer
-    wait_until(lambda: consumer.last_heard(MASTER) == rig.clock()
+    wait_until(lambda: rig.device.stats.frames_received > before
                and consumer.remote_state(MASTER) == state)
+    heard = consumer.last_heard(MASTER)
+    assert heard is not None and 0.0 <= rig.clock() - heard < 1.0
 
 
 def emcy_codes(rig: Rig, since: int = 0) -> list[int]:

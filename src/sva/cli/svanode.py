@@ -79,9 +79,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--start-off", action="store_true",
                         help="start unpowered (S1) with the spring released, instead of closed "
                         "and preloaded (S4)")
+    _add_autostart_arguments(parser)
     _add_reconnect_argument(parser)
     add_logging_arguments(parser)
     return parser
+
+
+def _add_autostart_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--autostart", dest="autostart", action="store_const", const=True,
+                       default=None, help="start the application at power-up (the default, "
+                       "unless the configuration says 'autostart: false')")
+    group.add_argument("--no-autostart", "--siis", dest="autostart", action="store_const",
+                       const=False, help="SIIS power-up: bootloader mode, no heartbeat, the "
+                       "application waits for a master's start in 0x1F51 (svamaster boot); "
+                       "see docs/siis-startup.md")
 
 
 def parameter_file(args: argparse.Namespace) -> Path | None:
@@ -151,6 +163,10 @@ def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser,
     return bus
 
 
+def _mode(autostart: bool) -> str:
+    return "" if autostart else "bootloader mode (start: 0x1F51), "
+
+
 def _bus_gave_up(bus: can.BusABC) -> bool:
     gave_up = getattr(bus, "gave_up", None)
     return isinstance(gave_up, threading.Event) and gave_up.is_set()
@@ -197,12 +213,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         params = parameter_file(args)
         store = lss_store(args)
         node_id = start_node_id(args, store)
+        autostart = config.autostart if args.autostart is None else args.autostart
         node = ActuatorNode(bus, node_id, eds, config, io=world, speed=args.speed,
                             test_mode=args.test_mode, parameter_file=params,
-                            serial_number=args.serial, lss_store=store)
+                            serial_number=args.serial, lss_store=store, autostart=autostart)
         node.start()
         name = "unconfigured (LSS)" if node_id == UNCONFIGURED else f"0x{node_id:02X}"
-        print(f"svanode: node {name} on {bus.channel_info}, serial 0x{args.serial:08X}, "
+        print(f"svanode: node {name} on {bus.channel_info}, {_mode(autostart)}serial "
+              f"0x{args.serial:08X}, "
               f"loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}, "
               f"parameters {params if params is not None else 'not saved (--params none)'}",
               flush=True)

@@ -485,6 +485,7 @@ class ActuatorConfig:
     detector: DetectorParams = field(default_factory=DetectorParams)
     seed: int = 1
     start_preloaded: bool = True  # start in S4 (closed, spring preloaded) instead of S1 (off)
+    autostart: bool = True  # the application starts at power-up; False: SIIS bootloader mode
 
     def __post_init__(self) -> None:
         tq = self.sensors.torque

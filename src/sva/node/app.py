@@ -19,7 +19,10 @@ sensors and drive) to one :class:`~sva.node.device.CanopenDevice`:
   new firmware boots from its readings (:meth:`Firmware.boot <sva.firmware.Firmware.boot>`);
 * when the device's master consumer (0x2500) reports the master lost, the next period gives
   the firmware the reaction's command (0x2500 sub 3: hold, close to the fail-safe position,
-  ESD), through the same firmware entry point as a command from the bus.
+  ESD), through the same firmware entry point as a command from the bus;
+* with ``autostart=False`` the node powers up in SIIS bootloader mode (:mod:`sva.node.program`):
+  until a master starts the application in 0x1F51 the firmware is not stepped, the I/O gets
+  the bootloader's holding drive and nothing is published; the start is a reset node.
 
 Every object is named through :mod:`sva.profile`. Lock order: the device lock (held while the
 veto runs) may take the application lock; the loop never holds the application lock while it
@@ -45,6 +48,7 @@ from sva.node.device import CanopenDevice
 from sva.node.errors import AbortCode
 from sva.node.lss import LssStore
 from sva.node.od import Value
+from sva.node.program import BOOTLOADER_DRIVE
 from sva.node.publish import StatusWriter
 from sva.node.strokelog import StrokeLog
 from sva.profile import (
@@ -99,6 +103,7 @@ class ActuatorNode:
     :param node_id: 1..127, or 0xFF: unconfigured, waiting for a node-ID by LSS.
     :param serial_number: 0x1018 sub 4 (the LSS address); ``lss_store``: where LSS store
         configuration writes (see :mod:`sva.node.lss`).
+    :param autostart: False: SIIS power-up in bootloader mode (see the module doc).
     """
 
     def __init__(self, bus: can.BusABC, node_id: int, eds_path: str | PathLike[str],
@@ -107,7 +112,7 @@ class ActuatorNode:
                  parameter_file: str | PathLike[str] | None = None,
                  clock: Callable[[], float] = time.monotonic, max_lag: float = 1.0,
                  publish_period: float = 0.01, serial_number: int | None = None,
-                 lss_store: LssStore | None = None) -> None:
+                 lss_store: LssStore | None = None, autostart: bool = True) -> None:
         if not speed > 0.0:
             raise ValueError("speed must be > 0")
         self.config = config or ActuatorConfig()
@@ -127,7 +132,8 @@ class ActuatorNode:
         self.firmware = Firmware(self.config)
         self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
                                     parameter_file=parameter_file, write_veto=self._veto,
-                                    serial_number=serial_number, lss_store=lss_store)
+                                    serial_number=serial_number, lss_store=lss_store,
+                                    autostart=autostart)
         self.firmware = Firmware(self.config)
         # The node keeps the stroke history (object 0x2600); the firmware only reports.
         self.strokes = StrokeLog()
@@ -220,6 +226,8 @@ class ActuatorNode:
         EMCY 0x6000 is sent and :attr:`failed` is set).
         """
         t0 = self._clock() if now is None else now
+        if not self.device.program.started:  # bootloader mode: the firmware does not run
+            return self._step_bootloader(t0)
         try:
             if self._master_lost.is_set():  # the device's master consumer timed out
                 self._master_lost.clear()
@@ -241,6 +249,16 @@ class ActuatorNode:
         except Exception as exc:  # the application failed: say so on the bus, stop it
             self._fail(exc)
             return False
+        self.device.process(t0)
+        return True
+
+    def _step_bootloader(self, t0: float) -> bool:
+        try:
+            self.io.exchange(BOOTLOADER_DRIVE, self.firmware.dt)  # the valve is held
+        except Exception as exc:
+            self._fail(exc)
+            return False
+        self.stats.steps += 1
         self.device.process(t0)
         return True
 

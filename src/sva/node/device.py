@@ -25,12 +25,13 @@ import canopen
 from sva.node.dispatch import FrameDispatcher
 from sva.node.emcy import ActiveError, EmcyProducer
 from sva.node.errors import NodeError, SdoAbort
-from sva.node.heartbeat import HeartbeatConsumer, HeartbeatProducer
+from sva.node.heartbeat import HeartbeatConsumer, HeartbeatProducer, ReceiveWatch
 from sva.node.lss import LssSlave, LssStore, rebase_node_id, set_serial_number, valid_node_id
 from sva.node.nmt import NmtSlave, StateListener
 from sva.node.objects import ObjectStore, Origin, WriteVeto
 from sva.node.od import DeviceDictionary, Entry, Value, load_object_dictionary
 from sva.node.pdo import PdoService
+from sva.node.program import ProgramControl, software_identification
 from sva.node.sdo import DEFAULT_SDO_TIMEOUT, SdoService
 from sva.node.storage import ParameterStorage
 from sva.node.supervision import HeartbeatSupervision
@@ -108,6 +109,8 @@ class CanopenDevice:
     :param serial_number: 0x1018 sub 4 (default: the EDS's); ``lss_store``: see sva.node.lss.
     :param use_notifier: if False, no Notifier is started: feed received frames to
         :attr:`listener` yourself (e.g. from a redundancy layer).
+    :param autostart: False: power up in SIIS bootloader mode, the application waits for a
+        start in 0x1F51 (:mod:`sva.node.program`); True: it starts at once.
     """
 
     def __init__(
@@ -122,6 +125,7 @@ class CanopenDevice:
         sdo_timeout: float = DEFAULT_SDO_TIMEOUT,
         write_veto: WriteVeto | None = None,
         serial_number: int | None = None, lss_store: LssStore | None = None,
+        autostart: bool = True,
     ) -> None:
         if not valid_node_id(node_id):
             raise ValueError(f"node-ID must be 1..127 or 0xFF (unconfigured), not {node_id}")
@@ -163,6 +167,8 @@ class CanopenDevice:
             clock,
             subscribe=self._dispatcher.subscribe,
             unsubscribe=self._dispatcher.unsubscribe,
+            receive=ReceiveWatch(on_caught_up=lambda: _recheck_timeouts(self))
+            if use_notifier else None,
         )
         self._sync = SyncConsumer(self._on_sync, clock)
         self._pdo = PdoService(
@@ -184,6 +190,11 @@ class CanopenDevice:
         self._storage.load()
         self._store.reload(ALL_INDICES, self._storage.saved)  # power-on values
         self._store.add_observer(self._on_object_written)
+        # After the replay: in bootloader mode it refuses writes to the application objects.
+        self.program = ProgramControl(
+            self._store, lambda: self._nmt.state, clock, software_identification(eds_path),
+            started=autostart, on_start=self._reset_node,
+            on_stop=lambda: self._pdo.set_operational(False))
 
     # -- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:
@@ -197,7 +208,9 @@ class CanopenDevice:
             self._supervision.forget()
             self._dispatcher.subscribe(cob.LSS_MASTER, self._lss.on_request)
             if self._use_notifier:
-                self._notifier = can.Notifier(self.bus, [self._dispatcher], timeout=0.02)
+                watch = self._supervision.receive
+                bus = watch.wrap(self.bus) if watch is not None else self.bus
+                self._notifier = can.Notifier(bus, [self._dispatcher], timeout=0.02)
             self._configure_services(self._clock())
             _go_online(self, self._clock())  # NMT, SDO, boot-up, heartbeat: configured only
 
@@ -260,9 +273,11 @@ class CanopenDevice:
                 return
             if now is None:
                 now = self._clock()
-            state = self._nmt.state
-            self._heartbeat.process(now, state)
             self._sdo.process(now)
+            self.program.process(now)
+            if not self.program.started:  # bootloader mode: no heartbeat, consumer or PDO
+                return
+            self._heartbeat.process(now, self._nmt.state)
             self._supervision.process(now)
             self._emcy.process(now)
             self._pdo.process(now)
@@ -452,7 +467,7 @@ class CanopenDevice:
                     logger.exception("Write listener failed for 0x%04X:%02X", index, subindex)
 
     def _on_state_change(self, old: NmtState, new: NmtState) -> None:
-        operational = new == NmtState.OPERATIONAL
+        operational = new == NmtState.OPERATIONAL and self.program.started  # no PDO in boot
         if operational != self._pdo.operational:
             self._pdo.set_operational(operational)
             if operational:
@@ -531,6 +546,13 @@ def _bind_node_id(device: CanopenDevice, node_id: int) -> None:
                              device._clock, device._sdo_timeout)
     # An unconfigured node stayed INITIALISING, so the supervision never restarted: do it now.
     device._supervision.forget()
+
+
+def _recheck_timeouts(device: CanopenDevice) -> None:
+    """The receive thread caught up after the heartbeat consumer held a timeout back."""
+    with device._lock:
+        if device.running and device._lss.configured and device.program.started:
+            device._supervision.process(device._clock())
 
 
 def _go_online(device: CanopenDevice, now: float) -> None:

@@ -2,13 +2,25 @@
 
 Both are driven by the device's :meth:`process` calls with an explicit ``now`` (seconds,
 monotonic), so a test can use a fake clock.
+
+The consumer judges a producer's silence from the *receive time* of its last heartbeat (the
+frame's timestamp, taken when the bus received it), not from when the receive thread got
+round to handing it over; and it declares a timeout only while the receive thread keeps up
+with the bus (:class:`ReceiveWatch`). On a loaded machine the receive thread can sit 30-80 ms
+behind with an on-time heartbeat still queued; a timeout judged then is false (before this
+guard the node raised EMCY 0x8130 and cleared it when the queued frame came in). A receive
+thread that stays behind for :data:`RECEIVE_STALL_LIMIT` no longer holds a timeout back.
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Any
+
+import can
 
 from sva.node.errors import AbortCode
 from sva.profile import cob
@@ -17,6 +29,16 @@ logger = logging.getLogger(__name__)
 
 #: Slack on time comparisons (float sums of periods are not exact).
 TIME_TOLERANCE = 1e-6
+#: Seconds: a receive thread that found the bus empty, or handed over a frame received no
+#: longer ago than this, within the last this many seconds, keeps up with the bus. Above the
+#: Notifier's receive timeout (0.02 s: an idle receive thread reports every 20 ms).
+RECEIVE_LAG = 0.03
+#: Seconds past a producer's consumer time after which a timeout is declared even though the
+#: receive thread is behind (a dead receive path must not hide a dead producer for ever).
+RECEIVE_STALL_LIMIT = 0.5
+#: Largest plausible age (s) of a frame at handover; beyond it (or negative: a bus whose
+#: timestamps are not the wall clock) the frame's receive time is the handover time.
+MAX_FRAME_AGE = 1.0
 
 Send = Callable[[int, bytes], None]
 
@@ -57,6 +79,75 @@ class HeartbeatProducer:
             self._next = now + self._period
 
 
+class ReceiveWatch:
+    """Whether the device's receive thread keeps up with its bus.
+
+    :meth:`wrap` gives the python-can Notifier a view of the bus whose ``recv`` reports every
+    result here: an empty receive (the bus had nothing for the Notifier's timeout) or a frame
+    handed over within :data:`RECEIVE_LAG` of its timestamp shows the thread current. A
+    device fed frames by someone else (no Notifier) has no watch and counts as current.
+    After :meth:`wait_for_catch_up`, the next receive that shows the thread current calls
+    ``on_caught_up`` (on the receive thread): the held-back timeouts are judged then.
+
+    :param clock: monotonic seconds (real time: this measures a thread, not the device clock).
+    :param wall: the clock of the frames' timestamps (python-can: :func:`time.time`).
+    """
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic,
+                 wall: Callable[[], float] = time.time,
+                 on_caught_up: Callable[[], None] | None = None) -> None:
+        self._clock = clock
+        self._wall = wall
+        self._current_at = clock()
+        self._on_caught_up = on_caught_up
+        self._waiting = False
+
+    def wrap(self, bus: can.BusABC) -> can.BusABC:
+        """The bus as the Notifier is to read it."""
+        return _WatchedBus(bus, self)  # type: ignore[return-value]
+
+    def on_receive(self, msg: can.Message | None) -> None:
+        """A receive of the Notifier thread returned ``msg`` (None: nothing came)."""
+        if msg is None or 0.0 <= self._wall() - msg.timestamp <= RECEIVE_LAG:
+            self._current_at = self._clock()
+            if self._waiting:
+                # A timeout was held back: judge it now, on this thread, not at the next
+                # timer run (which may be far off for a loop that is late).
+                self._waiting = False
+                if self._on_caught_up is not None:
+                    self._on_caught_up()
+
+    def wait_for_catch_up(self) -> None:
+        """Call ``on_caught_up`` once the receive thread is current again."""
+        self._waiting = True
+
+    def current(self) -> bool:
+        return self._clock() - self._current_at <= RECEIVE_LAG
+
+
+class _WatchedBus:
+    """A bus whose receives report to a :class:`ReceiveWatch` (everything else delegates)."""
+
+    def __init__(self, bus: can.BusABC, watch: ReceiveWatch) -> None:
+        self._bus = bus
+        self._watch = watch
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        msg = self._bus.recv(timeout)
+        self._watch.on_receive(msg)
+        return msg
+
+    def __getattr__(self, name: str) -> Any:  # fileno, channel_info, ...
+        return getattr(self._bus, name)
+
+
+def frame_receive_time(timestamp: float, now: float, wall: float) -> float:
+    """A frame's receive time on the device clock: ``now`` less the frame's age (``wall``
+    less its ``timestamp``), or ``now`` where the age is implausible."""
+    age = wall - timestamp
+    return now - age if 0.0 <= age <= MAX_FRAME_AGE else now
+
+
 @dataclass
 class _Monitor:
     node_id: int
@@ -66,6 +157,8 @@ class _Monitor:
     last: float | None = None
     state: int | None = None
     timed_out: bool = False
+    #: A boot-up came from the active producer; in error until its next heartbeat.
+    remote_reset: bool = False
 
 
 def split_consumer_entry(value: int) -> tuple[int, int]:
@@ -76,18 +169,25 @@ def split_consumer_entry(value: int) -> tuple[int, int]:
 class HeartbeatConsumer:
     """Watches the heartbeats listed in 0x1016, and optionally one armed producer (the master).
 
-    Monitoring of a 0x1016 producer starts with its first heartbeat (CiA 301); an *armed*
-    producer is monitored from the moment it is configured, so that one never heard counts as
-    lost after its time too. A timeout calls ``on_timeout`` once and monitoring restarts with
-    the next heartbeat, which calls ``on_recovered``.
+    Monitoring of a 0x1016 producer starts with its first heartbeat, not its boot-up (CiA
+    301, as CANopenNode does); an *armed* producer is monitored from the moment it is
+    configured, so that one never heard counts as lost after its time too. A timeout calls
+    ``on_timeout`` once and monitoring restarts with the next heartbeat, which calls
+    ``on_recovered``. A boot-up from an active producer (it reset) calls ``on_remote_reset``;
+    the producer is then unknown (an armed one stays armed from the boot-up) and its next
+    heartbeat calls ``on_recovered``.
     """
 
     def __init__(
-        self, on_timeout: Callable[[int], None], on_recovered: Callable[[int], None]
+        self, on_timeout: Callable[[int], None], on_recovered: Callable[[int], None],
+        on_remote_reset: Callable[[int], None] | None = None,
     ) -> None:
         self._on_timeout = on_timeout
         self._on_recovered = on_recovered
+        self._on_remote_reset = on_remote_reset
         self._monitors: dict[int, _Monitor] = {}
+        #: Timeouts held back because the receive thread was behind (see the module doc).
+        self.deferred = 0
 
     @property
     def cob_ids(self) -> set[int]:
@@ -96,6 +196,11 @@ class HeartbeatConsumer:
     @property
     def any_timed_out(self) -> bool:
         return any(m.timed_out for m in self._monitors.values())
+
+    @property
+    def any_in_error(self) -> bool:
+        """A producer timed out, or reset and has not sent a heartbeat since."""
+        return any(m.timed_out or m.remote_reset for m in self._monitors.values())
 
     def remote_state(self, node_id: int) -> int | None:
         """The last heartbeat state of ``node_id`` (None: not monitored or none seen yet)."""
@@ -158,24 +263,47 @@ class HeartbeatConsumer:
                 return AbortCode.PARAMETER_INCOMPATIBLE
         return None
 
-    def on_heartbeat(self, can_id: int, data: bytes, now: float) -> None:
+    def on_heartbeat(self, can_id: int, data: bytes, received_at: float) -> None:
+        """A frame on a monitored COB-ID, received (by the bus) at ``received_at``."""
         monitor = self._monitors.get(can_id - cob.HEARTBEAT_BASE)
         if monitor is None or len(data) != 1:
             return
-        monitor.last = now
-        monitor.state = data[0] & 0x7F
-        if monitor.timed_out:
-            monitor.timed_out = False
+        state = data[0] & 0x7F
+        if state == 0:  # boot-up
+            self._boot_up(monitor, received_at)
+            return
+        monitor.last = received_at
+        monitor.state = state
+        if monitor.timed_out or monitor.remote_reset:
+            monitor.timed_out = monitor.remote_reset = False
             logger.info("Heartbeat of node %d is back", monitor.node_id)
             self._on_recovered(monitor.node_id)
 
-    def process(self, now: float) -> None:
+    def _boot_up(self, monitor: _Monitor, received_at: float) -> None:
+        active = monitor.state not in (None, 0) and not monitor.timed_out
+        monitor.state = 0
+        # Unknown until the next heartbeat; an armed producer is watched from its boot-up.
+        monitor.last = received_at if monitor.armed and not monitor.timed_out else None
+        if active and not monitor.remote_reset:
+            monitor.remote_reset = True
+            logger.warning("Node %d sent a boot-up: it reset", monitor.node_id)
+            if self._on_remote_reset is not None:
+                self._on_remote_reset(monitor.node_id)
+
+    def process(self, now: float, *, receive_current: bool = True) -> None:
+        """Declare the timeouts due at ``now``; while the receive thread is behind
+        (``receive_current`` False) only those overdue by :data:`RECEIVE_STALL_LIMIT`."""
         for monitor in self._monitors.values():
             if monitor.last is None or monitor.timed_out:
                 continue
-            if now - monitor.last > monitor.timeout:
-                monitor.timed_out = True
-                monitor.last = None
-                logger.warning("Heartbeat of node %d timed out%s", monitor.node_id,
-                               "" if monitor.state is not None else " (never heard)")
-                self._on_timeout(monitor.node_id)
+            silent = now - monitor.last
+            if silent <= monitor.timeout:
+                continue
+            if not receive_current and silent <= monitor.timeout + RECEIVE_STALL_LIMIT:
+                self.deferred += 1  # its heartbeat may be queued behind the receive thread
+                continue
+            monitor.timed_out = True
+            monitor.last = None
+            logger.warning("Heartbeat of node %d timed out%s", monitor.node_id,
+                           "" if monitor.state is not None else " (never heard)")
+            self._on_timeout(monitor.node_id)

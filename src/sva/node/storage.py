@@ -59,9 +59,11 @@ from sva.profile.objects import (
 logger = logging.getLogger(__name__)
 
 #: Writable objects that are commands, not parameters: clearing the error history, the
-#: store / restore commands themselves and the fault-injection record (0x2101, all subs).
+#: store / restore commands themselves, the fault-injection record (0x2101, all subs) and
+#: program control (0x1F51).
 NOT_STORED = frozenset({
-    Cia301.ERROR_HISTORY, Cia301.STORE_PARAMETERS, Cia301.RESTORE_DEFAULTS, Sva.TEST_MODE.index
+    Cia301.ERROR_HISTORY, Cia301.STORE_PARAMETERS, Cia301.RESTORE_DEFAULTS, Sva.TEST_MODE.index,
+    Cia301.PROGRAM_CONTROL_ARRAY,  # program control (0x1F51): a command, see sva.node.program
 })
 FILE_FORMAT = "sva-node-parameters"
 FILE_VERSION = 1

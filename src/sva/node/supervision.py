@@ -14,16 +14,22 @@ and a loss is told to the listeners of :meth:`HeartbeatSupervision.add_loss_list
 application applies its reaction (0x2500 sub 3, see
 :mod:`sva.node.app` and docs/master-supervision.md). The EMCY of a master loss carries, in its
 second manufacturer byte, 0x80 + the configured reaction.
+
+A boot-up from a monitored producer that was active (it reset) raises the same EMCY 0x8130
+("remote reset", as CANopenNode does) with 0x40 in the second manufacturer byte; 0x1029 does
+not apply (the producer is alive). Timeouts are measured from each heartbeat's receive
+timestamp and held back while the receive thread is behind (:mod:`sva.node.heartbeat`).
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Callable
 
 from sva.node.emcy import EmcyProducer
 from sva.node.errors import AbortCode
-from sva.node.heartbeat import HeartbeatConsumer
+from sva.node.heartbeat import HeartbeatConsumer, ReceiveWatch, frame_receive_time
 from sva.node.nmt import NmtSlave
 from sva.node.objects import ObjectStore, Origin
 from sva.node.od import Entry, Value
@@ -43,6 +49,8 @@ logger = logging.getLogger(__name__)
 Subscription = Callable[[int, Callable[[int, bytes, float], None]], None]
 #: Second manufacturer byte of the EMCY of a master loss: this flag + the reaction.
 MASTER_FLAG = 0x80
+#: Second manufacturer byte of the EMCY of a monitored producer's boot-up (remote reset).
+REMOTE_RESET_FLAG = 0x40
 #: The objects that configure the master consumer (a write re-reads them).
 _MASTER_CONFIG = frozenset({Sva.MASTER_NODE_ID.key, Sva.MASTER_HEARTBEAT_MS.key})
 
@@ -60,6 +68,8 @@ class HeartbeatSupervision:
         *,
         subscribe: Subscription,
         unsubscribe: Subscription,
+        receive: ReceiveWatch | None = None,
+        wall: Callable[[], float] = time.time,
     ) -> None:
         self._store = store
         self._emcy = emcy
@@ -69,7 +79,10 @@ class HeartbeatSupervision:
         self._unsubscribe = unsubscribe
         self._master = 0  # node-ID of the armed master consumer, 0 = none
         self._loss_listeners: list[Callable[[int], None]] = []
-        self.consumer = HeartbeatConsumer(self._on_timeout, self._on_back)
+        #: The receive thread's watch (None: frames are fed to the device, always current).
+        self.receive = receive
+        self._wall = wall
+        self.consumer = HeartbeatConsumer(self._on_timeout, self._on_back, self._on_remote_reset)
         store.add_check((Cia301.HEARTBEAT_CONSUMER,), self._check_entry)
         store.add_check((Sva.MASTER_NODE_ID.index,), self._check_master)
         store.add_observer(self._on_written)
@@ -93,7 +106,7 @@ class HeartbeatSupervision:
 
     def configure(self) -> None:
         """Re-read 0x1016 and 0x2500 and follow their producers' COB-IDs."""
-        had_timeout = self.consumer.any_timed_out
+        had_timeout = self.consumer.any_in_error
         for cob in self.consumer.cob_ids:
             self._unsubscribe(cob, self._on_frame)
         node_id = int(self._store.value(*Sva.MASTER_NODE_ID.key))
@@ -104,13 +117,17 @@ class HeartbeatSupervision:
                                 now=self._clock())
         for cob in self.consumer.cob_ids:
             self._subscribe(cob, self._on_frame)
-        if had_timeout and not self.consumer.any_timed_out:
+        if had_timeout and not self.consumer.any_in_error:
             # The producers that had timed out are no longer monitored.
             self._emcy.clear_error(EmcyCode.HEARTBEAT, now=self._clock())
         self._publish_master_state()
 
     def process(self, now: float) -> None:
-        self.consumer.process(now)
+        receive = self.receive
+        deferred = self.consumer.deferred
+        self.consumer.process(now, receive_current=receive is None or receive.current())
+        if receive is not None and self.consumer.deferred != deferred:
+            receive.wait_for_catch_up()  # judged again when the receive thread caught up
 
     def _entries(self) -> dict[int, int]:
         index = Cia301.HEARTBEAT_CONSUMER
@@ -144,8 +161,9 @@ class HeartbeatSupervision:
             self.forget()
 
     def _on_frame(self, can_id: int, data: bytes, timestamp: float) -> None:
-        # The device clock, not the frame's timestamp: timeouts are judged in process(now).
-        self.consumer.on_heartbeat(can_id, data, self._clock())
+        # When the bus received the frame, on the device clock: not when it was handed over.
+        received_at = frame_receive_time(timestamp, self._clock(), self._wall())
+        self.consumer.on_heartbeat(can_id, data, received_at)
         if self._master:
             self._publish_master_state()
 
@@ -176,8 +194,12 @@ class HeartbeatSupervision:
         if node_id == self._master:
             logger.info("Master (node %d) is back", node_id)
             self._publish_master_state()
-        if not self.consumer.any_timed_out:
+        if not self.consumer.any_in_error:
             self._emcy.clear_error(EmcyCode.HEARTBEAT, now=self._clock())
+
+    def _on_remote_reset(self, node_id: int) -> None:
+        self._emcy.raise_error(EmcyCode.HEARTBEAT, ErrorRegister.COMMUNICATION,
+                               bytes([node_id, REMOTE_RESET_FLAG]), now=self._clock())
 
     def _publish_master_state(self) -> None:
         consumer, node_id = self.consumer, self._master

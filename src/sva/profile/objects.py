@@ -261,8 +261,14 @@ class Cia301:
     RPDO_MAPPING = 0x1600
     TPDO_COMMUNICATION = 0x1800
     TPDO_MAPPING = 0x1A00
+    # -- program control (CiA 302-3, used by CiA 443): sva.node.program, docs/siis-startup.md
+    PROGRAM_CONTROL_ARRAY = 0x1F51  # ARRAY: sub 1 program 1
+    PROGRAM_CONTROL = Obj("program_control", 0x1F51, 1, U8, Access.RW)
     PROGRAM_IDENTIFICATION = 0x1F56  # ARRAY (CiA 302-3)
+    PROGRAM_SOFTWARE_ID = Obj("program_software_id", 0x1F56, 1, U32)
     FLASH_STATUS = 0x1F57
+    PROGRAM_FLASH_STATUS = Obj("program_flash_status", 0x1F57, 1, U32)
+    # -- end of program control
 
 
 class PdoParameter(IntEnum):
@@ -301,7 +307,7 @@ COMMUNICATION_INDICES: frozenset[int] = frozenset({
     *(Cia301.RPDO_MAPPING + n for n in range(PDO_COUNT)),
     *(Cia301.TPDO_COMMUNICATION + n for n in range(PDO_COUNT)),
     *(Cia301.TPDO_MAPPING + n for n in range(PDO_COUNT)),
-    Cia301.PROGRAM_IDENTIFICATION, Cia301.FLASH_STATUS,
+    Cia301.PROGRAM_CONTROL_ARRAY, Cia301.PROGRAM_IDENTIFICATION, Cia301.FLASH_STATUS,
 })
 
 
