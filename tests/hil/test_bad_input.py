@@ -73,6 +73,12 @@ SDO_TABLE = [
     ("SYNC on an SDO CAN-ID", 0x1005, 0, struct.pack("<L", 0x620), 0x06090030),
     ("target with 5 bytes (segmented)", 0x2001, 0, bytes(5), 0x06070012),
     ("save without a parameter file", 0x1010, 1, struct.pack("<L", 0x65766173), 0x08000020),
+    # issue 9: program control (0x1F51) takes writes only in PRE-OPERATIONAL, values 0-3
+    ("program start while OPERATIONAL", 0x1F51, 1, bytes([1]), ABORT_DEVICE_STATE),
+    ("program stop while OPERATIONAL", 0x1F51, 1, bytes([0]), ABORT_DEVICE_STATE),
+    ("program control value 7", 0x1F51, 1, bytes([7]), 0x06090030),
+    ("software identification is read-only", 0x1F56, 1, struct.pack("<L", 1), 0x06010002),
+    ("flash status is read-only", 0x1F57, 1, struct.pack("<L", 0), 0x06010002),
 ]
 
 
@@ -89,6 +95,28 @@ def test_sdo_write_refused_and_nothing_changes(
     assert _app_objects(hil) == before
     assert hil.read(0x2002) == State.S4_CLOSED
     assert hil.log.frames(COB_EMCY) == []
+
+
+# (name, value written to 0x1F51 sub 1 in PRE-OPERATIONAL, application started, abort code)
+PROGRAM_CONTROL_TABLE = [
+    ("clear while started", 3, ABORT_DEVICE_STATE),
+    ("value 4", 4, 0x06090030),
+    ("value 7", 7, 0x06090030),
+    ("value 255", 255, 0x06090030),
+]
+
+
+@pytest.mark.parametrize(("value", "code"),
+                         [pytest.param(*row[1:], id=row[0]) for row in PROGRAM_CONTROL_TABLE])
+def test_program_control_refused_and_nothing_changes(hil: Hil, value: int, code: int) -> None:
+    before = _app_objects(hil)
+    mark = hil.log.mark()
+    assert hil.download(0x1F51, 1, bytes([value])) == code
+    assert hil.read(0x1F51, 1) == 1  # still started
+    assert hil.read(0x1F57, 1) == 0  # the program is still there
+    assert _app_objects(hil) == before
+    hil.wait_heartbeat(0x7F, since=mark)  # still running: heartbeat, and no boot-up
+    assert bytes([HB_BOOTUP]) not in hil.log.data(COB_HEARTBEAT, since=mark)
 
 
 def test_unknown_object_upload_refused(hil: Hil) -> None:

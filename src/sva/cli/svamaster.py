@@ -9,6 +9,7 @@
     svamaster nmt reset
     svamaster log                                # the stroke log (0x2600), by SDO block upload
     svamaster lss scan --first 0x20 --store --bus vcan0   # number the unconfigured nodes
+    svamaster boot                               # start the application (0x1F51, SIIS)
     svamaster sdo read 0x1018 2                  # raw SDO, decoded by the EDS (or give TYPE)
     svamaster sdo write 0x1017 0 UNSIGNED16 500
     svamaster scan                               # node-IDs that answer, with their 0x1018
@@ -231,6 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("log", parents=[common, as_json], help="the stroke log (0x2600), read by "
                    "SDO block upload")
     _add_lss_parser(sub, common, as_json)
+    _add_boot_parser(sub, common, as_json)
     _add_raw_parsers(sub, common, as_json)
     return parser
 
@@ -595,6 +597,42 @@ def _run_lss(bus: can.BusABC, args: argparse.Namespace, eds: object) -> int:
     return EXIT_OK
 
 
+# -- boot: program control (0x1F51, SIIS start-up) ---------------------------------------
+def _add_boot_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser],
+                     common: argparse.ArgumentParser, as_json: argparse.ArgumentParser) -> None:
+    text = ("program control (0x1F51): start the node's application from bootloader mode "
+            "(NMT pre-operational first, then wait for its boot-up), or stop or reset it; "
+            "reports 0x1F56 (software id) and 0x1F57 (flash status). See docs/siis-startup.md")
+    p = sub.add_parser("boot", parents=[common, as_json], help="start (or --stop, --reset) "
+                       "the application via 0x1F51", description=text)
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--stop", dest="boot_action", action="store_const", const="stop",
+                       help="stop the application (back to bootloader mode)")
+    which.add_argument("--reset", dest="boot_action", action="store_const", const="reset",
+                       help="restart the running application")
+    p.set_defaults(boot_action="start")
+    p.add_argument("--boot-timeout", type=_positive_float, default=10.0, metavar="S",
+                   help="seconds to wait for the boot-up after start or reset (default 10)")
+
+
+def _run_boot(bus: can.BusABC, args: argparse.Namespace) -> int:
+    from sva.master.connection import Connection
+    from sva.master.program import program_control
+
+    connection = Connection(bus, args.node_id, args.eds, sdo_timeout=args.sdo_timeout,
+                            notifier_cycle=0.05)
+    try:
+        report = program_control(connection, args.boot_action, timeout=args.boot_timeout)
+    except SdoError as exc:
+        if exc.code is None:
+            raise
+        print(f"svamaster: boot {args.boot_action} refused by node 0x{args.node_id:02X}: {exc}",
+              file=sys.stderr)
+        return EXIT_REFUSED
+    _emit(args, report.text(), report.to_dict())
+    return EXIT_OK
+
+
 # -- raw CANopen: sdo, scan, dump, nmt --all ---------------------------------------------
 def _number(high: int) -> Callable[[str], int]:
     def parse(text: str) -> int:
@@ -658,7 +696,8 @@ def _raw_runner(args: argparse.Namespace
     """The runner of a raw command (it needs the bus, not an :class:`SvaMaster`)."""
     if args.command == "nmt" and args.nmt_all:
         return _run_nmt_all
-    return {"sdo": _run_sdo, "scan": _run_scan, "dump": _run_dump}.get(args.command)
+    return {"sdo": _run_sdo, "scan": _run_scan, "dump": _run_dump,
+            "boot": _run_boot}.get(args.command)
 
 
 def _run_sdo(bus: can.BusABC, args: argparse.Namespace) -> int:
