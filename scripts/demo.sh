@@ -2,7 +2,8 @@
 # The main job on a fresh machine (no hardware, no vcan):
 #   1. the paper's two scenarios with svasim (reports and figures in out/);
 #   2. a loopback CAN hub, one svanode (4x real time, test mode) and svamaster driving it:
-#      open/close cycles, a position-sensor fault (0 V) with the twin taking over, recovery.
+#      open/close cycles, a position-sensor fault (0 V) with the twin taking over, recovery;
+#   3. the SIIS start-up of a second node: bootloader mode, LSS Fastscan, store, boot, command.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/bootstrap.sh
@@ -67,3 +68,15 @@ step "emergency shutdown, then preload the spring again"
 "${M[@]}" preload
 "${M[@]}" status --json > out/status.json
 echo "final status: out/status.json"
+
+step "SIIS start-up: a second node powers up unconfigured in bootloader mode (--siis); LSS Fastscan numbers and stores it, boot starts its application (0x1F51), then a command"
+rm -f out/lss-siis.json
+"$BIN/svanode" --bus "$URL" --siis --serial 0x5A --lss-store out/lss-siis.json --params none \
+  --speed 4 -q > out/node-siis.log 2>&1 &
+pids+=($!)
+for _ in $(seq 300); do grep -q "^svanode: node" out/node-siis.log && break; sleep 0.1; done
+head -n1 out/node-siis.log
+S=("$BIN/svamaster" --bus "$URL" --node-id 0x30 --timeout 60)
+"${S[@]}" lss --lss-timeout 0.25 scan --first 0x30 --count 1 --store
+"${S[@]}" boot
+"${S[@]}" open
