@@ -163,8 +163,13 @@ def _open_bus(args: argparse.Namespace, parser: argparse.ArgumentParser,
     return bus
 
 
-def _mode(autostart: bool) -> str:
-    return "" if autostart else "bootloader mode (start: 0x1F51), "
+def _autostart(args: argparse.Namespace, config: ActuatorConfig) -> bool:
+    """``--autostart`` / ``--no-autostart``, else the configuration's ``autostart``."""
+    return bool(config.autostart if args.autostart is None else args.autostart)
+
+
+def _mode(node: ActuatorNode) -> str:
+    return "" if node.device.program.started else "bootloader mode (start: 0x1F51), "
 
 
 def _bus_gave_up(bus: can.BusABC) -> bool:
@@ -213,15 +218,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         params = parameter_file(args)
         store = lss_store(args)
         node_id = start_node_id(args, store)
-        autostart = config.autostart if args.autostart is None else args.autostart
         node = ActuatorNode(bus, node_id, eds, config, io=world, speed=args.speed,
                             test_mode=args.test_mode, parameter_file=params,
-                            serial_number=args.serial, lss_store=store, autostart=autostart)
+                            serial_number=args.serial, lss_store=store,
+                            autostart=_autostart(args, config))
         node.start()
         name = "unconfigured (LSS)" if node_id == UNCONFIGURED else f"0x{node_id:02X}"
-        print(f"svanode: node {name} on {bus.channel_info}, {_mode(autostart)}serial "
-              f"0x{args.serial:08X}, "
-              f"loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}, "
+        print(f"svanode: node {name} on {bus.channel_info}, {_mode(node)}serial "
+              f"0x{args.serial:08X}, loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}, "
               f"parameters {params if params is not None else 'not saved (--params none)'}",
               flush=True)
         failed = node.failed

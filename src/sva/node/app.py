@@ -227,7 +227,7 @@ class ActuatorNode:
         """
         t0 = self._clock() if now is None else now
         if not self.device.program.started:  # bootloader mode: the firmware does not run
-            return self._step_bootloader(t0)
+            return _step_bootloader(self, t0)
         try:
             if self._master_lost.is_set():  # the device's master consumer timed out
                 self._master_lost.clear()
@@ -249,16 +249,6 @@ class ActuatorNode:
         except Exception as exc:  # the application failed: say so on the bus, stop it
             self._fail(exc)
             return False
-        self.device.process(t0)
-        return True
-
-    def _step_bootloader(self, t0: float) -> bool:
-        try:
-            self.io.exchange(BOOTLOADER_DRIVE, self.firmware.dt)  # the valve is held
-        except Exception as exc:
-            self._fail(exc)
-            return False
-        self.stats.steps += 1
         self.device.process(t0)
         return True
 
@@ -498,3 +488,15 @@ class ActuatorNode:
         self._initialise_objects()
         self._publish(self.status)
         logger.info("application reset: firmware booted in %s", self.firmware.state.name)
+
+
+def _step_bootloader(node: ActuatorNode, t0: float) -> bool:
+    """One period in bootloader mode: the I/O gets the holding drive, the firmware rests."""
+    try:
+        node.io.exchange(BOOTLOADER_DRIVE, node.firmware.dt)  # the valve is held
+    except Exception as exc:
+        node._fail(exc)
+        return False
+    node.stats.steps += 1
+    node.device.process(t0)
+    return True

@@ -109,8 +109,7 @@ class CanopenDevice:
     :param serial_number: 0x1018 sub 4 (default: the EDS's); ``lss_store``: see sva.node.lss.
     :param use_notifier: if False, no Notifier is started: feed received frames to
         :attr:`listener` yourself (e.g. from a redundancy layer).
-    :param autostart: False: power up in SIIS bootloader mode, the application waits for a
-        start in 0x1F51 (:mod:`sva.node.program`); True: it starts at once.
+    :param autostart: False: SIIS power-up in bootloader mode (:mod:`sva.node.program`).
     """
 
     def __init__(
@@ -167,9 +166,7 @@ class CanopenDevice:
             clock,
             subscribe=self._dispatcher.subscribe,
             unsubscribe=self._dispatcher.unsubscribe,
-            receive=ReceiveWatch(on_caught_up=lambda: _recheck_timeouts(self))
-            if use_notifier else None,
-        )
+            receive=_receive_watch(self) if use_notifier else None)
         self._sync = SyncConsumer(self._on_sync, clock)
         self._pdo = PdoService(
             self._store,
@@ -191,10 +188,7 @@ class CanopenDevice:
         self._store.reload(ALL_INDICES, self._storage.saved)  # power-on values
         self._store.add_observer(self._on_object_written)
         # After the replay: in bootloader mode it refuses writes to the application objects.
-        self.program = ProgramControl(
-            self._store, lambda: self._nmt.state, clock, software_identification(eds_path),
-            started=autostart, on_start=self._reset_node,
-            on_stop=lambda: self._pdo.set_operational(False))
+        self.program = _program_control(self, eds_path, autostart)
 
     # -- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:
@@ -208,9 +202,7 @@ class CanopenDevice:
             self._supervision.forget()
             self._dispatcher.subscribe(cob.LSS_MASTER, self._lss.on_request)
             if self._use_notifier:
-                watch = self._supervision.receive
-                bus = watch.wrap(self.bus) if watch is not None else self.bus
-                self._notifier = can.Notifier(bus, [self._dispatcher], timeout=0.02)
+                self._notifier = can.Notifier(_receive_bus(self), [self._dispatcher], 0.02)
             self._configure_services(self._clock())
             _go_online(self, self._clock())  # NMT, SDO, boot-up, heartbeat: configured only
 
@@ -274,8 +266,7 @@ class CanopenDevice:
             if now is None:
                 now = self._clock()
             self._sdo.process(now)
-            self.program.process(now)
-            if not self.program.started:  # bootloader mode: no heartbeat, consumer or PDO
+            if not self.program.process(now):  # bootloader mode: no heartbeat, consumer, PDO
                 return
             self._heartbeat.process(now, self._nmt.state)
             self._supervision.process(now)
@@ -546,6 +537,25 @@ def _bind_node_id(device: CanopenDevice, node_id: int) -> None:
                              device._clock, device._sdo_timeout)
     # An unconfigured node stayed INITIALISING, so the supervision never restarted: do it now.
     device._supervision.forget()
+
+
+# -- program control and the receive watch (sva.node.program, sva.node.heartbeat) ---------------
+def _program_control(device: CanopenDevice, eds_path: str | PathLike[str],
+                     autostart: bool) -> ProgramControl:
+    return ProgramControl(
+        device._store, lambda: device._nmt.state, device._clock,
+        software_identification(eds_path), started=autostart, on_start=device._reset_node,
+        on_stop=lambda: device._pdo.set_operational(False))
+
+
+def _receive_watch(device: CanopenDevice) -> ReceiveWatch:
+    return ReceiveWatch(on_caught_up=lambda: _recheck_timeouts(device))
+
+
+def _receive_bus(device: CanopenDevice) -> can.BusABC:
+    """The bus as the Notifier reads it: through the heartbeat consumer's receive watch."""
+    watch = device._supervision.receive
+    return watch.wrap(device.bus) if watch is not None else device.bus
 
 
 def _recheck_timeouts(device: CanopenDevice) -> None:

@@ -119,14 +119,15 @@ class ProgramControl:
             return flash_status(FlashError.NO_VALID_PROGRAM)
         return flash_status(FlashError.OK)
 
-    def process(self, now: float) -> None:
-        """Apply a confirmed start or reset once its delay has passed."""
-        if self._due is None or now < self._due - TIME_TOLERANCE:
-            return
-        self._due = None
-        self._status = ProgramStatus.STARTED
-        logger.info("Program control: starting the application")
-        self._on_start()
+    def process(self, now: float) -> bool:
+        """Apply a confirmed start or reset once its delay has passed; whether the
+        application runs."""
+        if self._due is not None and now >= self._due - TIME_TOLERANCE:
+            self._due = None
+            self._status = ProgramStatus.STARTED
+            logger.info("Program control: starting the application")
+            self._on_start()
+        return self.started
 
     # -- the objects ------------------------------------------------------------------------
     def _check(self, entry: Entry, value: Value) -> int | None:
