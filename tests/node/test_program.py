@@ -154,3 +154,39 @@ def test_program_control_is_not_saved(bus_factory: Callable[[], can.BusABC], tmp
         rig.tick(START_DELAY)
         assert rig.download(0x1010, 1, b"save") is None
     assert "1F51" not in params.read_text()
+
+
+@pytest.mark.parametrize(("argv", "configured", "expected"), [
+    ([], True, True),  # plain svanode: today's behaviour
+    ([], False, False),  # the configuration file says autostart: false
+    (["--siis"], True, False),
+    (["--no-autostart"], True, False),
+    (["--autostart"], False, True),  # the command line wins over the file
+])
+def test_svanode_autostart_switch(argv: list[str], configured: bool, expected: bool) -> None:
+    import dataclasses
+
+    from sva.cli import svanode
+    from sva.config.schema import ActuatorConfig
+
+    args = svanode.build_parser().parse_args(argv)
+    config = dataclasses.replace(ActuatorConfig(), autostart=configured)
+    assert svanode._autostart(args, config) is expected
+
+
+def test_svanode_autostart_options_exclude_each_other() -> None:
+    from sva.cli import svanode
+
+    with pytest.raises(SystemExit):
+        svanode.build_parser().parse_args(["--autostart", "--siis"])
+
+
+def test_autostart_config_key(tmp_path) -> None:
+    from sva.sim.scenario import ConfigError, load_config
+
+    path = tmp_path / "actuator.yaml"
+    path.write_text("autostart: false\n")
+    assert load_config(path).autostart is False
+    path.write_text("autostart: 3\n")
+    with pytest.raises(ConfigError, match="autostart"):
+        load_config(path)
