@@ -11,7 +11,7 @@ import pytest
 
 import sva
 from sva.node.program import START_DELAY, software_identification
-from sva.profile import NmtState
+from sva.profile import NmtState, State
 from sva.profile.program import FlashError, ProgramStatus, flash_error, flash_status
 
 from .conftest import EDS, NODE_ID, Rig, make_rig
@@ -190,3 +190,45 @@ def test_autostart_config_key(tmp_path) -> None:
     path.write_text("autostart: 3\n")
     with pytest.raises(ConfigError, match="autostart"):
         load_config(path)
+
+
+def test_bootloader_holds_the_valve_and_stop_halts_a_stroke_where_it_is(
+        bus_factory: Callable[[], can.BusABC]) -> None:
+    """On a simulated world and a fake clock: in bootloader mode the valve and the spring stay
+    as they are; started, a stroke runs; a stop mid-stroke leaves the valve where it is."""
+    from canutil import FakeClock
+    from sva.node.app import ActuatorNode
+    from sva.node.objects import Origin
+    from sva.profile import Command, Sva
+    from sva.world import World
+
+    clock = FakeClock()
+    world = World()
+    node = ActuatorNode(bus_factory(), NODE_ID, EDS, io=world, clock=clock, autostart=False)
+    node.device.start()
+    store = node.device._store  # the SDO server's path into the objects, without a master
+
+    def run(periods: int) -> None:
+        for _ in range(periods):
+            assert node.step(clock.advance(node.firmware.dt))
+
+    try:
+        spring = world.read().p_spring
+        run(300)  # 3 s in bootloader mode
+        assert abs(world.truth().position) < 0.5
+        assert world.read().p_spring == pytest.approx(spring, rel=0.02)  # not released
+        assert node.firmware.state == State.S4_CLOSED and node.stats.steps == 300
+        store.download(*PROGRAM, b"\x01", Origin.SDO)
+        run(int(START_DELAY / node.firmware.dt) + 1)
+        assert node.device.program.started
+        assert node._veto(*Sva.COMMAND.key, int(Command.OPEN)) is None
+        while world.truth().position < 20.0:
+            run(10)
+        store.download(*PROGRAM, b"\x00", Origin.SDO)  # stop, mid-stroke
+        at_stop = world.truth().position
+        run(300)
+        assert world.truth().position == pytest.approx(at_stop, abs=1.0)
+        assert node.firmware.state == State.S10_OPENING  # frozen: the firmware is not stepped
+        assert world.read().p_spring == pytest.approx(spring, rel=0.02)
+    finally:
+        node.stop()
