@@ -95,9 +95,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--start-off", action="store_true",
                         help="start unpowered (S1) with the spring released, instead of closed "
                         "and preloaded (S4)")
+    _add_autostart_arguments(parser)
     _add_reconnect_argument(parser)
     add_logging_arguments(parser)
     return parser
+
+
+def _add_autostart_arguments(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_mutually_exclusive_group()
+    group.add_argument("--autostart", dest="autostart", action="store_const", const=True,
+                       default=None, help="start the application at power-up (the default, "
+                       "unless the configuration says 'autostart: false')")
+    group.add_argument("--no-autostart", "--siis", dest="autostart", action="store_const",
+                       const=False, help="SIIS power-up: bootloader mode, no heartbeat, the "
+                       "application waits for a master's start in 0x1F51 (svamaster boot); "
+                       "see docs/siis-startup.md")
 
 
 def parameter_file(args: argparse.Namespace) -> Path | None:
@@ -176,6 +188,13 @@ def _stop_on_signals(stop: threading.Event) -> dict[int, Any]:
         stop.set()
 
     return {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+def _autostart(args: argparse.Namespace, config: ActuatorConfig) -> bool:
+    """``--autostart`` / ``--no-autostart``, else the configuration's ``autostart``."""
+    return bool(config.autostart if args.autostart is None else args.autostart)
+
+
+def _mode(node: ActuatorNode) -> str:
+    return "" if node.device.program.started else "bootloader mode (start: 0x1F51), "
 
 
 def _bus_gave_up(bus: can.BusABC) -> bool:
@@ -224,11 +243,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         node_id = start_node_id(args, store)
         node = ActuatorNode(bus, node_id, eds, config, io=world, speed=args.speed,
                             test_mode=args.test_mode, parameter_file=params,
-                            serial_number=args.serial, lss_store=store)
+                            serial_number=args.serial, lss_store=store,
+                            autostart=_autostart(args, config))
         node.start()
         name = "unconfigured (LSS)" if node_id == UNCONFIGURED else f"0x{node_id:02X}"
-        print(f"svanode: node {name} on {bus.channel_info}, serial 0x{args.serial:08X}, "
-              f"loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}, "
+        print(f"svanode: node {name} on {bus.channel_info}, {_mode(node)}serial "
+              f"0x{args.serial:08X}, loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}, "
               f"parameters {params if params is not None else 'not saved (--params none)'}",
               flush=True)
         failed = node.failed
@@ -337,7 +357,8 @@ def _set_member(field: NodeSet, args: argparse.Namespace, fn: FieldNode, serial:
              else None if lss_dir == Path() else LssStore(lss_dir / lss_name))
     return ActuatorNode(field.port(), fn.node_id, eds, cfg, io=world, speed=args.speed,
                         test_mode=args.test_mode, parameter_file=params,
-                        serial_number=serial, lss_store=store, use_notifier=False)
+                        serial_number=serial, lss_store=store, use_notifier=False,
+                        autostart=_autostart(args, cfg))
 
 
 def run_node_set(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:

@@ -25,13 +25,14 @@ import canopen
 from sva.node.dispatch import FrameDispatcher
 from sva.node.emcy import ActiveError, EmcyProducer
 from sva.node.errors import NodeError, SdoAbort
-from sva.node.heartbeat import HeartbeatConsumer, HeartbeatProducer
+from sva.node.heartbeat import HeartbeatConsumer, HeartbeatProducer, ReceiveWatch
 from sva.node.lines import LineObjects, NodeLines
 from sva.node.lss import LssSlave, LssStore, rebase_node_id, set_serial_number, valid_node_id
 from sva.node.nmt import NmtSlave, StateListener
 from sva.node.objects import ObjectStore, Origin, WriteVeto
 from sva.node.od import DeviceDictionary, Entry, Value, load_object_dictionary
 from sva.node.pdo import PdoService
+from sva.node.program import ProgramControl, software_identification
 from sva.node.sdo import DEFAULT_SDO_TIMEOUT, SdoService
 from sva.node.storage import ParameterStorage
 from sva.node.supervision import HeartbeatSupervision
@@ -109,6 +110,7 @@ class CanopenDevice:
     :param serial_number: 0x1018 sub 4 (default: the EDS's); ``lss_store``: see sva.node.lss.
     :param use_notifier: if False, no Notifier is started: feed received frames to
         :attr:`listener` yourself (e.g. from a redundancy layer).
+    :param autostart: False: SIIS power-up in bootloader mode (:mod:`sva.node.program`).
     """
 
     def __init__(
@@ -123,6 +125,7 @@ class CanopenDevice:
         sdo_timeout: float = DEFAULT_SDO_TIMEOUT,
         write_veto: WriteVeto | None = None,
         serial_number: int | None = None, lss_store: LssStore | None = None,
+        autostart: bool = True,
     ) -> None:
         if not valid_node_id(node_id):
             raise ValueError(f"node-ID must be 1..127 or 0xFF (unconfigured), not {node_id}")
@@ -164,7 +167,7 @@ class CanopenDevice:
             clock,
             subscribe=self._dispatcher.subscribe,
             unsubscribe=self._dispatcher.unsubscribe,
-        )
+            receive=_receive_watch(self) if use_notifier else None)
         self._sync = SyncConsumer(self._on_sync, clock)
         self._pdo = PdoService(
             self._store,
@@ -187,6 +190,8 @@ class CanopenDevice:
         self._store.add_observer(self._on_object_written)
         # Two CAN lines (CiA 302-6): 0x1F60 / 0x6012 and the line-fault EMCY, in sva.node.lines.
         self.lines = LineObjects(self, bus) if isinstance(bus, NodeLines) else None
+        # After the replay: in bootloader mode it refuses writes to the application objects.
+        self.program = _program_control(self, eds_path, autostart)
 
     # -- lifecycle -----------------------------------------------------------------------
     def start(self) -> None:
@@ -200,7 +205,7 @@ class CanopenDevice:
             self._supervision.forget()
             self._dispatcher.subscribe(cob.LSS_MASTER, self._lss.on_request)
             if self._use_notifier:
-                self._notifier = can.Notifier(self.bus, [self._dispatcher], timeout=0.02)
+                self._notifier = can.Notifier(_receive_bus(self), [self._dispatcher], 0.02)
             self._configure_services(self._clock())
             _go_online(self, self._clock())  # NMT, SDO, boot-up, heartbeat: configured only
 
@@ -241,19 +246,7 @@ class CanopenDevice:
     @property
     def stats(self) -> DeviceStats:
         with self._lock:
-            stats = DeviceStats(**vars(self._stats))
-            stats.frames_received = self._dispatcher.frames_received
-            stats.frames_ignored = self._dispatcher.frames_ignored
-            stats.handler_errors += self._dispatcher.handler_errors
-            stats.bus_errors = self._dispatcher.bus_errors
-            stats.sdo_dropped = self._sdo.dropped
-            stats.sdo_timeouts = self._sdo.timeouts
-            stats.rpdo_refused = self._pdo.rpdo_refused
-            stats.rpdo_length_errors = self._pdo.rpdo_length_errors
-            stats.tpdo_sent = self._pdo.tpdo_sent
-            stats.emcy_overflows = self._emcy.overflows
-            stats.observer_errors = self._store.observer_errors
-            return stats
+            return _collect_stats(self)
 
     # -- periodic ------------------------------------------------------------------------
     def process(self, now: float | None = None) -> None:
@@ -263,9 +256,10 @@ class CanopenDevice:
                 return
             if now is None:
                 now = self._clock()
-            state = self._nmt.state
-            self._heartbeat.process(now, state)
             self._sdo.process(now)
+            if not self.program.process(now):  # bootloader mode: no heartbeat, consumer, PDO
+                return
+            self._heartbeat.process(now, self._nmt.state)
             self._supervision.process(now)
             self._emcy.process(now)
             self._pdo.process(now)
@@ -455,7 +449,7 @@ class CanopenDevice:
                     logger.exception("Write listener failed for 0x%04X:%02X", index, subindex)
 
     def _on_state_change(self, old: NmtState, new: NmtState) -> None:
-        operational = new == NmtState.OPERATIONAL
+        operational = new == NmtState.OPERATIONAL and self.program.started  # no PDO in boot
         if operational != self._pdo.operational:
             self._pdo.set_operational(operational)
             if operational:
@@ -536,6 +530,32 @@ def _bind_node_id(device: CanopenDevice, node_id: int) -> None:
     device._supervision.forget()
 
 
+# -- program control and the receive watch (sva.node.program, sva.node.heartbeat) ---------------
+def _program_control(device: CanopenDevice, eds_path: str | PathLike[str],
+                     autostart: bool) -> ProgramControl:
+    return ProgramControl(
+        device._store, lambda: device._nmt.state, device._clock,
+        software_identification(eds_path), started=autostart, on_start=device._reset_node,
+        on_stop=lambda: device._pdo.set_operational(False))
+
+
+def _receive_watch(device: CanopenDevice) -> ReceiveWatch:
+    return ReceiveWatch(on_caught_up=lambda: _recheck_timeouts(device))
+
+
+def _receive_bus(device: CanopenDevice) -> can.BusABC:
+    """The bus as the Notifier reads it: through the heartbeat consumer's receive watch."""
+    watch = device._supervision.receive
+    return watch.wrap(device.bus) if watch is not None else device.bus
+
+
+def _recheck_timeouts(device: CanopenDevice) -> None:
+    """The receive thread caught up after the heartbeat consumer held a timeout back."""
+    with device._lock:
+        if device.running and device._lss.configured and device.program.started:
+            device._supervision.process(device._clock())
+
+
 def _go_online(device: CanopenDevice, now: float) -> None:
     """End of a start or reset: a configured node serves NMT and SDO, sends its boot-up and
     its heartbeat; an unconfigured one (0xFF) sends nothing and answers LSS only."""
@@ -551,3 +571,20 @@ def _go_online(device: CanopenDevice, now: float) -> None:
         nmt.halt()
         device._heartbeat.stop()
         logger.info("Node unconfigured (node-ID 0xFF): waiting for LSS")
+
+
+def _collect_stats(device: CanopenDevice) -> DeviceStats:
+    """The device's own counters with those its services keep (lock held by the caller)."""
+    stats = DeviceStats(**vars(device._stats))
+    stats.frames_received = device._dispatcher.frames_received
+    stats.frames_ignored = device._dispatcher.frames_ignored
+    stats.handler_errors += device._dispatcher.handler_errors
+    stats.bus_errors = device._dispatcher.bus_errors
+    stats.sdo_dropped = device._sdo.dropped
+    stats.sdo_timeouts = device._sdo.timeouts
+    stats.rpdo_refused = device._pdo.rpdo_refused
+    stats.rpdo_length_errors = device._pdo.rpdo_length_errors
+    stats.tpdo_sent = device._pdo.tpdo_sent
+    stats.emcy_overflows = device._emcy.overflows
+    stats.observer_errors = device._store.observer_errors
+    return stats
