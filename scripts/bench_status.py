@@ -1,20 +1,31 @@
 """How long ``svamaster status`` takes against a node on the hub, and how many SDO requests
-it makes.
+it makes, side by side for several variants in one run (ratios; absolute figures on a loaded
+machine are noisy).
 
-    PYTHONPATH=src python scripts/bench_status.py --runs 5
+    PYTHONPATH=src python scripts/bench_status.py --runs 15
+    PYTHONPATH=src python scripts/bench_status.py --runs 15 --old-src /work/main/src
 
-Starts ``svahub --port 0`` and ``svanode --node-id 0x20 --params none`` as processes, then
-runs ``svamaster status`` ``--runs`` times in two ways:
+Starts ``svahub --port 0`` and ``svanode --node-id 0x20 --params none`` as processes, then,
+``--runs`` times and interleaved (run i of every variant before run i+1 of any), runs
+``svamaster status`` in two ways for each variant:
 
-* in this process (``sva.cli.svamaster.main``): the time of the command itself, from opening
-  the bus to the printed status, without the interpreter start;
+* in-process: in one long-lived child interpreter that imports ``sva.cli.svamaster`` once
+  and calls ``main()`` per run (the time of the command itself: bus, EDS, SDO, TPDOs);
 * as a process (``python -m sva.cli.svamaster status``): what a person waits for, with the
-  interpreter start and the imports (numpy, canopen).
+  interpreter start, the imports and the exit.
 
-The node has no SDO counter of its own, so the SDO requests are counted on the bus: a
-listener on the hub counts the frames to the node's SDO server (COB-ID 0x600 + node-ID)
-during each run. The first in-process run pays the EDS parse; all runs are shown.
-Prints per run and the medians.
+Variants: ``status`` (2 SDO reads + the objects of the TPDOs not seen within 50 ms),
+``status --pdo-window 0.6`` (waits for TPDO2's 500 ms event timer instead),
+``status --estimates`` (the twin's estimates too: 9 reads more) and, with ``--old-src``
+(default ``/work/main/src`` when it exists), ``status`` of that source tree: the code before
+this change, measured by the same harness.
+
+The node has no SDO counter of its own (sva.node.DeviceStats counts none), so the SDO
+requests are counted on the bus: a listener on the hub counts the frames to the node's SDO
+server (COB-ID 0x600 + node-ID) during each run; an expedited upload is one request.
+The children get a bytecode cache (PYTHONPYCACHEPREFIX in a temporary directory, warmed by
+one untimed run) as an installed package has; ``--no-bytecode-cache`` keeps the
+environment's setting (PYTHONDONTWRITEBYTECODE=1 here: every run compiles the sources).
 """
 
 from __future__ import annotations
@@ -26,28 +37,40 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
-
-import can
-
-from sva.bus import open_bus
-from sva.cli import svamaster
-from sva.profile.cob import sdo_rx
 
 NODE_ID = 0x20
 SRC = str(Path(__file__).resolve().parents[1] / "src")
+DEFAULT_OLD_SRC = "/work/main/src"
+SDO_RX = 0x600 + NODE_ID
 
 
-class SdoCounter(can.Listener):
+@dataclass
+class Variant:
+    label: str
+    src: str
+    args: list[str]
+    in_process: list[float] = field(default_factory=list)
+    in_process_sdo: list[int] = field(default_factory=list)
+    process: list[float] = field(default_factory=list)
+    process_sdo: list[int] = field(default_factory=list)
+    child: subprocess.Popen[str] | None = None
+
+
+class SdoCounter:
+    """Counts the SDO requests to the node (a python-can listener on the hub)."""
+
     def __init__(self) -> None:
         self.count = 0
         self.lock = threading.Lock()
 
-    def on_message_received(self, msg: can.Message) -> None:
-        if msg.arbitration_id == sdo_rx(NODE_ID):
+    def __call__(self, msg: object) -> None:
+        if getattr(msg, "arbitration_id", None) == SDO_RX:
             with self.lock:
                 self.count += 1
 
@@ -62,13 +85,12 @@ def _wait_line(proc: subprocess.Popen[str], text: str, timeout: float) -> str:
     found: list[str] = []
     done = threading.Event()
 
-    def read() -> None:
+    def read() -> None:  # reads on to the end: a full pipe would block the process
         assert proc.stdout is not None
         for line in proc.stdout:
-            if line.startswith(text):
+            if not found and line.startswith(text):
                 found.append(line.strip())
                 done.set()
-                return
         done.set()
 
     threading.Thread(target=read, daemon=True).start()
@@ -79,12 +101,15 @@ def _wait_line(proc: subprocess.Popen[str], text: str, timeout: float) -> str:
 
 @contextlib.contextmanager
 def _process(args: list[str], env: dict[str, str]) -> Iterator[subprocess.Popen[str]]:
-    proc = subprocess.Popen([sys.executable, "-m", *args], env=env, text=True,
-                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, *args], env=env, text=True,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT)
     try:
         yield proc
     finally:
+        if proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()
         proc.terminate()
         try:
             proc.wait(30)
@@ -104,61 +129,149 @@ def _quiet_count(counter: SdoCounter) -> int:
             return counter.take()
 
 
+def _env(src: str, cache: str | None) -> dict[str, str]:
+    env = dict(os.environ, PYTHONPATH=src, PYTHONUNBUFFERED="1")
+    env.pop("SVA_BUS", None)
+    if cache is not None:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = os.path.join(cache, str(abs(hash(src))))
+    return env
+
+
+# -- the in-process harness (a child interpreter) ---------------------------------------------
+def child_main(url: str, args: list[str]) -> None:
+    """One line per run on stdout (``ms <elapsed>``), a run per line read from stdin."""
+    from sva.cli import svamaster
+
+    for _ in sys.stdin:
+        out = io.StringIO()
+        start = time.perf_counter()
+        with contextlib.redirect_stdout(out):
+            code = svamaster.main([*args, "--bus", url])
+        elapsed = time.perf_counter() - start
+        if code != 0 or not out.getvalue().startswith(f"node 0x{NODE_ID:02X}"):
+            print(f"failed {code} {out.getvalue()!r}", flush=True)
+        else:
+            print(f"ms {elapsed * 1000:.3f}", flush=True)
+
+
+def _in_process_run(variant: Variant) -> float:
+    child = variant.child
+    assert child is not None and child.stdin is not None and child.stdout is not None
+    child.stdin.write("run\n")
+    child.stdin.flush()
+    for line in child.stdout:  # log lines (stderr goes there too) are skipped
+        if line.startswith("ms "):
+            return float(line.split()[1]) / 1000
+        if line.startswith("failed "):
+            break
+    raise SystemExit(f"{variant.label}: in-process run failed: {line!r}")
+
+
+def _process_run(variant: Variant, url: str, env: dict[str, str]) -> float:
+    start = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "sva.cli.svamaster", *variant.args,
+                           "--bus", url], env=env, capture_output=True, text=True,
+                          timeout=120, stdin=subprocess.DEVNULL)
+    elapsed = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise SystemExit(f"{variant.label} failed ({proc.returncode}): {proc.stderr}")
+    return elapsed
+
+
+def _variants(old_src: str | None) -> list[Variant]:
+    variants = [Variant("status", SRC, ["status"]),
+                Variant("status --pdo-window 0.6", SRC, ["status", "--pdo-window", "0.6"]),
+                Variant("status --estimates", SRC, ["status", "--estimates"])]
+    if old_src:
+        variants.append(Variant(f"old status ({old_src})", old_src, ["status"]))
+    return variants
+
+
+def _bench(url: str, variants: list[Variant], counter: SdoCounter, runs: int,
+           cache: str | None) -> None:
+    envs = {v.label: _env(v.src, cache) for v in variants}
+    with contextlib.ExitStack() as stack:
+        for v in variants:
+            v.child = stack.enter_context(_process(
+                [__file__, "--child", url, "--", *v.args], envs[v.label]))
+            _process_run(v, url, envs[v.label])  # warms the bytecode cache; not counted
+            _in_process_run(v)  # the child's imports; not counted
+        _quiet_count(counter)
+        for i in range(runs):
+            for v in variants:
+                v.in_process.append(_in_process_run(v))
+                v.in_process_sdo.append(_quiet_count(counter))
+                v.process.append(_process_run(v, url, envs[v.label]))
+                v.process_sdo.append(_quiet_count(counter))
+            print(f"run {i + 1}/{runs}: " + "  ".join(
+                f"{v.label}: {v.in_process[-1] * 1000:.0f}/{v.process[-1] * 1000:.0f} ms "
+                f"{v.in_process_sdo[-1]}/{v.process_sdo[-1]} SDO" for v in variants),
+                flush=True)
+
+
+def _p90(values: list[float]) -> float:
+    return statistics.quantiles(values, n=10)[-1] if len(values) > 1 else values[0]
+
+
+def _report(variants: list[Variant], runs: int) -> None:
+    print(f"\n{runs} runs each, interleaved; times in ms (median / p90), SDO requests counted "
+          "on the bus (median, min-max)")
+    print(f"{'variant':<44} {'in-process':>16} {'SDO':>10}   {'as a process':>16} {'SDO':>10}")
+    for v in variants:
+        print(f"{v.label:<44} {statistics.median(v.in_process) * 1000:7.0f} / "
+              f"{_p90(v.in_process) * 1000:6.0f} {statistics.median(v.in_process_sdo):4g} "
+              f"({min(v.in_process_sdo)}-{max(v.in_process_sdo)})   "
+              f"{statistics.median(v.process) * 1000:7.0f} / {_p90(v.process) * 1000:6.0f} "
+              f"{statistics.median(v.process_sdo):4g} "
+              f"({min(v.process_sdo)}-{max(v.process_sdo)})")
+    base = variants[-1]
+    if base.label.startswith("old"):
+        print(f"\nratios to {base.label} (medians):")
+        for v in variants[:-1]:
+            print(f"  {v.label:<42} in-process x{_ratio(v.in_process, base.in_process)}  "
+                  f"process x{_ratio(v.process, base.process)}  "
+                  f"SDO x{_ratio(v.process_sdo, base.process_sdo)}")
+
+
+def _ratio(values: list[float] | list[int], base: list[float] | list[int]) -> str:
+    return f"{statistics.median(values) / max(1e-9, statistics.median(base)):.2f}"
+
+
 def main() -> None:
+    if len(sys.argv) > 2 and sys.argv[1] == "--child":
+        child_main(sys.argv[2], sys.argv[4:])
+        return
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--runs", type=int, default=7)
+    parser.add_argument("--old-src", default=DEFAULT_OLD_SRC if Path(DEFAULT_OLD_SRC).is_dir()
+                        else None, help="a source tree with the code to compare with ('' for "
+                        "none; default /work/main/src if it exists)")
+    parser.add_argument("--no-bytecode-cache", action="store_true")
     args = parser.parse_args()
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        p for p in (SRC, os.environ.get("PYTHONPATH")) if p), PYTHONUNBUFFERED="1")
-    env.pop("SVA_BUS", None)
-    with _process(["sva.cli.svahub", "--port", "0"], env) as hub:
+    import can
+
+    from sva.bus import open_bus
+
+    env = _env(SRC, None)
+    with tempfile.TemporaryDirectory(prefix="bench-status-") as tmp, \
+            _process(["-m", "sva.cli.svahub", "--port", "0"], env) as hub:
         url = _wait_line(hub, "ws://", 60)
-        with _process(["sva.cli.svanode", "--node-id", f"0x{NODE_ID:02X}", "--bus", url,
-                       "--params", "none"], env) as node:
+        with _process(["-m", "sva.cli.svanode", "--node-id", f"0x{NODE_ID:02X}", "--bus",
+                       url, "--params", "none"], env) as node:
             _wait_line(node, f"svanode: node 0x{NODE_ID:02X} on ", 60)
             bus = open_bus(url)
             counter = SdoCounter()
             notifier = can.Notifier(bus, [counter], timeout=0.05)
+            variants = _variants(args.old_src or None)
             try:
-                _bench(url, env, counter, args.runs)
+                _bench(url, variants, counter, args.runs,
+                       None if args.no_bytecode_cache else tmp)
             finally:
                 notifier.stop()
                 bus.shutdown()
-
-
-def _bench(url: str, env: dict[str, str], counter: SdoCounter, runs: int) -> None:
-    for label, run in (("in-process", lambda: _in_process(url)),
-                       ("process", lambda: _as_process(url, env))):
-        times, counts = [], []
-        for i in range(runs):
-            _quiet_count(counter)
-            start = time.perf_counter()
-            run()
-            elapsed = time.perf_counter() - start
-            count = _quiet_count(counter)
-            times.append(elapsed)
-            counts.append(count)
-            print(f"{label:>10} run {i + 1}: {elapsed * 1000:7.1f} ms  {count} SDO requests")
-        print(f"{label:>10} median:  {statistics.median(times) * 1000:7.1f} ms  "
-              f"{statistics.median(counts):g} SDO requests (min {min(counts)}, "
-              f"max {max(counts)})")
-
-
-def _in_process(url: str) -> None:
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        code = svamaster.main(["status", "--bus", url])
-    if code != 0 or not out.getvalue().startswith(f"node 0x{NODE_ID:02X}"):
-        raise SystemExit(f"svamaster status failed ({code}): {out.getvalue()}")
-
-
-def _as_process(url: str, env: dict[str, str]) -> None:
-    proc = subprocess.run([sys.executable, "-m", "sva.cli.svamaster", "status", "--bus", url],
-                          env=env, capture_output=True, text=True, timeout=120,
-                          stdin=subprocess.DEVNULL)
-    if proc.returncode != 0:
-        raise SystemExit(f"svamaster status failed ({proc.returncode}): {proc.stderr}")
+            _report(variants, args.runs)
 
 
 if __name__ == "__main__":

@@ -59,7 +59,7 @@ def test_close_hold_and_goto(node: ActuatorNode, channel: str, capsys: Capture) 
 
 
 def test_status_json(node: ActuatorNode, channel: str, capsys: Capture) -> None:
-    assert run(channel, "status", "--json") == EXIT_OK
+    assert run(channel, "status", "--json", "--estimates") == EXIT_OK
     status = json.loads(capsys.readouterr().out)
     assert status["node_id"] == 0x20 and status["nmt_state"] == "OPERATIONAL"
     assert status["state"] == "S4_CLOSED" and status["state_code"] == 4
@@ -75,7 +75,10 @@ def test_status_json(node: ActuatorNode, channel: str, capsys: Capture) -> None:
 def test_status_text(node: ActuatorNode, channel: str, capsys: Capture) -> None:
     assert run(channel, "status") == EXIT_OK
     out = capsys.readouterr().out
-    assert "state S4_CLOSED" in out and "source sensor" in out and "eta open" in out
+    assert "state S4_CLOSED" in out and "source sensor" in out and "error register" in out
+    assert "eta open" not in out  # parameters the twin estimates: only with --estimates
+    assert run(channel, "status", "--estimates") == EXIT_OK
+    assert "eta open" in capsys.readouterr().out
 
 
 def test_refusal_exits_3_with_the_reason(node: ActuatorNode, channel: str,

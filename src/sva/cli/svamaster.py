@@ -40,7 +40,6 @@ import argparse
 import json
 import logging
 import math
-import queue
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -65,7 +64,6 @@ from sva.cli.common import (
 from sva.master import (
     NMT_COMMANDS,
     CommandRefused,
-    EmcyRecord,
     MasterError,
     ProcessData,
     SdoError,
@@ -89,7 +87,7 @@ EXIT_UNEXPECTED = 5
 EXIT_INTERRUPTED = 130
 
 #: How long ``status`` waits for the TPDOs before it reads the objects of the missing ones.
-STATUS_PDO_WINDOW = 0.15
+STATUS_PDO_WINDOW = 0.05
 S = State
 _MOVING_FAILURES = frozenset({S.S11_FAULT, S.S7_ESD, S.S8_SAFE})
 #: command word -> (command, states that complete it, states that fail it)
@@ -202,13 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_parser(word, parents=actuator, help=text, description=text)
     p = sub.add_parser("goto", parents=actuator, help="move to a position (deg)")
     p.add_argument("degrees", type=float, metavar="DEG", help="target position, deg")
-    sub.add_parser("status", parents=data, help="show the actuator status (from the PDOs on "
-                   "the bus and a few SDO reads)")
-    p = sub.add_parser("monitor", parents=data, help="live process data from the PDOs")
-    p.add_argument("--duration", type=_positive_float, metavar="S",
-                   help="stop after S seconds (default: at Ctrl-C)")
-    p.add_argument("--interval", type=_positive_float, default=0.1, metavar="S",
-                   help="at most one line per S seconds (default 0.1)")
+    _add_status_parsers(sub, data)
     p = sub.add_parser("fault", parents=[common, as_json],
                        help="inject or clear a sensor fault (node in --test-mode)")
     fault = p.add_subparsers(dest="fault_action", metavar="ACTION", required=True)
@@ -233,6 +225,50 @@ def build_parser() -> argparse.ArgumentParser:
     _add_lss_parser(sub, common, as_json)
     _add_raw_parsers(sub, common, as_json)
     return parser
+
+
+def _add_status_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser],
+                        data: list[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("status", parents=data, help="show the actuator status (from the PDOs on "
+                       "the bus and 2 SDO reads)")
+    p.add_argument("--estimates", action="store_true",
+                   help="also the twin's parameter estimates with their variances (9 SDO "
+                        "reads more)")
+    p.add_argument("--check-mapping", action="store_true",
+                   help="check the TPDO mapping entry by entry (17 SDO reads) instead of by "
+                        "the frames' lengths")
+    p.add_argument("--pdo-window", type=_non_negative_float, default=STATUS_PDO_WINDOW,
+                   metavar="S", help="wait up to S s for every TPDO before reading the objects "
+                   f"of the missing ones by SDO (default {STATUS_PDO_WINDOW:g}; 0.6 waits for "
+                   "TPDO2's 500 ms event timer)")
+    p = sub.add_parser("monitor", parents=data, help="live process data from the PDOs, one "
+                       "row per sample of the device")
+    p.add_argument("--duration", type=_positive_float, metavar="S",
+                   help="stop after S seconds (default: at Ctrl-C)")
+    p.add_argument("--count", type=_positive_int, metavar="N", help="stop after N rows")
+    p.add_argument("--interval", type=_non_negative_float, default=0.0, metavar="S",
+                   help="at most one row per S seconds (default: every sample, 5 a second "
+                        "with the EDS's TPDO3)")
+
+
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not value >= 0 or math.isinf(value):
+        raise argparse.ArgumentTypeError(f"must be 0 or more and finite, not {text}")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be 1 or more, not {text}")
+    return value
 
 
 # -- output --------------------------------------------------------------------------------
@@ -318,12 +354,6 @@ def format_status(st: Status) -> str:
     return "\n".join(lines)
 
 
-def _monitor_line(t: float, d: ProcessData) -> str:
-    return (f"{t:8.2f}  {_state(d.state):<15} pos {_num(d.position)} {_src(d.position_source):<6}"
-            f"  torque {_num(d.torque, '8.1f')} {_src(d.torque_source):<6}"
-            f"  twin {_num(d.twin_position)} {_num(d.twin_torque, '8.1f')}")
-
-
 # -- commands ------------------------------------------------------------------------------
 def _run_actuator_command(master: SvaMaster, args: argparse.Namespace) -> int:
     command, targets, failures = ACTUATOR_COMMANDS[args.command]
@@ -350,10 +380,16 @@ def _run_actuator_command(master: SvaMaster, args: argparse.Namespace) -> int:
 
 def _run_status(master: SvaMaster, args: argparse.Namespace) -> int:
     if not args.no_start:
+        # PDOs flow only in OPERATIONAL (entering it sends every TPDO at once); not waited
+        # for here: the status waits for the TPDOs itself and reads what did not come
+        master.nmt("start")
+    if args.check_mapping:
+        master.verify_pdo_mapping()
+    window = min(args.timeout, args.pdo_window)
+    st = master.status(estimates=args.estimates, pdo_window=window)
+    if st.pdo_age is None and not args.no_start:  # no TPDO at all: the node is starting
         master.ensure_operational(timeout=min(args.timeout, 10.0))
-    # the TPDOs that do not come within the window (TPDO2 is sent every 500 ms) are read by
-    # SDO instead of waited for: a status in well under 0.3 s (scripts/bench_status.py)
-    st = master.status(pdo_window=min(args.timeout, STATUS_PDO_WINDOW))
+        st = master.status(estimates=args.estimates, pdo_window=window)
     if args.json:
         print(json.dumps(st.to_dict(), indent=2))
     else:
@@ -362,61 +398,19 @@ def _run_status(master: SvaMaster, args: argparse.Namespace) -> int:
 
 
 def _run_monitor(master: SvaMaster, args: argparse.Namespace) -> int:
-    if not args.no_start:
-        master.ensure_operational(timeout=min(args.timeout, 10.0))
-    emcy: queue.SimpleQueue[EmcyRecord] = queue.SimpleQueue()
-    master.add_emcy_callback(emcy.put)
-    try:  # start with a full line: every TPDO once
-        master.wait_for_process_data(timeout=min(args.timeout, 2.0))
-    except Timeout as exc:
-        logger.warning("%s", exc)
-    start = time.monotonic()
-    end = math.inf if args.duration is None else start + args.duration
-    if not args.json:
-        print(f"{'time':>8}  {'state':<15} {'position (deg), source':<24}  "
-              f"{'torque (Nm), source':<24}  twin position, torque", flush=True)
-    last_seq = -1
-    last_line = -math.inf
-    try:
-        while True:
-            now = time.monotonic()
-            if now >= end:
-                break
-            try:
-                data = master.wait_until(_newer_than(last_seq), min(1.0, end - now))
-            except Timeout:
-                continue
-            finally:
-                while not emcy.empty():
-                    _print_emcy(args, time.monotonic() - start, emcy.get())
-            last_seq = data.seq
-            now = time.monotonic()
-            if now - last_line >= args.interval:
-                last_line = now
-                if args.json:
-                    print(json.dumps(_monitor_record(now - start, data)), flush=True)
-                else:
-                    print(_monitor_line(now - start, data), flush=True)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        master.remove_emcy_callback(emcy.put)
+    from sva.master.monitor import MonitorLimits, MonitorView, run_monitor
+
+    view = MonitorView(sys.stdout, as_json=args.json,
+                       title=f"svamaster monitor: node 0x{master.node_id:02X} on "
+                             f"{_bus_text(args.bus_spec)}")
+    run_monitor(master, view, MonitorLimits(args.duration, args.count, args.interval),
+                start=not args.no_start)
     return EXIT_OK
 
 
-def _print_emcy(args: argparse.Namespace, t: float, rec: EmcyRecord) -> None:
-    if args.json:
-        print(json.dumps({"t": round(t, 3), "emcy": str(rec)}), flush=True)
-    else:
-        print(f"{t:8.2f}  {rec}", flush=True)
-
-
-def _monitor_record(t: float, d: ProcessData) -> dict[str, object]:
-    """One NDJSON line of ``monitor --json``."""
-    return {"t": round(t, 3), "state": _state(d.state), "position": d.position,
-            "position_source": _src(d.position_source), "torque": d.torque,
-            "torque_source": _src(d.torque_source), "twin_position": d.twin_position,
-            "twin_torque": d.twin_torque}
+#: Sub-commands that decode the TPDOs with the EDS's mapping, checked by the frames (no SDO
+#: read of the configuration; see sva.master.pdo.TpdoReceiver.assume_defaults).
+_EDS_MAPPING_COMMANDS = frozenset({"status", "monitor"})
 
 
 def _run_fault(master: SvaMaster, args: argparse.Namespace) -> int:
@@ -778,7 +772,9 @@ def _run(bus: can.BusABC, spec: BusSpec, args: argparse.Namespace) -> int:
         raw = _raw_runner(args)
         if raw is not None:
             return raw(bus, args)
-        with SvaMaster(bus, args.node_id, args.eds, sdo_timeout=args.sdo_timeout) as master:
+        mapping = "eds" if args.command in _EDS_MAPPING_COMMANDS else "check"
+        with SvaMaster(bus, args.node_id, args.eds, sdo_timeout=args.sdo_timeout,
+                       pdo_mapping=mapping) as master:
             return _RUNNERS[args.command](master, args)
     except CommandRefused as exc:
         return fail(EXIT_REFUSED, f"{args.command} refused by node 0x{args.node_id:02X}: "
@@ -808,9 +804,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.verbose:
         logging.getLogger("canopen.sdo.client").addFilter(_QuietSdoAborts())
     try:
-        from sva.node.od import default_eds_path
+        from sva.profile import eds_path  # not sva.node.od: 50 ms of node imports
 
-        args.eds = args.eds or default_eds_path()
+        args.eds = args.eds or eds_path()
         with open(args.eds):
             pass
     except OSError as exc:

@@ -54,7 +54,7 @@ from sva.master.commands import (
     Waiter,
 )
 from sva.master.connection import Connection
-from sva.master.pdo import ProcessImage, TpdoReceiver
+from sva.master.pdo import ProcessImage, TpdoLayout, TpdoReceiver
 from sva.master.records import (
     EmcyRecord,
     ObjectKey,
@@ -90,15 +90,23 @@ class SvaMaster:
     :param eds_path: the EDS of the device; default :func:`sva.node.od.default_eds_path`.
     :param sdo_timeout: SDO response timeout in seconds.
     :param notifier_cycle: receive timeout of the notifier thread (bounds :meth:`close`).
+    :param pdo_mapping: how the TPDO mapping is known before the first use: ``"check"``
+        (:meth:`~sva.master.pdo.TpdoReceiver.matches_defaults`, 17 SDO reads, else read in
+        full) or ``"eds"`` (the EDS's default, no SDO read, installed before the notifier
+        starts and checked by the frames: see
+        :meth:`~sva.master.pdo.TpdoReceiver.assume_defaults`).
     """
 
     def __init__(self, bus: can.BusABC, node_id: int,
                  eds_path: str | PathLike[str] | None = None, *, sdo_timeout: float = 1.0,
-                 notifier_cycle: float = 0.05) -> None:
+                 notifier_cycle: float = 0.05, pdo_mapping: str = "check") -> None:
+        if pdo_mapping not in ("check", "eds"):
+            raise ValueError(f"pdo_mapping must be 'check' or 'eds', not {pdo_mapping!r}")
         if eds_path is None:
-            from sva.node.od import default_eds_path
+            from sva.profile import eds_path as packaged_eds  # not sva.node: 50 ms of imports
 
-            eds_path = default_eds_path()
+            eds_path = packaged_eds()
+        self._pdo_mapping = pdo_mapping
         self._connection = Connection(bus, node_id, eds_path, sdo_timeout=sdo_timeout,
                                       notifier_cycle=notifier_cycle)
         self._sdo = SdoAccess(self._connection)
@@ -110,6 +118,12 @@ class SvaMaster:
         self._heartbeat = HeartbeatWatch(node_id, on_boot=self._receiver.mark_stale)
         self._nmt = NmtControl(self._connection, self._heartbeat, self._receiver, self._image)
         self._status = StatusReader(self._sdo, self._receiver, self._image)
+
+    @property
+    def process_image(self) -> ProcessImage:
+        """The TPDO process image (for frame listeners, see
+        :meth:`~sva.master.pdo.ProcessImage.add_listener`)."""
+        return self._image
 
     # -- life cycle ----------------------------------------------------------------------
     @property
@@ -134,8 +148,12 @@ class SvaMaster:
 
     def connect(self) -> SvaMaster:
         """Start listening on the bus (no frame is sent: the node may still be booting)."""
-        self._connection.open(self._emcy.attach, self._heartbeat.attach)
-        self._receiver.mark_stale()
+        if self._pdo_mapping == "eds":
+            self._connection.open(self._emcy.attach, self._heartbeat.attach,
+                                  self._receiver.assume_defaults)
+        else:
+            self._connection.open(self._emcy.attach, self._heartbeat.attach)
+            self._receiver.mark_stale()
         return self
 
     def close(self) -> None:
@@ -218,6 +236,10 @@ class SvaMaster:
         """The objects carried by the enabled TPDOs."""
         return self._receiver.mapped_objects()
 
+    def tpdo_layouts(self) -> list[TpdoLayout]:
+        """The enabled TPDOs as decoded now (canopen's maps, with their inhibit times)."""
+        return self._receiver.layouts()
+
     def configure_tpdo(self, number: int, config: TpdoConfig) -> None:
         """Reconfigure one TPDO by SDO, as CiA 301 asks (disable, parameters, mapping,
         enable). Call :meth:`read_pdo_configuration` afterwards (:meth:`configure_pdos`
@@ -234,6 +256,11 @@ class SvaMaster:
     def process_data(self) -> ProcessData:
         """Everything received by TPDO so far (a consistent snapshot)."""
         return self._image.snapshot()
+
+    def snapshot(self, *, fill_missing: bool = True) -> ProcessData:
+        """The process image plus, read by SDO now, the status objects no enabled TPDO
+        carries and (``fill_missing``) those whose TPDO has not come yet (sample number 0)."""
+        return self._status.process_data(fill_missing=fill_missing)
 
     @property
     def bad_pdo_frames(self) -> int:
@@ -341,11 +368,35 @@ class SvaMaster:
         """The device's pre-defined error field 0x1003 (newest first; code in bits 0-15)."""
         return self._status.error_history()
 
-    def status(self, *, parameters: bool = True, pdo_window: float | None = None) -> Status:
+    def status(self, *, parameters: bool = True, estimates: bool | None = None,
+               pdo_window: float | None = None) -> Status:
         """A status snapshot (see :class:`~sva.master.records.Status`); with
-        ``parameters=False`` nothing is read by SDO except unmapped status objects; with
-        ``pdo_window`` the objects of a TPDO not received within that many seconds are read
-        by SDO (see :meth:`sva.master.status.StatusReader.status`)."""
-        self._receiver.refresh()  # before the NMT state: a boot-up re-reads the mapping
-        return self._status.status(self.node_id, self.nmt_state, self.emcy_history,
-                                   parameters=parameters, pdo_window=pdo_window)
+        ``parameters=False`` nothing is read by SDO except unmapped status objects;
+        ``estimates`` (default: as ``parameters``) adds the twin's estimates (9 SDO reads);
+        with ``pdo_window`` the objects of a TPDO not received within that many seconds are
+        read by SDO (see :meth:`sva.master.status.StatusReader.status`)."""
+        if not self._receiver.assumed:
+            self._receiver.refresh()  # a boot-up re-reads the mapping
+        return self._status.status(self.node_id, lambda: self.nmt_state, self.emcy_history,
+                                   parameters=parameters, estimates=estimates,
+                                   pdo_window=pdo_window)
+
+    @property
+    def pdo_mapping_assumed(self) -> bool:
+        """The TPDOs are decoded with the EDS's default mapping, checked by the frames only
+        (``pdo_mapping="eds"``, until they showed otherwise)."""
+        return self._receiver.assumed
+
+    @property
+    def pdo_mapping_mismatch(self) -> str | None:
+        """Why the frames said the device has another mapping than the EDS's (or None)."""
+        return self._receiver.mismatch
+
+    def verify_pdo_mapping(self) -> bool:
+        """The full check of an assumed mapping (17 SDO reads with the SVA's EDS): True if
+        the device has the EDS's default mapping, else its configuration is read."""
+        if self._receiver.matches_defaults():
+            self._receiver.confirm_defaults()
+            return True
+        self._receiver.read_configuration()
+        return False

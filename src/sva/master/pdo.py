@@ -12,6 +12,16 @@ the callback reads the mapped :class:`canopen.pdo.PdoVariable` values (canopen's
 unpacking) into the :class:`ProcessImage`: value, frame time stamp, receive time and the
 master's frame number per object.
 
+:meth:`TpdoReceiver.assume_defaults` (``svamaster status`` and ``monitor``) installs the EDS's
+default mapping with no SDO read at all, before the notifier starts (so that the frames the
+bus queued while the EDS was parsed are decoded too), and lets the frames check it: every
+frame must have exactly the length of its default mapping, and no frame may come on the
+default COB-ID of a TPDO the EDS disables (TPDO4 0x480 + node-ID). Either sign marks the
+mapping stale (:attr:`TpdoReceiver.mismatch` says why) and its frames are no longer decoded;
+the caller then reads the device's configuration. What this check cannot see: a remapping
+that keeps a TPDO's COB-ID and its length (e.g. TPDO1 as TORQUE, POSITION instead of
+POSITION, TORQUE); :meth:`TpdoReceiver.matches_defaults` (17 SDO reads) does.
+
 What canopen 2.4 leaves to us, and the callback adds:
 
 * a length check: ``PdoMap.on_message`` stores any frame, and decoding a short one raises
@@ -30,7 +40,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 
 import canopen
@@ -47,9 +57,30 @@ from sva.profile.objects import mapping_entry, pdo_communication, pdo_mapping
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["ProcessImage", "TpdoLayout", "TpdoReceiver"]
+__all__ = ["FrameListener", "ProcessImage", "TpdoFrame", "TpdoLayout", "TpdoReceiver"]
 
 _CAN_ID_MASK = 0x7FF  # 11-bit identifiers only
+
+
+@dataclass(frozen=True)
+class TpdoFrame:
+    """One decoded TPDO frame, as :meth:`ProcessImage.add_listener`'s listeners get it.
+
+    :ivar number: the TPDO number (1..4).
+    :ivar timestamp: the CAN frame's timestamp (python-can's clock; the hub's time stamp).
+    :ivar received: :func:`time.monotonic` when the master decoded it.
+    :ivar seq: the master's frame number (as :attr:`Sample.seq`).
+    """
+
+    number: int
+    cob_id: int
+    timestamp: float
+    received: float
+    seq: int
+    values: Mapping[ObjectKey, int | float]
+
+
+FrameListener = Callable[[TpdoFrame], None]
 
 
 class ProcessImage:
@@ -60,12 +91,21 @@ class ProcessImage:
         self.cond = threading.Condition()
         self._samples: dict[ObjectKey, Sample] = {}
         self._frames: dict[int, int] = {}
+        self._listeners: list[FrameListener] = []
         self.seq = 0
         self.received: float | None = None
         self.bad_frames = 0
 
+    def add_listener(self, listener: FrameListener) -> None:
+        """``listener(frame)`` after every decoded frame (on the notifier thread: be quick)."""
+        self._listeners.append(listener)
+
+    def remove_listener(self, listener: FrameListener) -> None:
+        if listener in self._listeners:
+            self._listeners.remove(listener)
+
     def update(self, cob_id: int, values: list[tuple[ObjectKey, int | float]],
-               timestamp: float) -> None:
+               timestamp: float, number: int = 0) -> None:
         now = time.monotonic()
         with self.cond:
             self.seq += 1
@@ -73,7 +113,13 @@ class ProcessImage:
                 self._samples[key] = Sample(value, timestamp, now, self.seq, cob_id)
             self._frames[cob_id] = self._frames.get(cob_id, 0) + 1
             self.received = now
+            frame = TpdoFrame(number, cob_id, timestamp, now, self.seq, dict(values))
             self.cond.notify_all()
+        for listener in list(self._listeners):
+            try:
+                listener(frame)
+            except Exception:  # one listener must not stop the decoding of the others
+                logger.exception("TPDO frame listener failed")
 
     def bad_frame(self) -> None:
         with self.cond:
@@ -151,6 +197,9 @@ class TpdoReceiver:
         self._image = image
         self._layouts: dict[int, TpdoLayout] = {}  # by id(map); replaced, never mutated
         self._stale = True
+        self._assumed = False
+        self._mismatch: str | None = None
+        self._watched: list[int] = []  # default COB-IDs of the TPDOs the EDS disables
 
     # -- configuration state ---------------------------------------------------------------
     @property
@@ -161,6 +210,22 @@ class TpdoReceiver:
     def mark_stale(self) -> None:
         """The device may have changed its PDO configuration (boot-up, reset, remapping)."""
         self._stale = True
+
+    @property
+    def assumed(self) -> bool:
+        """The mapping in use is the EDS's default, checked by the frames only (see
+        :meth:`assume_defaults`)."""
+        return self._assumed and not self._stale
+
+    def confirm_defaults(self) -> None:
+        """:meth:`matches_defaults` said yes: the assumed mapping is the device's."""
+        self._assumed = False
+
+    @property
+    def mismatch(self) -> str | None:
+        """Why the frames said the device does not have the EDS's default mapping (``None``:
+        they did not)."""
+        return self._mismatch
 
     def refresh(self) -> None:
         """Install the mapping if it is stale: the EDS's default mapping when a quick check
@@ -211,15 +276,37 @@ class TpdoReceiver:
     def read_configuration(self, *, quick: bool = False) -> dict[int, tuple[ObjectKey, ...]]:
         """Read the TPDO configuration by SDO and decode the enabled TPDOs with it; with
         ``quick``, take the EDS's default mapping when :meth:`matches_defaults`."""
-        node = self._connection.node
         self._stale = True  # until the read is through (it may fail half-way)
         self._layouts = {}  # frames during the read have an unknown mapping: ignored
         with self._sdo.mapped_errors("upload of the TPDO configuration",
                                      pdo_communication("tpdo", 1)):
             from_od = quick and self.matches_defaults()
-            node.tpdo.read(from_od=from_od)
+            self._connection.node.tpdo.read(from_od=from_od)
         logger.info("TPDO mapping %s", "of the EDS (the device has its defaults)" if from_od
                     else "read from the device")
+        self._install(self._connection.node)
+        self._assumed = False
+        return self.mapping
+
+    def assume_defaults(self, network: canopen.Network, node: canopen.RemoteNode) -> None:
+        """Decode with the EDS's default mapping, no SDO read; the frames check it (see the
+        module's docstring). Meant as a :class:`~sva.master.connection.Connection` attach
+        hook: before the notifier starts, so that no queued frame is missed."""
+        node.tpdo.read(from_od=True)  # from the object dictionary: no SDO transfer
+        self._mismatch = None
+        self._install(node)
+        self._assumed = True
+        od = node.object_dictionary
+        for number in sorted(_tpdo_maps(node)):
+            cob = _default(od, pdo_communication("tpdo", number), PdoParameter.COB_ID)
+            if cob is not None and cob & COB_ID_INVALID and (cob & _CAN_ID_MASK):
+                can_id = cob & _CAN_ID_MASK
+                network.subscribe(can_id, self._on_unexpected)
+                self._watched.append(can_id)
+        logger.info("TPDO mapping of the EDS, checked by the frames")
+
+    def _install(self, node: canopen.RemoteNode) -> None:
+        """Build the layouts from canopen's maps as they are now (canopen subscribed them)."""
         layouts: dict[int, TpdoLayout] = {}
         for number, pdo_map in _tpdo_maps(node).items():
             if self._on_map not in pdo_map.callbacks:
@@ -235,12 +322,14 @@ class TpdoReceiver:
         self._image.keep_only({key for lay in layouts.values() for key in lay.keys})
         self._layouts = layouts
         self._stale = False
-        return self.mapping
 
     def detach(self, network: canopen.Network, node: canopen.RemoteNode) -> None:
         """Remove the callbacks and the maps' subscriptions (the master closes)."""
         self._layouts = {}
         self._stale = True
+        for can_id in self._watched:
+            network.unsubscribe(can_id, self._on_unexpected)
+        self._watched = []
         maps: Mapping[int, PdoMap] = node.tpdo.map or {}
         for pdo_map in maps.values():
             if self._on_map in pdo_map.callbacks:
@@ -256,6 +345,11 @@ class TpdoReceiver:
             layout = self._layouts.get(id(pdo_map))
             if layout is None or layout.cob_id != pdo_map.cob_id:
                 return
+            if self._assumed and len(pdo_map.data) != (layout.length + 7) // 8:
+                self._differs(f"TPDO{layout.number} 0x{layout.cob_id:03X} came with "
+                              f"{len(pdo_map.data)} bytes, the EDS's mapping has "
+                              f"{(layout.length + 7) // 8}")
+                return
             if len(pdo_map.data) * 8 < layout.length:
                 self._image.bad_frame()
                 logger.warning("TPDO%d 0x%03X: %d bytes, the mapping needs %d: ignored",
@@ -263,10 +357,23 @@ class TpdoReceiver:
                                (layout.length + 7) // 8)
                 return
             values = [(key, _value(key, var)) for key, var in layout.fields]
-            self._image.update(layout.cob_id, values, pdo_map.timestamp or 0.0)
+            self._image.update(layout.cob_id, values, pdo_map.timestamp or 0.0, layout.number)
         except Exception:  # never let one frame stop canopen's other subscribers
             logger.exception("cannot decode TPDO 0x%03X %s", pdo_map.cob_id or 0,
                              bytes(pdo_map.data).hex())
+
+    def _on_unexpected(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """A frame on the default COB-ID of a TPDO the EDS disables (notifier thread)."""
+        if self._assumed and not self._stale:
+            self._differs(f"a frame came on 0x{can_id:03X}, the COB-ID of a TPDO the EDS "
+                          "disables")
+
+    def _differs(self, reason: str) -> None:
+        """The frames say the device does not have the EDS's mapping: stop decoding."""
+        logger.warning("TPDO mapping: %s: the device's configuration will be read", reason)
+        self._mismatch = reason
+        self._layouts = {}
+        self._stale = True
 
     # -- writing the configuration ---------------------------------------------------------
     def configure_tpdo(self, number: int, config: TpdoConfig) -> None:

@@ -3,14 +3,20 @@
 Every process value comes from the newest TPDO sample. Objects that no enabled TPDO carries
 (e.g. the twin values when TPDO3 is disabled) are read by SDO for that call; the master does
 not change the device's PDO configuration on its own. Reported position and torque are the
-exception: they stay ``None`` when unmapped (they are never polled). The twin parameter
-estimates, the error register and the device's error history are parameters and always
-read by SDO.
+exception: they stay ``None`` when unmapped (they are never polled). The error register and
+the device's error history are parameters and always read by SDO (2 reads, plus one per
+entry of the history); the twin's parameter estimates (9 objects) only when asked for, and
+then from a TPDO where one carries them.
+
+``svamaster status`` (see :meth:`StatusReader.status` with ``pdo_window``): a TPDO that has
+not come within the window (TPDO2, state and flags, is sent every 500 ms at rest) has its
+objects read by SDO instead of waited for.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Mapping
 
 from sva.master.pdo import ProcessImage, TpdoReceiver
 from sva.master.records import (
@@ -33,7 +39,7 @@ from sva.master.records import (
     TwinEstimates,
 )
 from sva.master.sdo import SdoAccess
-from sva.profile import Cia301, Sva
+from sva.profile import Cia301, Obj, Sva
 
 __all__ = ["StatusReader"]
 
@@ -62,13 +68,23 @@ class StatusReader:
         self._receiver = receiver
         self._image = image
 
+    def _value(self, obj: Obj, samples: Mapping[ObjectKey, Sample]) -> float | int:
+        """``obj`` from a received TPDO if one carries it, else by SDO."""
+        sample = samples.get(obj.key)
+        if sample is not None and sample.seq > 0:
+            return sample.value
+        value: float | int = self._sdo.get(obj)
+        return value
+
     def estimates(self) -> TwinEstimates:
-        """The twin's parameter estimates (``Sva.ETA_OPEN`` ... ``Sva.ESTIMATOR_FLAGS``)."""
+        """The twin's parameter estimates (``Sva.ETA_OPEN`` ... ``Sva.ESTIMATOR_FLAGS``): by
+        SDO, 9 reads, but from a TPDO for those an enabled TPDO carries (none by default)."""
+        samples = self._image.snapshot().samples
         eta_open, eta_close, coulomb, process = (
-            Estimate(float(self._sdo.get(value)), float(self._sdo.get(variance)))
-            for value, variance in _ESTIMATES)
+            Estimate(float(self._value(value, samples)), float(self._value(var, samples)))
+            for value, var in _ESTIMATES)
         return TwinEstimates(eta_open, eta_close, coulomb, process,
-                             int(self._sdo.get(Sva.ESTIMATOR_FLAGS)))
+                             int(self._value(Sva.ESTIMATOR_FLAGS, samples)))
 
     def error_history(self) -> tuple[int, ...]:
         """The device's pre-defined error field (newest first; code in bits 0-15)."""
@@ -76,16 +92,20 @@ class StatusReader:
         count = int(self._sdo.read(index, 0))
         return tuple(int(self._sdo.read(index, sub)) for sub in range(1, count + 1))
 
-    def _parameters(self) -> tuple[TwinEstimates, int, tuple[int, ...]]:
-        """Estimates, error register and error history, by SDO."""
-        return (self.estimates(), int(self._sdo.get(Cia301.ERROR_REGISTER)),
-                self.error_history())
+    def _parameters(self, estimates: bool
+                    ) -> tuple[TwinEstimates | None, int, tuple[int, ...]]:
+        """Estimates (if asked for), error register and error history, by SDO."""
+        return (self.estimates() if estimates else None,
+                int(self._sdo.get(Cia301.ERROR_REGISTER)), self.error_history())
 
     def _wait_for_pdos(self, window: float) -> None:
-        """Wait up to ``window`` s until every enabled TPDO was received once."""
-        image, cob_ids = self._image, [lay.cob_id for lay in self._receiver.layouts()]
+        """Wait up to ``window`` s until every enabled TPDO was received once, or until the
+        frames showed that the device does not have the mapping in use."""
+        receiver, image = self._receiver, self._image
+        cob_ids = [lay.cob_id for lay in receiver.layouts()]
         with image.cond:
-            image.cond.wait_for(lambda: all(image.frames(c) for c in cob_ids), window)
+            image.cond.wait_for(
+                lambda: receiver.stale or all(image.frames(c) for c in cob_ids), window)
 
     def _merged(self, *, fill_missing: bool) -> tuple[ProcessData, list[ObjectKey]]:
         """The process image plus the unmapped status objects, read by SDO now; with
@@ -102,47 +122,69 @@ class StatusReader:
             by_sdo.append(key)
         return ProcessData(samples, data.seq, data.received), by_sdo
 
-    def status(self, node_id: int, nmt_state: str, emcy: tuple[EmcyRecord, ...], *,
-               parameters: bool = True, pdo_window: float | None = None) -> Status:
-        """A status snapshot; with ``parameters=False`` nothing is read by SDO except
-        unmapped status objects.
+    def process_data(self, *, fill_missing: bool) -> ProcessData:
+        """The process image plus the status objects read by SDO (see :meth:`_merged`)."""
+        return self._merged(fill_missing=fill_missing)[0]
+
+    def status(self, node_id: int, nmt_state: str | Callable[[], str],
+               emcy: tuple[EmcyRecord, ...], *, parameters: bool = True,
+               estimates: bool | None = None, pdo_window: float | None = None) -> Status:
+        """A status snapshot (``nmt_state``: the state, or how to get it once the TPDOs
+        came); with ``parameters=False`` nothing is read by SDO except
+        unmapped status objects; ``estimates`` (default: as ``parameters``) adds the twin's
+        estimates.
 
         With ``pdo_window`` (s), the parameters are read first (their SDO transfers take the
         time the TPDOs need to come), then the status waits what is left of the window for
         every enabled TPDO and reads the objects of those that did not come by SDO: a slow
-        TPDO (TPDO2, 500 ms) does not set the time of the call."""
-        self._receiver.refresh()
+        TPDO (TPDO2, 500 ms) does not set the time of the call. Should the frames show that
+        the device has another mapping than the one in use (see
+        :meth:`~sva.master.pdo.TpdoReceiver.assume_defaults`), the configuration is read
+        from the device and the window starts again."""
         start = time.monotonic()
-        params = self._parameters() if parameters else None
+        params = self._parameters(parameters if estimates is None else estimates) \
+            if parameters else None
         if pdo_window is not None:
             self._wait_for_pdos(max(0.0, pdo_window - (time.monotonic() - start)))
+            if self._receiver.stale:
+                self._receiver.read_configuration()
+                self._wait_for_pdos(pdo_window)
+        elif self._receiver.stale:
+            self._receiver.read_configuration()
         merged, by_sdo = self._merged(fill_missing=pdo_window is not None)
-        twin_via: str | None = None
-        if KEY_TWIN_POSITION in by_sdo or KEY_TWIN_TORQUE in by_sdo:
-            twin_via = "sdo"
-        elif merged.twin_position is not None:
-            twin_via = "tpdo"
-        received = merged.received
-        return Status(
-            node_id=node_id,
-            nmt_state=nmt_state,
-            state=merged.state,
-            last_refusal=merged.last_refusal,
-            position=merged.position,
-            position_source=merged.position_source,
-            position_status=merged.position_status,
-            position_flags=merged.position_flags,
-            torque=merged.torque,
-            torque_source=merged.torque_source,
-            torque_status=merged.torque_status,
-            torque_flags=merged.torque_flags,
-            twin_position=merged.twin_position,
-            twin_torque=merged.twin_torque,
-            twin_via=twin_via,
-            estimates=None if params is None else params[0],
-            error_register=None if params is None else params[1],
-            error_history=() if params is None else params[2],
-            emcy=emcy,
-            pdo_age=None if received is None else time.monotonic() - received,
-            read_by_sdo=tuple(by_sdo),
-        )
+        nmt = nmt_state if isinstance(nmt_state, str) else nmt_state()  # after the TPDOs came
+        return _status(node_id, nmt, emcy, merged, by_sdo, params)
+
+
+def _status(node_id: int, nmt_state: str, emcy: tuple[EmcyRecord, ...], merged: ProcessData,
+            by_sdo: list[ObjectKey],
+            params: tuple[TwinEstimates | None, int, tuple[int, ...]] | None) -> Status:
+    twin_via: str | None = None
+    if KEY_TWIN_POSITION in by_sdo or KEY_TWIN_TORQUE in by_sdo:
+        twin_via = "sdo"
+    elif merged.twin_position is not None:
+        twin_via = "tpdo"
+    received = merged.received
+    return Status(
+        node_id=node_id,
+        nmt_state=nmt_state,
+        state=merged.state,
+        last_refusal=merged.last_refusal,
+        position=merged.position,
+        position_source=merged.position_source,
+        position_status=merged.position_status,
+        position_flags=merged.position_flags,
+        torque=merged.torque,
+        torque_source=merged.torque_source,
+        torque_status=merged.torque_status,
+        torque_flags=merged.torque_flags,
+        twin_position=merged.twin_position,
+        twin_torque=merged.twin_torque,
+        twin_via=twin_via,
+        estimates=None if params is None else params[0],
+        error_register=None if params is None else params[1],
+        error_history=() if params is None else params[2],
+        emcy=emcy,
+        pdo_age=None if received is None else time.monotonic() - received,
+        read_by_sdo=tuple(by_sdo),
+    )

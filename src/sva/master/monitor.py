@@ -1,0 +1,411 @@
+"""``svamaster monitor``: rows of process data that each belong to one sample of the device.
+
+Why rows are aligned. The node writes a whole status into its object dictionary at once
+(one *publish*, every 10 ms) and then sends the TPDOs whose data changed, in TPDO-number
+order, within the same step of its loop; a TPDO whose inhibit time has not run out waits.
+With the EDS's defaults TPDO1 (position, torque) may go every publish, TPDO3 (twin position
+and torque) at most every 200 ms. The values of a TPDO with a short inhibit time that was not
+sent are therefore still current (change of state: they did not change), while those of the
+slow TPDO are not: showing the newest value of every object on each TPDO1 frame put a twin up
+to 200 ms old beside a fresh sensor value (58.72 vs 53.53 deg in a stroke).
+
+:class:`SampleAligner` groups the frames into the bursts of one publish (a frame starts a new
+group when its TPDO number is not higher than the last one of the group, or when it comes
+more than :data:`BURST_GAP` after the group's first frame) and makes one
+:class:`AlignedRow` per frame of the *anchor* TPDO: the row TPDO (one carrying position,
+torque or the twin values) with the longest inhibit time, TPDO3 by default. The row's
+values are those of the anchor's group; the objects of TPDOs that were not in the group are
+held from their last frame, and the row says which and how old (``held``). Rows come as
+often as the anchor (5 a second with the defaults): that is as often as the device has a
+twin value to show.
+
+The twin's parameter estimates are parameters, read by SDO (9 reads): at the start, when the
+state changes, and every :data:`ESTIMATE_REFRESH` s while the valve moves (they only change
+in strokes); each row says how old they are.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import queue
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, TextIO
+
+from sva.master.client import SvaMaster
+from sva.master.pdo import TpdoFrame, TpdoLayout
+from sva.master.records import (
+    KEY_POSITION,
+    KEY_TORQUE,
+    KEY_TWIN_POSITION,
+    KEY_TWIN_TORQUE,
+    EmcyRecord,
+    ObjectKey,
+    ProcessData,
+    Sample,
+    TwinEstimates,
+)
+from sva.profile import State
+
+logger = logging.getLogger(__name__)
+
+__all__ = ["BURST_GAP", "ESTIMATE_REFRESH", "TWIN_TORQUE_NOTE", "AlignedRow", "EstimateClock",
+           "MonitorLimits", "MonitorView", "SampleAligner", "anchor_tpdo", "row_record",
+           "run_monitor"]
+
+#: Frames of one publish come back to back; the next publish is 10 ms later.
+BURST_GAP = 0.005
+#: Seconds between two SDO reads of the estimates while the valve moves.
+ESTIMATE_REFRESH = 1.0
+#: The objects a row shows (the anchor is chosen among the TPDOs carrying these).
+ROW_KEYS = (KEY_POSITION, KEY_TORQUE, KEY_TWIN_POSITION, KEY_TWIN_TORQUE)
+_MOVING = frozenset({State.S3_PRELOADING, State.S7_ESD, State.S9_CLOSING, State.S10_OPENING})
+#: Why sensor and twin torque differ at rest (see sva.twin.model.DigitalTwin.outputs and
+#: sva.firmware.trust.Trust.hydraulic_torque).
+TWIN_TORQUE_NOTE = (
+    "at rest the twin torque is the pressure its model trapped at the end of the stroke "
+    "(Coulomb friction +/- process torque); the sensor reads the real seat/hold load, which "
+    "adds the seat friction (0x2201:0A, ~70 Nm closed): a gap, not a fault (the torque "
+    "sensor is checked against the chamber pressures, not the twin)")
+
+
+def anchor_tpdo(layouts: Iterable[TpdoLayout]) -> int | None:
+    """The TPDO whose frames make the rows: of those carrying a row object, the one with the
+    longest inhibit time (its values go stale between its frames), the highest number on a
+    tie (it is sent last in a publish). ``None``: no row object is mapped."""
+    best: tuple[int, int] | None = None
+    for lay in layouts:
+        if not any(key in ROW_KEYS for key in lay.keys):
+            continue
+        inhibit = int(getattr(lay.pdo_map, "inhibit_time", None) or 0)
+        if best is None or (inhibit, lay.number) > best:
+            best = (inhibit, lay.number)
+    return None if best is None else best[1]
+
+
+@dataclass(frozen=True)
+class AlignedRow:
+    """One row: the values of one publish of the device.
+
+    :ivar time: the sample's time (the CAN time stamp of the group's first frame).
+    :ivar tpdos: the TPDOs of this publish.
+    :ivar held: TPDO number -> seconds since its last frame, for the TPDOs not in this
+        publish (their values did not change: change of state), or ``None`` for values read
+        by SDO at the start, before their TPDO came.
+    :ivar data: all values (as a :class:`ProcessData`).
+    """
+
+    time: float
+    tpdos: tuple[int, ...]
+    held: Mapping[int, float | None]
+    data: ProcessData
+    spread: float = 0.0
+
+
+@dataclass
+class _Group:
+    first: float
+    last_number: int
+    frames: list[TpdoFrame] = field(default_factory=list)
+
+
+class SampleAligner:
+    """Groups TPDO frames into publishes and makes the rows (see the module's docstring).
+
+    Fed on the notifier thread (:meth:`on_frame` is a process image listener); the rows go
+    to ``sink``."""
+
+    def __init__(self, anchor: int | None, sink: Callable[[AlignedRow], None], *,
+                 gap: float = BURST_GAP, seed: ProcessData | None = None,
+                 numbers: Mapping[int, int] | None = None) -> None:
+        """``seed``: the values known before the first frame (``numbers``: TPDO number by
+        COB-ID, for those that came by TPDO; the others count as read by SDO)."""
+        self.anchor = anchor
+        self._sink = sink
+        self._gap = gap
+        self._group: _Group | None = None
+        self._held: dict[ObjectKey, tuple[Sample, int]] = {}  # key -> sample, TPDO number
+        self._last_frame: dict[int, float] = {}
+        self._seq = 0
+        for key, sample in ({} if seed is None else seed.samples).items():
+            number = (numbers or {}).get(sample.cob_id, 0) if sample.seq > 0 else 0
+            self._held[key] = (sample, number)
+            if number:
+                self._last_frame[number] = max(self._last_frame.get(number, 0.0),
+                                               sample.timestamp)
+
+    def on_frame(self, frame: TpdoFrame) -> None:
+        group = self._group
+        if group is None or frame.number <= group.last_number \
+                or frame.timestamp - group.first > self._gap:
+            group = self._group = _Group(frame.timestamp, frame.number)
+        group.frames.append(frame)
+        group.last_number = frame.number
+        for key, value in frame.values.items():
+            self._held[key] = (Sample(value, frame.timestamp, frame.received, frame.seq,
+                                      frame.cob_id), frame.number)
+        self._last_frame[frame.number] = frame.timestamp
+        if self.anchor is None or frame.number == self.anchor:
+            self._sink(self._row(group, frame))
+
+    def _row(self, group: _Group, anchor: TpdoFrame) -> AlignedRow:
+        in_group = tuple(f.number for f in group.frames)
+        held: dict[int, float | None] = {}
+        for _, number in self._held.values():
+            if number in in_group:
+                continue
+            held[number] = None if number == 0 else \
+                round(max(0.0, anchor.timestamp - self._last_frame[number]), 3)
+        data = ProcessData({key: sample for key, (sample, _) in self._held.items()},
+                           anchor.seq, anchor.received)
+        return AlignedRow(group.first, in_group, held, data,
+                          spread=anchor.timestamp - group.first)
+
+
+# -- output ---------------------------------------------------------------------------------
+def _num(value: float | None, fmt: str = "7.2f") -> str:
+    return "-" * len(format(0.0, fmt)) if value is None else format(value, fmt)
+
+
+def _name(value: object) -> str:
+    name = getattr(value, "name", None)
+    return "-" if name is None else str(name)
+
+
+def _source(value: object) -> str:
+    return _name(value).lower() if value is not None else "-"
+
+
+def _held_text(held: Mapping[int, float | None]) -> str:
+    parts = [f"TPDO{n} read at start" if age is None else f"TPDO{n} {age:.2f} s"
+             for n, age in sorted(held.items()) if n]
+    if 0 in held:
+        parts.append("some values read by SDO at start")
+    return ", ".join(parts) or "none"
+
+
+def row_record(t: float, row: AlignedRow, estimates: TwinEstimates | None,
+               estimates_age: float | None) -> dict[str, Any]:
+    """One NDJSON line of ``monitor --json``."""
+    d = row.data
+
+    def flags(value: object) -> list[str] | None:
+        names = getattr(value, "names", None)
+        return None if names is None else list(names())
+
+    return {
+        "t": round(t, 3), "sample_time": row.time, "state": _name(d.state),
+        "position": d.position, "position_source": _source(d.position_source),
+        "twin_position": d.twin_position,
+        "torque": d.torque, "torque_source": _source(d.torque_source),
+        "twin_torque": d.twin_torque,
+        "position_flags": flags(d.position_flags), "torque_flags": flags(d.torque_flags),
+        "sample": {"tpdos": list(row.tpdos), "spread_ms": round(row.spread * 1000, 2),
+                   "held": {f"TPDO{n}" if n else "sdo": age for n, age in row.held.items()}},
+        "estimates": None if estimates is None else estimates.to_dict(),
+        "estimates_age": None if estimates_age is None else round(estimates_age, 3),
+    }
+
+
+def _estimates_text(e: TwinEstimates | None, age: float | None) -> str:
+    if e is None:
+        return "estimates -"
+    return (f"eta open {e.eta_open.value:.3f} (var {e.eta_open.variance:.2g})  "
+            f"eta close {e.eta_close.value:.3f} (var {e.eta_close.variance:.2g})  "
+            f"Coulomb {e.coulomb_friction.value:.1f} Nm (var {e.coulomb_friction.variance:.3g})"
+            f"  process {e.process_torque_bias.value:.1f} Nm "
+            f"(var {e.process_torque_bias.variance:.3g})"
+            + ("" if age is None else f"  [{age:.1f} s ago]"))
+
+
+def _plain_row(t: float, row: AlignedRow, e: TwinEstimates | None) -> str:
+    d = row.data
+    est = "-" if e is None else (
+        f"{e.eta_open.value:.3f}/{e.eta_open.variance:.2g} "
+        f"{e.eta_close.value:.3f}/{e.eta_close.variance:.2g} "
+        f"{e.coulomb_friction.value:.1f}/{e.coulomb_friction.variance:.3g} "
+        f"{e.process_torque_bias.value:.1f}/{e.process_torque_bias.variance:.3g}")
+    return (f"{t:8.2f}  {_name(d.state):<13} {_num(d.position)} {_num(d.twin_position)} "
+            f"{_source(d.position_source):<6} {_num(d.torque, '8.1f')} "
+            f"{_num(d.twin_torque, '8.1f')} {_source(d.torque_source):<6}  {est}")
+
+
+PLAIN_HEADER = (f"{'time':>8}  {'state':<13} {'pos deg':>7} {'twin':>7} {'source':<6} "
+                f"{'torq Nm':>8} {'twin':>8} {'source':<6}  estimates value/variance: eta "
+                "open, eta close, Coulomb Nm, process Nm")
+
+
+class MonitorView:
+    """Writes the rows: redrawn in place on a terminal (ANSI: cursor up, clear line; no
+    curses), plain lines otherwise, NDJSON with ``as_json``."""
+
+    def __init__(self, out: TextIO, *, as_json: bool, tty: bool | None = None,
+                 title: str = "") -> None:
+        self.out = out
+        self.as_json = as_json
+        self.tty = (out.isatty() if tty is None else tty) and not as_json
+        self.title = title
+        self._drawn = 0  # lines of the block last drawn (terminal)
+        self._emcy: list[str] = []
+        self.rows = 0
+
+    def start(self) -> None:
+        if self.as_json:
+            return
+        if not self.tty:
+            self._write(f"# {self.title}\n# twin torque: {TWIN_TORQUE_NOTE}\n{PLAIN_HEADER}\n")
+
+    def row(self, t: float, row: AlignedRow, estimates: TwinEstimates | None,
+            estimates_age: float | None) -> None:
+        self.rows += 1
+        if self.as_json:
+            self._write(json.dumps(row_record(t, row, estimates, estimates_age)) + "\n")
+        elif self.tty:
+            self._redraw(self._block(t, row, estimates, estimates_age))
+        else:
+            self._write(_plain_row(t, row, estimates) + "\n")
+
+    def emcy(self, t: float, rec: EmcyRecord) -> None:
+        if self.as_json:
+            self._write(json.dumps({"t": round(t, 3), "emcy": rec.to_dict()}) + "\n")
+        elif self.tty:
+            self._emcy = [*self._emcy[-2:], f"{t:8.2f} s  {rec}"]
+        else:
+            self._write(f"{t:8.2f}  {rec}\n")
+
+    def done(self) -> None:
+        if self.tty and self._drawn:
+            self._write("\n")
+
+    def _block(self, t: float, row: AlignedRow, e: TwinEstimates | None,
+               age: float | None) -> list[str]:
+        d = row.data
+        tpdos = "+".join(f"TPDO{n}" for n in row.tpdos)
+        return [
+            f"{self.title}   {t:7.2f} s   row {self.rows}   (Ctrl-C stops)",
+            f"state {_name(d.state):<14} sample: {tpdos} of one publish; held: "
+            f"{_held_text(row.held)}",
+            f"{'':10}{'reported':>10}  {'source':<7}{'twin':>10}   sensor flags",
+            f"position {_num(d.position, '10.2f')}  {_source(d.position_source):<7}"
+            f"{_num(d.twin_position, '10.2f')} deg  {_flags(d.position_flags)}",
+            f"torque   {_num(d.torque, '10.1f')}  {_source(d.torque_source):<7}"
+            f"{_num(d.twin_torque, '10.1f')} Nm   {_flags(d.torque_flags)}",
+            _estimates_text(e, age),
+            f"note: {TWIN_TORQUE_NOTE}",
+            *(self._emcy or ["no EMCY"]),
+        ]
+
+    def _redraw(self, lines: list[str]) -> None:
+        up = f"\x1b[{self._drawn}F" if self._drawn else ""
+        body = "".join(f"\x1b[2K{line}\n" for line in lines)
+        self._write(up + body + ("\x1b[J" if len(lines) < self._drawn else ""))
+        self._drawn = len(lines)
+
+    def _write(self, text: str) -> None:
+        self.out.write(text)
+        self.out.flush()
+
+
+def _flags(value: object) -> str:
+    names = getattr(value, "names", None)
+    return "-" if names is None else (",".join(names()) or "ok")
+
+
+@dataclass
+class EstimateClock:
+    """When the monitor reads the estimates again: at the start, on a change of state, and
+    every :data:`ESTIMATE_REFRESH` s while the valve moves."""
+
+    refresh: float = ESTIMATE_REFRESH
+    last_read: float = -math.inf
+    last_state: State | None = None
+
+    def due(self, now: float, state: State | None) -> bool:
+        if math.isinf(self.last_read) or state != self.last_state:
+            return True
+        return state in _MOVING and now - self.last_read >= self.refresh
+
+    def read(self, now: float, state: State | None) -> None:
+        self.last_read, self.last_state = now, state
+
+
+#: Items of the monitor's queue: a row or an EMCY, from the notifier thread.
+MonitorEvent = AlignedRow | EmcyRecord
+
+#: Seconds without any TPDO after which the monitor says so (once).
+NO_TPDO_WARNING = 2.0
+
+
+@dataclass
+class MonitorLimits:
+    """What ends the monitor: ``duration`` s, ``count`` rows (``None``: no limit), and at
+    most one row per ``interval`` s."""
+
+    duration: float | None = None
+    count: int | None = None
+    interval: float = 0.0
+
+
+class _Clock:
+    """Times of the rows: the frames' time stamps (the wall clock) since the start, or the
+    monotonic clock for a bus that does not stamp its frames."""
+
+    def __init__(self) -> None:
+        self.wall = time.time()
+        self.mono = time.monotonic()
+
+    def since_start(self, row: AlignedRow) -> float:
+        if row.time > 1e6:  # a wall-clock time stamp
+            return row.time - self.wall
+        return time.monotonic() - self.mono
+
+
+def run_monitor(master: SvaMaster, view: MonitorView, limits: MonitorLimits, *,
+                start: bool = True) -> None:
+    """Show rows until ``limits`` (or Ctrl-C). The node is sent NMT start first (``start``)
+    but not waited for: the first row comes with the first anchor frame."""
+    if start:
+        master.nmt("start")
+    layouts = master.tpdo_layouts()
+    number_of = {lay.cob_id: lay.number for lay in layouts}
+    seed = master.snapshot(fill_missing=True)  # what TPDO2 has not brought yet, by SDO
+    events: queue.SimpleQueue[MonitorEvent] = queue.SimpleQueue()
+    aligner = SampleAligner(anchor_tpdo(layouts), events.put, seed=seed, numbers=number_of)
+    clock, estimates = _Clock(), EstimateClock()
+    est: TwinEstimates | None = None
+    end = math.inf if limits.duration is None else clock.mono + limits.duration
+    master.add_emcy_callback(events.put)
+    master.process_image.add_listener(aligner.on_frame)
+    view.start()
+    last_row, warned = -math.inf, False
+    try:
+        while (limits.count is None or view.rows < limits.count) \
+                and (now := time.monotonic()) < end:
+            try:
+                event = events.get(timeout=min(0.25, end - now))
+            except queue.Empty:
+                if not warned and view.rows == 0 and now - clock.mono > NO_TPDO_WARNING:
+                    warned = True
+                    logger.warning("no TPDO row from node 0x%02X within %g s (node not "
+                                   "OPERATIONAL?)", master.node_id, NO_TPDO_WARNING)
+                continue
+            if isinstance(event, EmcyRecord):
+                view.emcy(time.monotonic() - clock.mono, event)
+                continue
+            if estimates.due(now, event.data.state):
+                est = master.estimates()
+                estimates.read(time.monotonic(), event.data.state)
+            if now - last_row < limits.interval:
+                continue
+            last_row = now
+            view.row(clock.since_start(event), event, est,
+                     time.monotonic() - estimates.last_read)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        master.process_image.remove_listener(aligner.on_frame)
+        master.remove_emcy_callback(events.put)
+        view.done()
