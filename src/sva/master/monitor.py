@@ -14,10 +14,22 @@ group when its TPDO number is not higher than the last one of the group, or when
 more than :data:`BURST_GAP` after the group's first frame) and makes one
 :class:`AlignedRow` per frame of the *anchor* TPDO: the row TPDO (one carrying position,
 torque or the twin values) with the longest inhibit time, TPDO3 by default. The row's
-values are those of the anchor's group; the objects of TPDOs that were not in the group are
-held from their last frame, and the row says which and how old (``held``). Rows come as
-often as the anchor (5 a second with the defaults): that is as often as the device has a
-twin value to show.
+values are those of the anchor's publish:
+
+* the frames of its burst;
+* the next frame of a TPDO whose inhibit time kept it out of the burst (its last frame is
+  younger than its inhibit time: the node sends it when that runs out, with the same
+  publish's values, since the next publish is a period away). The row waits for it until
+  then plus :data:`LATE_MARGIN` (``late`` says how long after the anchor it came);
+* else the values held from the TPDO's last frame: change of state, they did not change
+  (``held`` says which and how old; a TPDO2 at rest is half a second old, and current).
+
+Rows come as often as the anchor (5 a second with the defaults): that is as often as the
+device has a twin value to show. The frames carry no sample counter, so the grouping goes by
+the frames' time stamps: exact when frames of one publish come within :data:`BURST_GAP`; on a
+loaded machine a row may pair values one publish (10 ms) apart, never more (the row's
+``held``/``late`` show it). A publish counter in the TPDOs, or synchronous TPDOs on a SYNC
+of the master, would make it exact.
 
 The twin's parameter estimates are parameters, read by SDO (9 reads): at the start, when the
 state changes, and every :data:`ESTIMATE_REFRESH` s while the valve moves (they only change
@@ -30,6 +42,7 @@ import json
 import logging
 import math
 import queue
+import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -56,8 +69,12 @@ __all__ = ["BURST_GAP", "ESTIMATE_REFRESH", "TWIN_TORQUE_NOTE", "AlignedRow", "E
            "MonitorLimits", "MonitorView", "SampleAligner", "anchor_tpdo", "row_record",
            "run_monitor"]
 
-#: Frames of one publish come back to back; the next publish is 10 ms later.
-BURST_GAP = 0.005
+#: Frames of one publish come back to back (well under a millisecond apart, a few on a
+#: loaded machine); the next publish is 10 ms later, and a TPDO its inhibit time held back
+#: may come anywhere in between.
+BURST_GAP = 0.002
+#: How long after its inhibit time runs out a held-back frame may come (see _start_row).
+LATE_MARGIN = 0.001
 #: Seconds between two SDO reads of the estimates while the valve moves.
 ESTIMATE_REFRESH = 1.0
 #: The objects a row shows (the anchor is chosen among the TPDOs carrying these).
@@ -103,6 +120,9 @@ class AlignedRow:
     held: Mapping[int, float | None]
     data: ProcessData
     spread: float = 0.0
+    #: TPDO number -> seconds after the anchor, for frames of this publish that came after
+    #: it (held back by their inhibit time).
+    late: Mapping[int, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -112,24 +132,40 @@ class _Group:
     frames: list[TpdoFrame] = field(default_factory=list)
 
 
+@dataclass
+class _Pending:
+    """A row waiting for the frames its publish still owes: TPDO number -> deadline."""
+
+    group: tuple[int, ...]
+    anchor: TpdoFrame
+    first: float
+    values: dict[ObjectKey, tuple[Sample, int]]
+    waiting: dict[int, float]
+    late: dict[int, float] = field(default_factory=dict)
+
+
 class SampleAligner:
     """Groups TPDO frames into publishes and makes the rows (see the module's docstring).
 
-    Fed on the notifier thread (:meth:`on_frame` is a process image listener); the rows go
-    to ``sink``."""
+    Fed on the notifier thread (:meth:`on_frame` is a process image listener), flushed by the
+    caller's thread (:meth:`flush`); the rows go to ``sink``, in order."""
 
     def __init__(self, anchor: int | None, sink: Callable[[AlignedRow], None], *,
                  gap: float = BURST_GAP, seed: ProcessData | None = None,
-                 numbers: Mapping[int, int] | None = None) -> None:
+                 numbers: Mapping[int, int] | None = None,
+                 inhibits: Mapping[int, float] | None = None) -> None:
         """``seed``: the values known before the first frame (``numbers``: TPDO number by
-        COB-ID, for those that came by TPDO; the others count as read by SDO)."""
+        COB-ID, for those that came by TPDO; the others count as read by SDO).
+        ``inhibits``: inhibit time (s) by TPDO number, of those a row may wait for."""
         self.anchor = anchor
         self._sink = sink
         self._gap = gap
+        self._inhibits = dict(inhibits or {})
+        self._lock = threading.Lock()
         self._group: _Group | None = None
         self._held: dict[ObjectKey, tuple[Sample, int]] = {}  # key -> sample, TPDO number
         self._last_frame: dict[int, float] = {}
-        self._seq = 0
+        self._pending: list[_Pending] = []
         for key, sample in ({} if seed is None else seed.samples).items():
             number = (numbers or {}).get(sample.cob_id, 0) if sample.seq > 0 else 0
             self._held[key] = (sample, number)
@@ -138,31 +174,72 @@ class SampleAligner:
                                                sample.timestamp)
 
     def on_frame(self, frame: TpdoFrame) -> None:
-        group = self._group
-        if group is None or frame.number <= group.last_number \
-                or frame.timestamp - group.first > self._gap:
-            group = self._group = _Group(frame.timestamp, frame.number)
-        group.frames.append(frame)
-        group.last_number = frame.number
-        for key, value in frame.values.items():
-            self._held[key] = (Sample(value, frame.timestamp, frame.received, frame.seq,
+        with self._lock:
+            self._expire(frame.timestamp)
+            group = self._group
+            if group is None or frame.number <= group.last_number \
+                    or frame.timestamp - group.first > self._gap:
+                group = self._group = _Group(frame.timestamp, frame.number)
+            group.frames.append(frame)
+            group.last_number = frame.number
+            sample_of = {key: (Sample(value, frame.timestamp, frame.received, frame.seq,
                                       frame.cob_id), frame.number)
-        self._last_frame[frame.number] = frame.timestamp
-        if self.anchor is None or frame.number == self.anchor:
-            self._sink(self._row(group, frame))
+                         for key, value in frame.values.items()}
+            for pending in self._pending:
+                if frame.timestamp <= pending.waiting.pop(frame.number, -math.inf):
+                    pending.values.update(sample_of)
+                    pending.late[frame.number] = frame.timestamp - pending.anchor.timestamp
+            self._held.update(sample_of)
+            self._last_frame[frame.number] = frame.timestamp
+            if self.anchor is None or frame.number == self.anchor:
+                self._pending.append(self._start_row(group, frame))
+            self._emit()
 
-    def _row(self, group: _Group, anchor: TpdoFrame) -> AlignedRow:
+    def flush(self, now: float) -> None:
+        """Emit the rows whose waits ended before ``now`` (the frames' clock)."""
+        with self._lock:
+            self._expire(now)
+            self._emit()
+
+    def _start_row(self, group: _Group, anchor: TpdoFrame) -> _Pending:
+        """A row for ``anchor``. A TPDO not in its burst whose inhibit time held it back
+        (its last frame is younger than that) still owes this publish's values: it sends them
+        when the inhibit time runs out, before the next publish. The row waits for that frame
+        until then (plus :data:`LATE_MARGIN`, less than :data:`BURST_GAP`: a frame of the
+        next publish comes later); if none comes, the values did not change."""
         in_group = tuple(f.number for f in group.frames)
-        held: dict[int, float | None] = {}
-        for _, number in self._held.values():
-            if number in in_group:
+        waiting: dict[int, float] = {}
+        for number, inhibit in self._inhibits.items():
+            last = self._last_frame.get(number)
+            if number in in_group or last is None:
                 continue
-            held[number] = None if number == 0 else \
-                round(max(0.0, anchor.timestamp - self._last_frame[number]), 3)
-        data = ProcessData({key: sample for key, (sample, _) in self._held.items()},
+            age = anchor.timestamp - last
+            if age < inhibit:
+                waiting[number] = anchor.timestamp + inhibit - age + LATE_MARGIN
+        return _Pending(in_group, anchor, group.first, dict(self._held), waiting)
+
+    def _expire(self, now: float) -> None:
+        for pending in self._pending:
+            for number in [n for n, deadline in pending.waiting.items() if deadline < now]:
+                del pending.waiting[number]
+
+    def _emit(self) -> None:
+        while self._pending and not self._pending[0].waiting:
+            self._sink(self._row(self._pending.pop(0)))
+
+    def _row(self, pending: _Pending) -> AlignedRow:
+        anchor = pending.anchor
+        tpdos = (*pending.group, *sorted(pending.late))
+        held: dict[int, float | None] = {}
+        for sample, number in pending.values.values():
+            if number not in tpdos:
+                held[number] = None if number == 0 else \
+                    round(max(0.0, anchor.timestamp - sample.timestamp), 3)
+        data = ProcessData({key: sample for key, (sample, _) in pending.values.items()},
                            anchor.seq, anchor.received)
-        return AlignedRow(group.first, in_group, held, data,
-                          spread=anchor.timestamp - group.first)
+        return AlignedRow(pending.first, tpdos, held, data,
+                          spread=anchor.timestamp - pending.first,
+                          late={n: round(t, 4) for n, t in pending.late.items()})
 
 
 # -- output ---------------------------------------------------------------------------------
@@ -204,6 +281,7 @@ def row_record(t: float, row: AlignedRow, estimates: TwinEstimates | None,
         "twin_torque": d.twin_torque,
         "position_flags": flags(d.position_flags), "torque_flags": flags(d.torque_flags),
         "sample": {"tpdos": list(row.tpdos), "spread_ms": round(row.spread * 1000, 2),
+                   "late_ms": {f"TPDO{n}": round(t * 1000, 2) for n, t in row.late.items()},
                    "held": {f"TPDO{n}" if n else "sdo": age for n, age in row.held.items()}},
         "estimates": None if estimates is None else estimates.to_dict(),
         "estimates_age": None if estimates_age is None else round(estimates_age, 3),
@@ -335,6 +413,8 @@ class EstimateClock:
 #: Items of the monitor's queue: a row or an EMCY, from the notifier thread.
 MonitorEvent = AlignedRow | EmcyRecord
 
+#: How often a row that waits for a late frame is looked at (s).
+FLUSH_CYCLE = 0.02
 #: Seconds without any TPDO after which the monitor says so (once).
 NO_TPDO_WARNING = 2.0
 
@@ -373,7 +453,10 @@ def run_monitor(master: SvaMaster, view: MonitorView, limits: MonitorLimits, *,
     number_of = {lay.cob_id: lay.number for lay in layouts}
     seed = master.snapshot(fill_missing=True)  # what TPDO2 has not brought yet, by SDO
     events: queue.SimpleQueue[MonitorEvent] = queue.SimpleQueue()
-    aligner = SampleAligner(anchor_tpdo(layouts), events.put, seed=seed, numbers=number_of)
+    inhibits = {lay.number: int(getattr(lay.pdo_map, "inhibit_time", None) or 0) * 1e-4
+                for lay in layouts}  # CiA 301: in 100 us
+    aligner = SampleAligner(anchor_tpdo(layouts), events.put, seed=seed, numbers=number_of,
+                            inhibits=inhibits)
     clock, estimates = _Clock(), EstimateClock()
     est: TwinEstimates | None = None
     end = math.inf if limits.duration is None else clock.mono + limits.duration
@@ -385,8 +468,9 @@ def run_monitor(master: SvaMaster, view: MonitorView, limits: MonitorLimits, *,
         while (limits.count is None or view.rows < limits.count) \
                 and (now := time.monotonic()) < end:
             try:
-                event = events.get(timeout=min(0.25, end - now))
+                event = events.get(timeout=min(FLUSH_CYCLE, end - now))
             except queue.Empty:
+                aligner.flush(time.time())  # a row waiting for a frame that did not come
                 if not warned and view.rows == 0 and now - clock.mono > NO_TPDO_WARNING:
                     warned = True
                     logger.warning("no TPDO row from node 0x%02X within %g s (node not "

@@ -1,0 +1,121 @@
+"""The fast status of sva.master.status and the EDS mapping checked by the frames
+(sva.master.pdo.TpdoReceiver.assume_defaults), against the in-process node of conftest: how
+many SDO requests the status makes (counted on the bus by the FrameSpy), and that a device
+with another mapping is noticed and read."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+
+from sva.master import SvaMaster, TpdoConfig
+from sva.master.records import KEY_STATE, KEY_TWIN_POSITION
+from sva.node.app import ActuatorNode
+from sva.profile import Sva, cob
+
+from .conftest import NODE_ID, TIMEOUT, BusFactory, FrameSpy, node_state
+
+SDO_REQUEST = cob.sdo_rx(NODE_ID)
+POSITION = Sva.POSITION.value.key
+TORQUE = Sva.TORQUE.value.key
+#: SDO requests of a status when every TPDO came: error register and 0x1003:00.
+STATUS_READS = 2
+#: ... plus, at most, the objects of TPDO2 (6) and TPDO3 (2) when they did not come.
+STATUS_READS_MAX = STATUS_READS + 8
+ESTIMATE_READS = 9
+
+
+@pytest.fixture
+def fast(buses: BusFactory, node: ActuatorNode) -> Iterator[SvaMaster]:
+    """A master as ``svamaster status`` makes it: the EDS's mapping, checked by the frames."""
+    master = SvaMaster(buses(), NODE_ID, pdo_mapping="eds")
+    master.connect()
+    try:
+        yield master
+    finally:
+        master.close()
+
+
+def _requests(spy: FrameSpy) -> int:
+    spy.sync()
+    return spy.count(SDO_REQUEST)
+
+
+def test_the_mapping_costs_no_sdo_read(fast: SvaMaster, spy: FrameSpy) -> None:
+    before = _requests(spy)
+    fast.nmt("start")
+    fast.wait_for_process_data(TIMEOUT)
+    assert _requests(spy) == before
+    assert fast.pdo_mapping_assumed and fast.pdo_mapping_mismatch is None
+    assert fast.tpdo_mapping[1] == (POSITION, TORQUE)
+
+
+def test_status_makes_two_sdo_reads_once_the_tpdos_came(fast: SvaMaster, node: ActuatorNode,
+                                                        spy: FrameSpy) -> None:
+    fast.nmt("start")
+    fast.wait_for_process_data(TIMEOUT)
+    before = _requests(spy)
+    st = fast.status(estimates=False, pdo_window=TIMEOUT)
+    assert _requests(spy) - before == STATUS_READS
+    assert st.read_by_sdo == () and st.estimates is None
+    assert st.state == node_state(node) and st.error_register == 0
+    assert st.position is not None and st.twin_via == "tpdo"
+    before = _requests(spy)
+    st = fast.status(estimates=True, pdo_window=TIMEOUT)
+    assert _requests(spy) - before == STATUS_READS + ESTIMATE_READS
+    assert st.estimates is not None and 0.0 < st.estimates.eta_open.value <= 1.0
+
+
+def test_status_right_after_the_start_stays_within_its_reads(fast: SvaMaster,
+                                                             spy: FrameSpy) -> None:
+    # no wait for the TPDOs: those that did not come are read by SDO, never more than that
+    before = _requests(spy)
+    fast.nmt("start")
+    st = fast.status(estimates=False, pdo_window=0.0)
+    assert _requests(spy) - before <= STATUS_READS_MAX
+    assert st.state is not None
+
+
+def test_a_tpdo_of_another_length_makes_the_master_read_the_mapping(
+        buses: BusFactory, master: SvaMaster, node: ActuatorNode) -> None:
+    master.configure_pdos({1: TpdoConfig((POSITION,))})  # 4 bytes instead of the EDS's 8
+    with SvaMaster(buses(), NODE_ID, pdo_mapping="eds") as fast:
+        fast.nmt("start")
+        st = fast.status(estimates=False, pdo_window=TIMEOUT)
+        assert fast.pdo_mapping_mismatch is not None and "TPDO1" in fast.pdo_mapping_mismatch
+        assert not fast.pdo_mapping_assumed
+        assert fast.tpdo_mapping[1] == (POSITION,)  # the device's, read by SDO
+        assert st.position is not None and abs(st.position) < 1.0
+        assert st.torque is None  # not mapped any more: never polled
+
+
+def test_a_tpdo_the_eds_disables_makes_the_master_read_the_mapping(
+        buses: BusFactory, master: SvaMaster, node: ActuatorNode) -> None:
+    eta = (Sva.ETA_OPEN.key, Sva.ETA_CLOSE.key)
+    master.configure_pdos({4: TpdoConfig(eta, event_timer=20)})
+    with SvaMaster(buses(), NODE_ID, pdo_mapping="eds") as fast:
+        fast.nmt("start")
+        st = fast.status(estimates=True, pdo_window=TIMEOUT)
+        assert fast.pdo_mapping_mismatch is not None and "0x4A0" in fast.pdo_mapping_mismatch
+        assert fast.tpdo_mapping[4] == eta
+        assert st.estimates is not None and 0.0 < st.estimates.eta_open.value <= 1.0
+
+
+def test_a_remapping_of_the_same_length_needs_the_full_check(
+        buses: BusFactory, master: SvaMaster, node: ActuatorNode) -> None:
+    # what the frames cannot see (documented): the same COB-ID and length, swapped objects
+    master.configure_pdos({1: TpdoConfig((TORQUE, POSITION))})
+    with SvaMaster(buses(), NODE_ID, pdo_mapping="eds") as fast:
+        assert fast.pdo_mapping_assumed
+        assert not fast.verify_pdo_mapping()  # svamaster status --check-mapping
+        assert fast.tpdo_mapping[1] == (TORQUE, POSITION) and not fast.pdo_mapping_assumed
+
+
+def test_objects_of_a_missing_tpdo_come_by_sdo_and_say_so(fast: SvaMaster,
+                                                          node: ActuatorNode) -> None:
+    # --no-start on a PRE-OPERATIONAL node: no TPDO at all, the status objects by SDO
+    st = fast.status(estimates=False, pdo_window=0.0)
+    assert KEY_STATE in st.read_by_sdo and KEY_TWIN_POSITION in st.read_by_sdo
+    assert st.state == node_state(node) and st.twin_via == "sdo"
+    assert st.position is None and st.pdo_age is None  # position is never polled
