@@ -20,6 +20,11 @@ Variants: ``status`` (2 SDO reads + the objects of the TPDOs not seen within 50 
 (default ``/work/main/src`` when it exists), ``status`` of that source tree: the code before
 this change, measured by the same harness.
 
+Then (unless ``--no-stroke``) ``monitor --json`` of each source tree, started together as
+processes, over the same stroke (``svamaster open``): the time to the first row, and how far
+the reported position and the twin position of a row are apart while the valve moves (the
+same sample: a few hundredths of a degree; a twin up to 200 ms old: a degree or two).
+
 The node has no SDO counter of its own (sva.node.DeviceStats counts none), so the SDO
 requests are counted on the bus: a listener on the hub counts the frames to the node's SDO
 server (COB-ID 0x600 + node-ID) during each run; an expedited upload is one request.
@@ -238,6 +243,61 @@ def _ratio(values: list[float] | list[int], base: list[float] | list[int]) -> st
     return f"{statistics.median(values) / max(1e-9, statistics.median(base)):.2f}"
 
 
+# -- monitor: time to the first row, and sensor vs twin in a stroke --------------------------
+def _monitor(src: str, url: str, env: dict[str, str], duration: float
+             ) -> tuple[subprocess.Popen[str], list[tuple[float, str]], float]:
+    start = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "sva.cli.svamaster", "monitor", "--json",
+                             "--duration", str(duration), "--bus", url], env=env, text=True,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL)
+    lines: list[tuple[float, str]] = []
+
+    def read() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append((time.perf_counter() - start, line))
+
+    threading.Thread(target=read, daemon=True).start()
+    return proc, lines, start
+
+
+def _stroke_report(label: str, lines: list[tuple[float, str]]) -> None:
+    import json
+
+    rows = [json.loads(text) for _, text in lines if text.startswith("{") and '"state"' in text]
+    moving = [r for r in rows if r["state"] in ("S9_CLOSING", "S10_OPENING")
+              and r["position"] is not None and r["twin_position"] is not None]
+    # signed: the twin's own error in a stroke is systematic (it runs open loop), a twin of
+    # another sample than the sensor's scatters by up to the distance moved meanwhile
+    gaps = sorted(r["position"] - r["twin_position"] for r in moving)
+    first = lines[0][0] if lines else float("nan")
+    text = "no row in motion" if not gaps else (
+        f"position - twin in the stroke: median {statistics.median(gaps):+.2f} deg, "
+        f"p10..p90 {gaps[int(0.1 * (len(gaps) - 1))]:+.2f}..{gaps[int(0.9 * (len(gaps) - 1))]:+.2f}"
+        f" (scatter {gaps[int(0.9 * (len(gaps) - 1))] - gaps[int(0.1 * (len(gaps) - 1))]:.2f}), "
+        f"{len(moving)} rows")
+    print(f"  {label:<40} first row after {first * 1000:5.0f} ms; {text}")
+
+
+def _monitor_stroke(url: str, srcs: list[tuple[str, str]], cache: str | None) -> None:
+    """Every monitor at once, over the same stroke (open, or close if open already)."""
+    print("\nmonitor --json against the same stroke (as processes, started together):")
+    monitors = [(label, *_monitor(src, url, _env(src, cache), 16.0)) for label, src in srcs]
+    time.sleep(2.0)  # a bench, not a test: the monitors start, then the stroke
+    env = _env(SRC, cache)
+    for command in ("open", "close"):
+        proc = subprocess.run([sys.executable, "-m", "sva.cli.svamaster", command, "--bus",
+                               url, "--timeout", "30"], env=env, capture_output=True,
+                              text=True, timeout=60, stdin=subprocess.DEVNULL)
+        if proc.returncode == 0 and "after" in proc.stdout:
+            print(f"  stroke: {proc.stdout.strip()}")
+            break
+    for label, proc, lines, _ in monitors:
+        proc.wait(60)
+        _stroke_report(label, lines)
+
+
 def main() -> None:
     if len(sys.argv) > 2 and sys.argv[1] == "--child":
         child_main(sys.argv[2], sys.argv[4:])
@@ -249,6 +309,8 @@ def main() -> None:
                         else None, help="a source tree with the code to compare with ('' for "
                         "none; default /work/main/src if it exists)")
     parser.add_argument("--no-bytecode-cache", action="store_true")
+    parser.add_argument("--no-stroke", action="store_true",
+                        help="skip the monitors over a stroke")
     args = parser.parse_args()
     import can
 
@@ -265,13 +327,18 @@ def main() -> None:
             counter = SdoCounter()
             notifier = can.Notifier(bus, [counter], timeout=0.05)
             variants = _variants(args.old_src or None)
+            cache = None if args.no_bytecode_cache else tmp
             try:
-                _bench(url, variants, counter, args.runs,
-                       None if args.no_bytecode_cache else tmp)
+                _bench(url, variants, counter, args.runs, cache)
             finally:
                 notifier.stop()
                 bus.shutdown()
             _report(variants, args.runs)
+            if not args.no_stroke:
+                srcs = [("monitor", SRC)]
+                if args.old_src:
+                    srcs.append((f"old monitor ({args.old_src})", args.old_src))
+                _monitor_stroke(url, srcs, cache)
 
 
 if __name__ == "__main__":

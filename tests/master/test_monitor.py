@@ -6,8 +6,12 @@ from __future__ import annotations
 
 import io
 import json
+import os
+import shutil
 from types import SimpleNamespace
 from typing import Any, cast
+
+import pytest
 
 from sva.master.monitor import (
     TWIN_TORQUE_NOTE,
@@ -163,7 +167,13 @@ ESTIMATES = TwinEstimates(Estimate(0.874, 1.5e-6), Estimate(0.912, 1.7e-6),
                           Estimate(150.2, 0.08), Estimate(29.9, 0.07), 0)
 
 
-def test_a_terminal_gets_one_block_redrawn_in_place() -> None:
+def _width(monkeypatch: pytest.MonkeyPatch, columns: int) -> None:
+    monkeypatch.setattr(shutil, "get_terminal_size",
+                        lambda fallback=(0, 0): os.terminal_size((columns, 24)))
+
+
+def test_a_terminal_gets_one_block_redrawn_in_place(monkeypatch: pytest.MonkeyPatch) -> None:
+    _width(monkeypatch, 400)
     out = io.StringIO()
     view = MonitorView(out, as_json=False, tty=True, title="monitor")
     view.start()
@@ -242,3 +252,18 @@ def test_rows_come_out_in_order_while_one_waits() -> None:
     aligner.on_frame(frames.make(3, 0.010, {KEY_TWIN_POSITION: 1.0}))
     aligner.on_frame(frames.make(3, 0.2101, {KEY_TWIN_POSITION: 2.0}))  # first one expires
     assert [row.data.twin_position for row in rows] == [1.0, 2.0]
+
+
+def test_the_redrawn_block_fits_a_narrow_terminal(monkeypatch: pytest.MonkeyPatch) -> None:
+    # a line longer than the terminal wraps, and moving up by the count of lines written
+    # would then land inside the block: every line is cut or wrapped to the width
+    _width(monkeypatch, 60)
+    out = io.StringIO()
+    view = MonitorView(out, as_json=False, tty=True, title="monitor")
+    view.row(0.1, _row(), ESTIMATES, 0.0)
+    first = out.getvalue()
+    lines = first.split("\n")[:-1]
+    assert all(len(line.replace("\x1b[2K", "")) < 60 for line in lines)
+    assert sum(line.startswith("\x1b[2K      ") for line in lines) >= 2  # the note, wrapped
+    view.row(0.3, _row(), ESTIMATES, 0.2)
+    assert out.getvalue()[len(first):].startswith(f"\x1b[{len(lines)}F")

@@ -42,6 +42,8 @@ import json
 import logging
 import math
 import queue
+import shutil
+import textwrap
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -288,15 +290,15 @@ def row_record(t: float, row: AlignedRow, estimates: TwinEstimates | None,
     }
 
 
-def _estimates_text(e: TwinEstimates | None, age: float | None) -> str:
+def _estimates_lines(e: TwinEstimates | None, age: float | None) -> list[str]:
     if e is None:
-        return "estimates -"
-    return (f"eta open {e.eta_open.value:.3f} (var {e.eta_open.variance:.2g})  "
-            f"eta close {e.eta_close.value:.3f} (var {e.eta_close.variance:.2g})  "
+        return ["estimates -"]
+    when = "" if age is None else f"  [read {age:.1f} s ago]"
+    return [f"eta open {e.eta_open.value:.3f} (var {e.eta_open.variance:.2g})  "
+            f"eta close {e.eta_close.value:.3f} (var {e.eta_close.variance:.2g}){when}",
             f"Coulomb {e.coulomb_friction.value:.1f} Nm (var {e.coulomb_friction.variance:.3g})"
-            f"  process {e.process_torque_bias.value:.1f} Nm "
-            f"(var {e.process_torque_bias.variance:.3g})"
-            + ("" if age is None else f"  [{age:.1f} s ago]"))
+            f"  process torque {e.process_torque_bias.value:.1f} Nm "
+            f"(var {e.process_torque_bias.variance:.3g})"]
 
 
 def _plain_row(t: float, row: AlignedRow, e: TwinEstimates | None) -> str:
@@ -361,7 +363,8 @@ class MonitorView:
     def _block(self, t: float, row: AlignedRow, e: TwinEstimates | None,
                age: float | None) -> list[str]:
         d = row.data
-        tpdos = "+".join(f"TPDO{n}" for n in row.tpdos)
+        tpdos = "+".join(f"TPDO{n}" for n in row.tpdos) + "".join(
+            f" (TPDO{n} {t * 1000:.1f} ms later)" for n, t in row.late.items())
         return [
             f"{self.title}   {t:7.2f} s   row {self.rows}   (Ctrl-C stops)",
             f"state {_name(d.state):<14} sample: {tpdos} of one publish; held: "
@@ -371,12 +374,19 @@ class MonitorView:
             f"{_num(d.twin_position, '10.2f')} deg  {_flags(d.position_flags)}",
             f"torque   {_num(d.torque, '10.1f')}  {_source(d.torque_source):<7}"
             f"{_num(d.twin_torque, '10.1f')} Nm   {_flags(d.torque_flags)}",
-            _estimates_text(e, age),
+            *_estimates_lines(e, age),
             f"note: {TWIN_TORQUE_NOTE}",
             *(self._emcy or ["no EMCY"]),
         ]
 
     def _redraw(self, lines: list[str]) -> None:
+        """Move up over the last block and write this one, each line cleared first. Every
+        line is made to fit the terminal's width: a wrapped line would throw the count of
+        lines to move up over off."""
+        width = max(20, shutil.get_terminal_size((100, 24)).columns - 1)
+        lines = [part for line in lines
+                 for part in (textwrap.wrap(line, width, subsequent_indent="      ")
+                              if line.startswith("note:") else [line[:width]])]
         up = f"\x1b[{self._drawn}F" if self._drawn else ""
         body = "".join(f"\x1b[2K{line}\n" for line in lines)
         self._write(up + body + ("\x1b[J" if len(lines) < self._drawn else ""))
