@@ -15,17 +15,21 @@
   the caller gives (:meth:`SvaMaster.close` does not shut it down);
 * :mod:`sva.master.sdo`: typed SDO access, canopen's errors mapped to
   :class:`~sva.master.errors.SdoError`, transfers serialised by a lock;
-* :mod:`sva.master.pdo`: process data from the TPDOs only. The mapping is read from the
-  device (``node.tpdo.read()``) before the first use, after a boot-up of the node and after
-  :meth:`SvaMaster.configure_pdos`; canopen's PDO maps decode the frames into a thread-safe
-  process image (value, frame time stamp, receive time, frame number per object). Reported
-  position and torque are never polled by SDO;
+* :mod:`sva.master.pdo`: process data from the TPDOs only. The mapping is checked against
+  the EDS's default (17 SDO reads) and else read from the device (``node.tpdo.read()``)
+  before the first use, after a boot-up of the node and after
+  :meth:`SvaMaster.configure_pdos`; with ``pdo_mapping="eds"`` (``svamaster status`` and
+  ``monitor``) the EDS's default is taken with no SDO read and checked by the frames;
+  canopen's PDO maps decode the frames into a thread-safe process image (value, frame time
+  stamp, receive time, frame number per object). Reported position and torque are never
+  polled by SDO;
 * :mod:`sva.master.commands`: commands, GOTO and fault injection by SDO, and the waits
   (:meth:`SvaMaster.wait_for` is driven by the state received by TPDO, with its stale-state
   window :data:`STALE_STATE_WINDOW`);
 * :mod:`sva.master.watch`: EMCY records (also forwarded to canopen's ``node.emcy``),
   heartbeat and NMT;
 * :mod:`sva.master.status`: the :class:`~sva.master.records.Status` snapshot;
+  :mod:`sva.master.monitor`: the rows of ``svamaster monitor``, one per sample of the device;
 * :mod:`sva.master.records`: the values handed out. Every object, code and enum comes from
   :mod:`sva.profile`.
 

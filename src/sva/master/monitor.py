@@ -82,13 +82,21 @@ ESTIMATE_REFRESH = 1.0
 #: The objects a row shows (the anchor is chosen among the TPDOs carrying these).
 ROW_KEYS = (KEY_POSITION, KEY_TORQUE, KEY_TWIN_POSITION, KEY_TWIN_TORQUE)
 _MOVING = frozenset({State.S3_PRELOADING, State.S7_ESD, State.S9_CLOSING, State.S10_OPENING})
-#: Why sensor and twin torque differ at rest (see sva.twin.model.DigitalTwin.outputs and
-#: sva.firmware.trust.Trust.hydraulic_torque).
+#: Why sensor and twin torque differ at rest. The twin's torque at rest is the pressure its
+#: model trapped when the stroke ended (sva.twin.model.DigitalTwin.outputs); the sensor reads
+#: what the valve really holds. Before the twin has learned a stroke's efficiency (eta at its
+#: start value 0.72 against a plant's 0.88-0.91) it models more pump leakage, which grows
+#: with the pressure on the seat, and traps less: measured on a fresh node, -120 against
+#: -191 Nm after the first close, 224 against 251 Nm after the first open; -186 against -192
+#: and 247 against 249 Nm after the second ones. The torque sensor is checked against the
+#: torque of the measured chamber pressures (sva.firmware.trust.Trust.hydraulic_torque),
+#: never against the twin, so the gap is no fault.
 TWIN_TORQUE_NOTE = (
-    "at rest the twin torque is the pressure its model trapped at the end of the stroke "
-    "(Coulomb friction +/- process torque); the sensor reads the real seat/hold load, which "
-    "adds the seat friction (0x2201:0A, ~70 Nm closed): a gap, not a fault (the torque "
-    "sensor is checked against the chamber pressures, not the twin)")
+    "at rest the twin torque is the pressure its model trapped at the end of the stroke, the "
+    "sensor the load the valve really holds; until the twin has learned a stroke's "
+    "efficiency (the first open and close) it traps less (about 70 Nm less closed, 27 Nm "
+    "open), then within a few Nm. No fault: the torque sensor is checked against the "
+    "chamber pressures, not the twin")
 
 
 def anchor_tpdo(layouts: Iterable[TpdoLayout]) -> int | None:
@@ -366,7 +374,7 @@ class MonitorView:
         tpdos = "+".join(f"TPDO{n}" for n in row.tpdos) + "".join(
             f" (TPDO{n} {t * 1000:.1f} ms later)" for n, t in row.late.items())
         return [
-            f"{self.title}   {t:7.2f} s   row {self.rows}   (Ctrl-C stops)",
+            f"{t:7.2f} s  row {self.rows}  (Ctrl-C stops)  {self.title}",
             f"state {_name(d.state):<14} sample: {tpdos} of one publish; held: "
             f"{_held_text(row.held)}",
             f"{'':10}{'reported':>10}  {'source':<7}{'twin':>10}   sensor flags",
