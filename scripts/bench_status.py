@@ -250,7 +250,7 @@ def _monitor(src: str, url: str, env: dict[str, str], duration: float
     proc = subprocess.Popen([sys.executable, "-m", "sva.cli.svamaster", "monitor", "--json",
                              "--duration", str(duration), "--bus", url], env=env, text=True,
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL)
+                            stderr=subprocess.STDOUT)
     lines: list[tuple[float, str]] = []
 
     def read() -> None:
@@ -266,12 +266,15 @@ def _stroke_report(label: str, lines: list[tuple[float, str]]) -> None:
     import json
 
     rows = [json.loads(text) for _, text in lines if text.startswith("{") and '"state"' in text]
+    if not rows:
+        print(f"  {label}: no rows; its output: {''.join(t for _, t in lines)[-400:]!r}")
+        return
     moving = [r for r in rows if r["state"] in ("S9_CLOSING", "S10_OPENING")
               and r["position"] is not None and r["twin_position"] is not None]
     # signed: the twin's own error in a stroke is systematic (it runs open loop), a twin of
     # another sample than the sensor's scatters by up to the distance moved meanwhile
     gaps = sorted(r["position"] - r["twin_position"] for r in moving)
-    first = lines[0][0] if lines else float("nan")
+    first = next(t for t, text in lines if text.startswith("{"))
     text = "no row in motion" if not gaps else (
         f"position - twin in the stroke: median {statistics.median(gaps):+.2f} deg, "
         f"p10..p90 {gaps[int(0.1 * (len(gaps) - 1))]:+.2f}..{gaps[int(0.9 * (len(gaps) - 1))]:+.2f}"
@@ -280,19 +283,24 @@ def _stroke_report(label: str, lines: list[tuple[float, str]]) -> None:
     print(f"  {label:<40} first row after {first * 1000:5.0f} ms; {text}")
 
 
+def _stroke(url: str, env: dict[str, str], command: str) -> str:
+    proc = subprocess.run([sys.executable, "-m", "sva.cli.svamaster", command, "--bus", url,
+                           "--timeout", "30"], env=env, capture_output=True, text=True,
+                          timeout=60, stdin=subprocess.DEVNULL)
+    if proc.returncode != 0:
+        raise SystemExit(f"svamaster {command} failed: {proc.stderr}")
+    return proc.stdout.strip()
+
+
 def _monitor_stroke(url: str, srcs: list[tuple[str, str]], cache: str | None) -> None:
-    """Every monitor at once, over the same stroke (open, or close if open already)."""
-    print("\nmonitor --json against the same stroke (as processes, started together):")
-    monitors = [(label, *_monitor(src, url, _env(src, cache), 16.0)) for label, src in srcs]
-    time.sleep(2.0)  # a bench, not a test: the monitors start, then the stroke
+    """Every monitor at once, over the same stroke: the second opening, the twin trained by
+    a first open and close (before, its own error in the stroke is a degree or two)."""
     env = _env(SRC, cache)
-    for command in ("open", "close"):
-        proc = subprocess.run([sys.executable, "-m", "sva.cli.svamaster", command, "--bus",
-                               url, "--timeout", "30"], env=env, capture_output=True,
-                              text=True, timeout=60, stdin=subprocess.DEVNULL)
-        if proc.returncode == 0 and "after" in proc.stdout:
-            print(f"  stroke: {proc.stdout.strip()}")
-            break
+    print("\nmonitor --json over the same stroke (processes started together): "
+          f"{_stroke(url, env, 'open')}; {_stroke(url, env, 'close')} (training); then")
+    monitors = [(label, *_monitor(src, url, _env(src, cache), 18.0)) for label, src in srcs]
+    time.sleep(4.0)  # a bench, not a test: the monitors start (slowly here), then the stroke
+    print(f"  {_stroke(url, env, 'open')}")
     for label, proc, lines, _ in monitors:
         proc.wait(60)
         _stroke_report(label, lines)

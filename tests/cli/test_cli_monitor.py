@@ -96,3 +96,19 @@ def test_monitor_count_bounds_the_rows(line: Line) -> None:
     assert len(rows) == 2
     assert rows[0]["estimates"] is not None and rows[0]["estimates_age"] is not None
     assert rows[0]["sample_time"] < rows[1]["sample_time"]
+
+
+def test_readme_status_and_monitor_lines(line: Line) -> None:
+    # README, svamaster section: the status/monitor lines as written (SVA_BUS exported)
+    env = tool_env(line.home, SVA_BUS=line.url)
+    status = run_tool("svamaster", "status", env=env)
+    assert status.returncode == 0, status.stderr
+    assert status.stdout.startswith("node 0x20  NMT OPERATIONAL")
+    assert "error register 0x00" in status.stdout and "eta open" not in status.stdout
+    estimates = run_tool("svamaster", "status", "--estimates", env=env)
+    assert estimates.returncode == 0 and "eta open" in estimates.stdout, estimates.stderr
+    as_json = json.loads(run_tool("svamaster", "status", "--json", env=env).stdout)
+    assert as_json["estimates"] is None and as_json["error_history"] == []
+    rows = run_tool("svamaster", "monitor", "--json", "--count", "5", env=env)
+    assert rows.returncode == 0, rows.stderr
+    assert len([json.loads(text) for text in rows.stdout.splitlines()]) == 5
