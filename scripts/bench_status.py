@@ -100,7 +100,7 @@ def _wait_line(proc: subprocess.Popen[str], text: str, timeout: float) -> str:
 
     threading.Thread(target=read, daemon=True).start()
     if not done.wait(timeout) or not found:
-        raise SystemExit(f"no {text!r} from {proc.args} within {timeout:g} s")
+        raise SystemExit(f"no {text!r} from {proc.args!r} within {timeout:g} s")
     return found[0]
 
 
@@ -245,21 +245,27 @@ def _ratio(values: list[float] | list[int], base: list[float] | list[int]) -> st
 
 # -- monitor: time to the first row, and sensor vs twin in a stroke --------------------------
 def _monitor(src: str, url: str, env: dict[str, str], duration: float
-             ) -> tuple[subprocess.Popen[str], list[tuple[float, str]], float]:
+             ) -> tuple[subprocess.Popen[str], list[tuple[float, str]], threading.Event]:
+    """``monitor --json`` as a process; its lines with their times since the start, and an
+    event set at its first row (the old source tree has no ``--count``)."""
     start = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "sva.cli.svamaster", "monitor", "--json",
                              "--duration", str(duration), "--bus", url], env=env, text=True,
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT)
     lines: list[tuple[float, str]] = []
+    first_row = threading.Event()
 
     def read() -> None:
         assert proc.stdout is not None
         for line in proc.stdout:
             lines.append((time.perf_counter() - start, line))
+            if line.startswith("{"):
+                first_row.set()
+        first_row.set()  # ended without a row
 
     threading.Thread(target=read, daemon=True).start()
-    return proc, lines, start
+    return proc, lines, first_row
 
 
 def _stroke_report(label: str, lines: list[tuple[float, str]]) -> None:
@@ -292,6 +298,27 @@ def _stroke(url: str, env: dict[str, str], command: str) -> str:
     return proc.stdout.strip()
 
 
+def _first_rows(url: str, srcs: list[tuple[str, str]], cache: str | None, runs: int) -> None:
+    """Time from the process start to the first row of ``monitor --json``, each source tree
+    in turn, ``runs`` times (the process is stopped at its first row)."""
+    times: dict[str, list[float]] = {label: [] for label, _ in srcs}
+    for _ in range(runs):
+        for label, src in srcs:
+            proc, lines, first_row = _monitor(src, url, _env(src, cache), 30.0)
+            first_row.wait(60)
+            proc.terminate()
+            proc.wait(60)
+            first = [t for t, text in lines if text.startswith("{")]
+            if first:
+                times[label].append(first[0])
+    print(f"\nmonitor: time to the first row as a process ({runs} runs each, interleaved; "
+          "median / p90 ms)")
+    for label, values in times.items():
+        if values:
+            print(f"  {label:<40} {statistics.median(values) * 1000:6.0f} / "
+                  f"{_p90(values) * 1000:6.0f}")
+
+
 def _monitor_stroke(url: str, srcs: list[tuple[str, str]], cache: str | None) -> None:
     """Every monitor at once, over the same stroke: the second opening, the twin trained by
     a first open and close (before, its own error in the stroke is a degree or two)."""
@@ -301,7 +328,7 @@ def _monitor_stroke(url: str, srcs: list[tuple[str, str]], cache: str | None) ->
     monitors = [(label, *_monitor(src, url, _env(src, cache), 18.0)) for label, src in srcs]
     time.sleep(4.0)  # a bench, not a test: the monitors start (slowly here), then the stroke
     print(f"  {_stroke(url, env, 'open')}")
-    for label, proc, lines, _ in monitors:
+    for label, proc, lines, _ in monitors:  # they end by their --duration
         proc.wait(60)
         _stroke_report(label, lines)
 
@@ -346,6 +373,7 @@ def main() -> None:
                 srcs = [("monitor", SRC)]
                 if args.old_src:
                     srcs.append((f"old monitor ({args.old_src})", args.old_src))
+                _first_rows(url, srcs, cache, max(3, args.runs // 2))
                 _monitor_stroke(url, srcs, cache)
 
 
