@@ -285,10 +285,6 @@ def _state(state: Enum | None) -> str:
     return "-" if state is None else state.name
 
 
-def _newer_than(seq: int) -> Callable[[ProcessData], bool]:
-    return lambda data: data.seq != seq
-
-
 class Progress:
     """The progress display on stderr: one line rewritten in place on a terminal, else a
     line when the state changes and at most one per second."""
