@@ -97,7 +97,13 @@ class Firmware:
         self.last_command = Command.NONE
         self.booted = False
         self.readings: Readings | None = None
-        self.status: Status | None = None
+        # The status is built when someone reads it (a simulation reads it a few times per
+        # stroke, not every period): what the last period left to publish, and its Status.
+        self._publish: tuple[Readings, float, float, float] | None = None
+        self._status: Status | None = None
+        #: The friction estimate the last period published (Status.coulomb), kept without
+        #: building the Status: a stroke's record takes it when the stroke ends.
+        self.published_coulomb = 0.0
         self.transition_listeners: list[TransitionListener] = []
         self.stroke_listeners: list[StrokeListener] = []
         self._t = 0.0
@@ -137,7 +143,9 @@ class Firmware:
         self.twin.set_spring(preloaded)
         self.fsm.reset(state, readings.t)
         self.booted = True
-        status = self._process(readings, self.dt, anchor=plausible)
+        self._process(readings, self.dt, anchor=plausible)
+        status = self.status
+        assert status is not None  # just published
         self.drive = self.controller.update(state, self.target, status.position).drive
         log.info("t=%.2f firmware booted in %s at %.2f deg%s", readings.t, state.name,
                  readings.position, "" if plausible else " (position implausible)")
@@ -145,11 +153,38 @@ class Firmware:
 
     def step(self, readings: Readings, dt: float) -> tuple[DriveCommand, Status]:
         """One control period that ended with ``readings``: the next drive and the status."""
+        drive = self.advance(readings, dt)
+        status = self.status
+        assert status is not None  # just published
+        return drive, status
+
+    def advance(self, readings: Readings, dt: float) -> DriveCommand:
+        """:meth:`step` without building the period's :class:`Status` (read :attr:`status`
+        when it is needed: it is the same record, built from the same values)."""
         if not self.booted:
-            return self.drive, self.boot(readings)
+            self.boot(readings)
+            return self.drive
         self.twin.step(self.drive, readings.motor_speed, dt)
-        status = self._process(readings, dt, control=True)
-        return self.drive, status
+        self._process(readings, dt, control=True)
+        return self.drive
+
+    @property
+    def status(self) -> Status | None:
+        """What the last period published (None before the boot)."""
+        if self._status is None and self._publish is not None:
+            self._status = self._build_status(*self._publish)
+        return self._status
+
+    @property
+    def published_twin_torque(self) -> float:
+        """The twin's torque the last period published (Status.torque_twin)."""
+        return self._publish[3] if self._publish is not None else 0.0
+
+    def _freeze_status(self) -> None:
+        """Build the last period's status now: something is about to change what it shows
+        (a command, a setting), and it must show the period as it ended."""
+        if self._status is None and self._publish is not None:
+            self._status = self._build_status(*self._publish)
 
     # ---- commands ----------------------------------------------------------------------------
     @property
@@ -186,10 +221,12 @@ class Firmware:
         try:
             cmd = Command(cmd)
         except ValueError:
+            self._freeze_status()
             self.last_refusal = Refusal.UNKNOWN_COMMAND
             return self.last_refusal
         if cmd == Command.NONE:
             return Refusal.NONE
+        self._freeze_status()
         tgt = self._target_for(cmd, target)
         before = self.fsm.state
         ref, tr = self.fsm.command(cmd, self._guard_context(tgt), self.t)
@@ -208,6 +245,7 @@ class Firmware:
         return ref
 
     def set_target(self, deg: float) -> None:
+        self._freeze_status()
         self.target = float(deg)
 
     def update_settings(self, **changes: float) -> None:
@@ -216,7 +254,9 @@ class Firmware:
         Keys: max_speed_rpm, eos_tolerance_deg, stroke_timeout (controller); stuck_window,
         recovery_time, range_debounce (detector). Values are validated by the dataclasses.
         """
-        self.config = with_settings(self.config, changes, self._creep_design)
+        config = with_settings(self.config, changes, self._creep_design)
+        self._freeze_status()
+        self.config = config
         ctl, det = self.config.controller, self.config.detector
         self.supervisor.config = self.config
         self.controller.params = ctl
@@ -235,8 +275,9 @@ class Firmware:
 
     # ---- one period ------------------------------------------------------------------------
     def _process(self, r: Readings, dt: float, *, anchor: bool = False,
-                 control: bool = False) -> Status:
+                 control: bool = False) -> None:
         t = r.t
+        self.published_coulomb = self.est_friction.coulomb  # as the last period ended
         self._t = t
         self.readings = r
         twin = self.twin
@@ -262,8 +303,8 @@ class Firmware:
             # there): publish what the controller now believes, with the state it led to.
             feedback = self.channels["position"].value
             self.supervisor.record(feedback)
-        self.status = self._status(r, feedback, torque, twin_out.torque)
-        return self.status
+        self._publish = (r, feedback, torque, twin_out.torque)
+        self._status = None
 
     def _estimate(self, state: State, r: Readings, twin_deg: float) -> None:
         """Estimation, only in the causal states, only from samples every detector vouches for:
@@ -305,8 +346,8 @@ class Firmware:
             self._n_updates = n_updates
             self._push_parameters()
 
-    def _status(self, r: Readings, feedback: float, torque: float, twin_torque: float
-                ) -> Status:
+    def _build_status(self, r: Readings, feedback: float, torque: float, twin_torque: float
+                      ) -> Status:
         pos_ch, tq_ch = self.channels["position"], self.channels["torque"]
         eo, ec, ef = self.est_open, self.est_close, self.est_friction
         fvar = ef.filter.variance

@@ -37,6 +37,8 @@ _D = TypeVar("_D")
 #: (disagreement with the twin's level or rate, the efficiency step test): in motion they only
 #: make the sensor suspect, and the next rest decides which it was.
 PLANT_OR_SENSOR = frozenset({"twin", "rate", "step"})
+#: Detectors whose faults are gross (0 V, stuck): no offset to remember after them.
+_GROSS = frozenset({"range", "stuck"})
 
 
 class TwinUncertainty:
@@ -187,9 +189,9 @@ class Trust:
         hydraulic, hydraulic_sigma = self.hydraulic_torque(r)
         rate_sigma = self.twin_rate_sigma(r, twin_deg, twin_torque - hydraulic, hydraulic_sigma,
                                           at_rest)
-        feedback = pos_ch.update(Observation(
-            t, r.position, self._stuck_ref, twin_deg, self.uncertainty.sigma, at_rest,
-            twin_rate_sigma=rate_sigma), dt)
+        feedback = pos_ch.update(Observation(  # positional: cheaper, every period
+            t, r.position, self._stuck_ref, twin_deg, self.uncertainty.sigma, at_rest, True,
+            rate_sigma), dt)
         torque = tq_ch.update(Observation(
             t, r.torque, twin_torque, hydraulic, hydraulic_sigma, at_rest), dt)
         event = pos_ch.new_fault
@@ -199,9 +201,12 @@ class Trust:
             self._limit_vouching(tq_ch, tq_ch.new_fault, r.torque - hydraulic)
         block = self.config.detector.roughness_block
         for ch in (pos_ch, tq_ch):
+            if not ch.faulty:  # healthy: no offset to remember (the common case, first)
+                self._agreements[ch.name].vouch_limit = math.inf
+                continue
             since = ch.events[-1].t if ch.events else t
             still_rough = ch.verdicts.get("noise") == Verdict.FAULT and t - since > 1.5 * block
-            if not ch.faulty or ch.tripped & {"range", "stuck"} or still_rough:
+            if ch.tripped & _GROSS or still_rough:
                 # Healthy again, or the fault turned out gross: 0 V, stuck, or a noise burst
                 # (it trips the rest and twin tests a block before the roughness test, and
                 # stays rough; the jump of a bias step is rough for one block only): no offset

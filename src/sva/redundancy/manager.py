@@ -21,6 +21,7 @@ FLAG_RANGE = int(SensorFlags.OUT_OF_RANGE)
 FLAG_SUBSTITUTED = int(SensorFlags.SUBSTITUTED)
 FLAG_RESIDUAL = int(SensorFlags.RESIDUAL)
 FLAG_NOISY = int(SensorFlags.NOISY)
+_OK, _UNKNOWN, _FAULT = Verdict.OK, Verdict.UNKNOWN, Verdict.FAULT
 
 
 class Detector(Protocol):
@@ -75,24 +76,29 @@ class SensorChannel:
         ``obs.twin`` substitutes the reading while the sensor is declared faulty.
         """
         flags = 0
-        faults: list[str] = []
+        faults: list[str] | None = None  # allocated only when a detector objects
         onsets: list[float] = []
         evidence = True
         all_ok = True
         verdicts = self.verdicts
+        tripped = self.tripped
         for name, bit, det in self.detectors:
             verdict = det.update(obs)
             verdicts[name] = verdict
-            if verdict == Verdict.FAULT:
+            if verdict == _OK:
+                continue
+            if verdict == _FAULT:
                 flags |= bit
+                if faults is None:
+                    faults = []
                 faults.append(name)
                 onsets.append(det.onset)
                 all_ok = False
-            elif verdict == Verdict.UNKNOWN:
+            elif verdict == _UNKNOWN:
                 all_ok = False
-                if name in self.tripped:
+                if name in tripped:
                     evidence = False
-            elif verdict == Verdict.IDLE and name in self.tripped:
+            elif name in tripped:  # IDLE
                 evidence = False  # no opinion is not evidence that the sensor works again
         if faults:
             # A reference a detector is still building must not take in samples another

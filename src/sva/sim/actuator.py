@@ -86,8 +86,7 @@ class Actuator:
         fw = Firmware(self.config)
         fw.transition_listeners.append(self._on_transition)
         fw.stroke_listeners.append(self._on_stroke)
-        self.status = fw.boot(self.world.read())
-        self.truth = self.world.truth()
+        fw.boot(self.world.read())
         return fw
 
     def reset_firmware(self) -> None:
@@ -99,20 +98,37 @@ class Actuator:
     # ---- the loop ----------------------------------------------------------------------------
     def step(self) -> Sample:
         """Advance one control period."""
+        self.advance()
+        return self.sample
+
+    def advance(self) -> None:
+        """:meth:`step` without building its :class:`Sample` (the runner reads what it needs
+        every period and takes whole samples at the trace's resolution)."""
         fw = self.firmware
-        readings = self.world.exchange(fw.drive, self.dt)
-        _, self.status = fw.step(readings, self.dt)
-        truth = self.truth = self.world.truth()
+        world = self.world
+        fw.advance(world.exchange(fw.drive, self.dt), self.dt)
         rec = self._stroke
-        if rec is not None and self._steady_lo <= truth.position <= self._steady_hi:
-            s = rec.steady
-            rec.steady = (truth.t, truth.leaked) * 2 if s is None else \
-                (s[0], s[1], truth.t, truth.leaked)
-        return Sample(self.status, truth)
+        if rec is not None:
+            position = world.position
+            if self._steady_lo <= position <= self._steady_hi:
+                p = world.plant
+                s = rec.steady
+                rec.steady = (p.t, p.leaked) * 2 if s is None else (s[0], s[1], p.t, p.leaked)
+
+    @property
+    def status(self) -> Status:
+        """What the firmware published in the last period."""
+        status = self.firmware.status
+        assert status is not None  # booted in __init__
+        return status
+
+    @property
+    def truth(self) -> Truth:
+        return self.world.truth()
 
     @property
     def sample(self) -> Sample:
-        return Sample(self.status, self.truth)
+        return Sample(self.status, self.world.truth())
 
     # ---- what a test bench asks ------------------------------------------------------------
     @property
@@ -184,6 +200,6 @@ class Actuator:
         rec.eta_estimate = event.eta_estimate
         rec.eta_variance = event.eta_variance
         # The last published estimate (one period old: friction is updated per window).
-        rec.coulomb_estimate = self.status.coulomb
+        rec.coulomb_estimate = self.firmware.published_coulomb
         rec.coulomb_true = m.params.load.coulomb
         self.strokes.append(rec)

@@ -40,21 +40,22 @@ class CycleStats:
     torque_absdiff_max: float = 0.0
 
 
-def accumulate(c: CycleStats, sample: Sample, a: Actuator) -> None:
-    s, truth = sample
-    diff = abs(truth.position - s.position_twin)
+def accumulate(c: CycleStats, t: float, state: State, since: float, true_deg: float,
+               true_torque: float, twin_deg: float, twin_torque: float) -> None:
+    """One period of a cycle: the twin against the plant (floats: it runs every period)."""
+    diff = abs(true_deg - twin_deg)
     if diff > c.max_angle_diff:
         c.max_angle_diff = diff
-        c.t_max_angle_diff = s.t
-    lo, hi = TORQUE_WINDOW_DEG
-    if s.state in (S.S9_CLOSING, S.S10_OPENING) and \
-            s.t - a.firmware.fsm.since >= TORQUE_SETTLE_S and lo <= truth.position <= hi:
-        d = abs(truth.torque - s.torque_twin)
+        c.t_max_angle_diff = t
+    if state in (S.S9_CLOSING, S.S10_OPENING) and t - since >= TORQUE_SETTLE_S \
+            and TORQUE_WINDOW_DEG[0] <= true_deg <= TORQUE_WINDOW_DEG[1]:
+        d = abs(true_torque - twin_torque)
         c.torque_n += 1
-        c.torque_plant_sum += abs(truth.torque)
-        c.torque_twin_sum += abs(s.torque_twin)
+        c.torque_plant_sum += abs(true_torque)
+        c.torque_twin_sum += abs(twin_torque)
         c.torque_absdiff_sum += d
-        c.torque_absdiff_max = max(c.torque_absdiff_max, d)
+        if d > c.torque_absdiff_max:
+            c.torque_absdiff_max = d
 
 
 class RunLog:

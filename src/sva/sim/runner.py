@@ -16,7 +16,6 @@ from typing import Any
 from sva.profile import Command, Refusal, State
 from sva.sim.actuator import Actuator, Sample
 from sva.sim.report import (
-    FAULTY,
     REPORT_VERSION,
     CycleStats,
     RunLog,
@@ -141,7 +140,7 @@ class _CycleDriver:
                 self.phase = "wait_close"
                 mark(self.cycle, "end-open", now)
                 mark(self.cycle, "rest-open", now + 0.5 * spec.open_dwell)
-            elif not self._mid and a.truth.position >= self.mid_deg:
+            elif not self._mid and a.world.position >= self.mid_deg:
                 self._mid = True
                 mark(self.cycle, "mid-open", now)
         elif self.phase == "wait_close" and now >= self.next_t - 1e-9:
@@ -155,7 +154,7 @@ class _CycleDriver:
                 self.done += 1
                 mark(self.cycle, "end-close", now)
                 mark(self.cycle, "rest-close", now + 0.5 * spec.close_dwell)
-            elif not self._mid and a.truth.position <= self.mid_deg:
+            elif not self._mid and a.world.position <= self.mid_deg:
                 self._mid = True
                 mark(self.cycle, "mid-close", now)
 
@@ -332,8 +331,17 @@ def _setup(scenario: Scenario) -> tuple[Actuator, RunLog, _Events, _PlantSchedul
     return a, log, events, plant, cycle
 
 
-def run_scenario(scenario: Scenario) -> RunResult:
-    """Run ``scenario`` faster than real time; returns the report, the trace and the actuator."""
+def run_scenario(scenario: Scenario, progress: Callable[[float], None] | None = None
+                 ) -> RunResult:
+    """Run ``scenario`` faster than real time; returns the report, the trace and the actuator.
+
+    ``progress`` (if given) is called with the simulated time about every simulated 10 s.
+
+    The loop reads, every period, only what the report needs every period (the state, the
+    sources, the twin against the plant) as floats from the firmware and the world; whole
+    :class:`Sample` records (the firmware's Status with the truth) are built at the trace's
+    resolution and while a sensor is faulty.
+    """
     a, log, events, plant, cycle = _setup(scenario)
     trace = Trace()
     commands = sorted(scenario.commands, key=lambda c: c.t)
@@ -343,8 +351,12 @@ def run_scenario(scenario: Scenario) -> RunResult:
     next_trace = 0.0
     steps = round(scenario.duration / a.dt)
     prev_state = a.state
+    world = a.world
+    trace_period = scenario.trace_period
+    report_every = max(1, round(10.0 / a.dt))
+    opening, closing = S.S10_OPENING, S.S9_CLOSING
     wall0 = time.perf_counter()
-    for _ in range(steps):
+    for k in range(steps):
         now = a.t
         while ci < len(commands) and commands[ci].t <= now + 1e-9:
             c = commands[ci]
@@ -358,23 +370,28 @@ def run_scenario(scenario: Scenario) -> RunResult:
             events.poll(now)
         if now >= plant.next_update - 1e-9:
             plant.poll(now)
-        sample = a.step()
-        s = sample.status
+        a.advance()
+        fw = a.firmware
+        pos_ch, tq_ch = fw.channels["position"], fw.channels["torque"]
         # The common case (sensors trusted, nothing faulty) costs one test, not a call.
-        if s.position_source or s.torque_source or log.faulty_any or \
-                (s.position_flags | s.torque_flags) & FAULTY:
-            log.watch(sample)
+        if pos_ch.faulty or tq_ch.faulty or pos_ch.source or tq_ch.source or log.faulty_any:
+            log.watch(a.sample)
+        t = world.t
+        state = fw.fsm.state
         # Cycles start with each opening stroke.
-        if s.state == S.S10_OPENING and prev_state != S.S10_OPENING and \
-                prev_state != S.S9_CLOSING:
-            cur = CycleStats(len(cycles) + 1, s.t)
+        if state == opening and prev_state != opening and prev_state != closing:
+            cur = CycleStats(len(cycles) + 1, t)
             cycles.append(cur)
-        prev_state = s.state
+        prev_state = state
         if cur is not None:
-            accumulate(cur, sample, a)
-        if s.t >= next_trace - 1e-9:
-            trace.add(sample)
-            next_trace += scenario.trace_period
+            out = world.outputs
+            accumulate(cur, t, state, fw.fsm.since, math.degrees(out.angle), out.stem_torque,
+                       fw.twin.angle_deg, fw.published_twin_torque)
+        if t >= next_trace - 1e-9:
+            trace.add(a.sample)
+            next_trace += trace_period
+        if progress is not None and k % report_every == 0:
+            progress(t)
     wall = time.perf_counter() - wall0
     log.plant_changed = dict(plant.changed)
     report = build_report(scenario, a, cycles, log, wall, steps)

@@ -77,16 +77,24 @@ class Trend:
 
     def __init__(self, n: int) -> None:
         self.points: deque[tuple[float, float]] = deque(maxlen=n)
+        self._slope: float | None = 0.0  # None: to compute (it is read every period)
 
     def add(self, stroke: float, value: float) -> None:
         self.points.append((stroke, value))
+        self._slope = None
 
     def reset(self) -> None:
         self.points.clear()
+        self._slope = 0.0
 
     @property
     def slope_per_100(self) -> float:
         """0 until three points span more than one stroke."""
+        if self._slope is None:
+            self._slope = self._fit()
+        return self._slope
+
+    def _fit(self) -> float:
         pts = self.points
         if len(pts) < 3:
             return 0.0

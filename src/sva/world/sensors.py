@@ -96,32 +96,38 @@ class FaultState:
 class AnalogueSensor(FaultState):
     """One analogue sensor channel with its fault injection."""
 
-    __slots__ = ("_last", "_levels", "_span", "params")
+    __slots__ = ("_hi", "_last", "_levels", "_lo", "_span", "_std", "params")
 
     def __init__(self, params: SensorParams, noise: NoiseSource) -> None:
         super().__init__(noise)
         self.params = params
+        # The parameters as plain attributes: read() runs for every sensor every period.
+        self._lo, self._hi, self._std = params.range_lo, params.range_hi, params.noise_std
         self._span = params.range_hi - params.range_lo
         self._levels = 2**params.adc_bits - 1
         self._last = params.range_lo
 
     def read(self, true_value: float, t: float) -> float:
         """Sample the sensor at time t for the physical value ``true_value``."""
-        p = self.params
-        value = true_value + p.noise_std * self._noise.normal()
+        lo = self._lo
+        value = true_value + self._std * self._noise.normal()
         f = self.fault
         if f is not None:
             value, hold = self.apply(f, value, t, self._last)
             if hold:
                 return value
             if value == -math.inf:  # 0 V: exactly the bottom of the range
-                value = p.range_lo
+                value = lo
         # 0-10 V transmitter into the ADC: clip to the rails, quantise.
         if not math.isfinite(value):  # a broken transmitter saturates; NaN reads bottom
-            value = p.range_hi if value > 0.0 else p.range_lo
-        code = round((value - p.range_lo) / self._span * self._levels)
-        code = min(max(code, 0), self._levels)
-        reading = p.range_lo + code * self._span / self._levels
+            value = self._hi if value > 0.0 else lo
+        span, levels = self._span, self._levels
+        code = round((value - lo) / span * levels)
+        if code < 0:
+            code = 0
+        elif code > levels:
+            code = levels
+        reading = lo + code * span / levels
         self._last = reading
         return reading
 

@@ -69,6 +69,8 @@ class World:
             SensorId.POSITION: AnalogueSensor(sc.position, self._noise),
             SensorId.TORQUE: AnalogueSensor(sc.torque, self._noise),
         }
+        self._position_sensor = self.sensors[SensorId.POSITION]
+        self._torque_sensor = self.sensors[SensorId.TORQUE]
         self.pressure_sensors = [AnalogueSensor(sc.pressure, self._noise) for _ in range(4)]
         self.speed_sensor = SpeedSensor(sc.motor_speed_noise_rpm * RPM, self._noise)
         ps = self.pressure_sensors
@@ -105,17 +107,16 @@ class World:
         t = s.t
         out = self.model.outputs(s)
         self._outputs = out
-        pos = self.sensors[SensorId.POSITION].read(math.degrees(out.angle), t)
-        tq = self.sensors[SensorId.TORQUE].read(out.stem_torque, t)
-        ps = self.pressure_sensors
+        pos = self._position_sensor.read(math.degrees(out.angle), t)
+        tq = self._torque_sensor.read(out.stem_torque, t)
+        pa, pb, ps, pc = self.pressure_sensors
+        # Positional (the field order of Readings): cheaper than keywords, every period. The
+        # arguments are evaluated left to right: the noise is drawn in the documented order.
         return Readings(
-            t=t, position=pos, torque=tq,
-            p_a=ps[0].read(out.p_a / BAR, t), p_b=ps[1].read(out.p_b / BAR, t),
-            p_spring=ps[2].read(out.p_s / BAR, t), p_comp=ps[3].read(out.p_comp / BAR, t),
-            motor_speed=omega_meas,
-            motor_current=s.current
-            + self.config.sensors.motor_current_noise * self._noise.normal(),
-            oil_temperature=self.config.plant.environment.oil_temperature)
+            t, pos, tq, pa.read(out.p_a / BAR, t), pb.read(out.p_b / BAR, t),
+            ps.read(out.p_s / BAR, t), pc.read(out.p_comp / BAR, t), omega_meas,
+            s.current + self.config.sensors.motor_current_noise * self._noise.normal(),
+            self.config.plant.environment.oil_temperature)
 
     # ---- the plant changing under the firmware (wear, leaks, a jam: simulation only) -------
     def set_plant(self, params: PlantParams) -> None:
@@ -132,6 +133,16 @@ class World:
         self._outputs = self.model.outputs(self.plant)
 
     # ---- truth -----------------------------------------------------------------------------
+    @property
+    def outputs(self) -> PlantOutputs:
+        """The plant's outputs at the last sample (what the transmitters measured)."""
+        return self._outputs
+
+    @property
+    def position(self) -> float:
+        """deg, the valve's true angle at the last sample (:attr:`Truth.position`)."""
+        return math.degrees(self._outputs.angle)
+
     def truth(self) -> Truth:
         s, out = self.plant, self._outputs
         return Truth(t=s.t, position=math.degrees(out.angle), torque=out.stem_torque, x=s.x,
