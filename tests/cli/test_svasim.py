@@ -54,3 +54,36 @@ def test_list_cuts_descriptions_at_a_word(capsys: pytest.CaptureFixture[str]) ->
             assert len(shown) < len(words)
         assert shown == words[:len(shown)], line
         assert len(line.split(" s  ", 1)[1]) <= 90
+
+
+SHORT = "name: short\nduration: 8\ncycle: {start: 1, open_dwell: 1, close_dwell: 1, count: 1}\n"
+
+
+def test_json_report_on_stdout_progress_on_stderr(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str],
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    import sva.sim.progress
+
+    monkeypatch.setattr(sva.sim.progress, "DELAY_S", 0.0)  # show it even for a short run
+    sc = tmp_path / "short.yaml"
+    sc.write_text(SHORT)
+    rep = tmp_path / "r.json"
+    assert main(["run", str(sc), "--json", "--report", str(rep)]) == 0
+    out, err = capsys.readouterr()
+    report = json.loads(out)  # nothing but the report on stdout
+    assert report == json.loads(rep.read_text())
+    assert report["scenario"] == "short" and report["steps"] == 800
+    lines = err.splitlines()  # not a terminal: a line per 10 %
+    assert lines and lines[-1].startswith("short: 100 %  8/8 s simulated")
+    assert main(["run", str(sc), "--json", "--quiet"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["scenario"] == "short" and err == ""
+
+
+def test_run_is_silent_on_stderr_when_short(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    sc = tmp_path / "short.yaml"
+    sc.write_text(SHORT)
+    assert main(["run", str(sc)]) == 0
+    out, err = capsys.readouterr()
+    assert "scenario short: 8 s simulated" in out and err == ""

@@ -128,3 +128,27 @@ def test_a_results_file_of_another_sweep_is_refused(sweep_file: Path, tmp_path: 
     results.write_text(json.dumps({"index": 0, "sweep": "somethingelse"}) + "\n")
     with pytest.raises(ConfigError, match="different sweep"):
         run_sweep(load_sweep(sweep_file), results, max_workers=1)
+
+
+def test_results_do_not_depend_on_the_number_of_jobs(sweep_file: Path, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    serial, pooled = tmp_path / "j1" / "t", tmp_path / "j2" / "t"
+    assert main(["sweep", str(sweep_file), "--out", str(serial), "--jobs", "1",
+                 "--no-plot"]) == 0
+    table1 = capsys.readouterr().out
+    assert main(["sweep", str(sweep_file), "--out", str(pooled), "-j", "2", "--no-plot",
+                 "--quiet"]) == 0
+    table2 = capsys.readouterr().out
+    a, b = lines(serial.with_suffix(".jsonl")), lines(pooled.with_suffix(".jsonl"))
+    assert sorted(a) == [0, 1, 2, 3] and a == b
+    assert table1.replace(str(serial), "") == table2.replace(str(pooled), "")
+    assert serial.with_suffix(".md").read_text() == pooled.with_suffix(".md").read_text()
+
+
+@pytest.mark.parametrize("jobs", ["0", "-2", "two"])
+def test_bad_jobs_is_a_usage_error(sweep_file: Path, jobs: str,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["sweep", str(sweep_file), "--jobs", jobs])
+    assert exc.value.code == 2
+    assert "--jobs" in capsys.readouterr().err

@@ -2,16 +2,18 @@
 
     svasim run paper-1 --report report.json --plot out.png
     svasim run my-scenario.yaml --config actuator.yaml
+    svasim run healthy-1h --json > report.json   # progress on stderr, report on stdout
     svasim list
     svasim config            # the default configuration as YAML (every key, documented units)
     svasim validate FILE     # check a scenario or --config file without running it
-    svasim sweep examples/sweep-drift.yaml --out results/drift   # Monte-Carlo sweep
+    svasim sweep examples/sweep-drift.yaml --out results/drift --jobs 2   # Monte-Carlo sweep
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import textwrap
 from collections.abc import Sequence
@@ -28,6 +30,7 @@ from sva.cli.common import (
 )
 from sva.config.loader import ConfigError, to_plain
 from sva.config.schema import ActuatorConfig
+from sva.sim.progress import Progress
 from sva.sim.scenario import BUILTIN, load_config, load_scenario
 
 
@@ -83,7 +86,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
         scenario = dataclasses.replace(
             scenario, actuator=dataclasses.replace(scenario.actuator, seed=args.seed))
-    result = run_scenario(scenario)
+    progress = Progress(scenario.name, scenario.duration, None if args.quiet else sys.stderr)
+    result = run_scenario(scenario, progress.update)
+    progress.update(scenario.duration)
+    progress.finish()
+    if args.json:
+        sys.stdout.write(json.dumps(result.report, indent=2) + "\n")
     if args.report:
         Path(args.report).write_text(json.dumps(result.report, indent=2) + "\n",
                                      encoding="utf-8")
@@ -91,7 +99,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         from sva.sim.plot import plot_run
 
         plot_run(result.trace, result.report, args.plot)
-    if not args.quiet:
+    if not args.quiet and not args.json:
         print(_summary(result.report))
     return 0
 
@@ -127,7 +135,18 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from sva.sim.sweep import main_sweep
 
-    return main_sweep(args.file, args.out, args.workers, args.backend, plot=not args.no_plot)
+    return main_sweep(args.file, args.out, args.jobs, args.backend, plot=not args.no_plot,
+                      quiet=args.quiet)
+
+
+def _jobs(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, not {n}")
+    return n
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -142,7 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--plot", metavar="FILE", help="write the figure (PNG) here")
     run.add_argument("--config", metavar="FILE", help="actuator configuration YAML")
     run.add_argument("--seed", type=int, help="override the scenario's seed")
-    run.add_argument("--quiet", action="store_true", help="no summary on stdout")
+    run.add_argument("--json", action="store_true",
+                     help="the JSON report on stdout instead of the summary")
+    run.add_argument("--quiet", action="store_true",
+                     help="no summary on stdout, no progress on stderr")
     run.set_defaults(func=_cmd_run)
     sub.add_parser("list", help="list built-in scenarios").set_defaults(func=_cmd_list)
     sub.add_parser("config", help="print the default configuration").set_defaults(
@@ -155,10 +177,14 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", metavar="PREFIX",
                     help="results PREFIX.jsonl, table PREFIX.md, plot PREFIX.png "
                          "(default: the sweep file's name, here)")
-    sw.add_argument("--workers", type=int, metavar="N", help="processes (default: all cores)")
-    sw.add_argument("--backend", choices=("process", "dask"), default="process",
-                    help="process pool (default) or dask.distributed (if installed)")
+    sw.add_argument("-j", "--jobs", "--workers", dest="jobs", type=_jobs, metavar="N",
+                    help="runs at once, one process each (default: every core, "
+                         f"{os.cpu_count() or 1} here); results do not depend on it")
+    sw.add_argument("--backend", choices=("process", "serial", "dask"), default="process",
+                    help="process pool (default), serial (in this process) or "
+                         "dask.distributed (if installed; SVA_DASK_SCHEDULER)")
     sw.add_argument("--no-plot", action="store_true", help="no summary plot")
+    sw.add_argument("--quiet", action="store_true", help="no progress on stderr")
     sw.set_defaults(func=_cmd_sweep)
     return parser
 

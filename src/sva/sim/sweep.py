@@ -33,7 +33,6 @@ import math
 import os
 import statistics
 import sys
-import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import resources
@@ -44,6 +43,7 @@ import numpy as np
 import yaml
 
 from sva.config.loader import ConfigError, compose
+from sva.sim.progress import Progress
 
 SWEEP_KEYS = ("name", "base", "duration", "runs", "seed", "fault", "axes")
 TIMING_FIELDS = ("wall_time_s",)
@@ -273,14 +273,29 @@ def read_results(path: Path, key: str) -> dict[int, dict[str, Any]]:
     return done
 
 
+class _Serial(cf.Executor):
+    """Runs each task at its submission, in this process (``--jobs 1``: no pool to start)."""
+
+    def submit(self, fn: Any, /, *args: Any, **kwargs: Any) -> cf.Future[Any]:
+        fut: cf.Future[Any] = cf.Future()
+        try:
+            fut.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # handed to the caller through the future, as a pool does
+            fut.set_exception(exc)
+        return fut
+
+
 @contextlib.contextmanager
 def _executor(backend: str, workers: int) -> Iterator[cf.Executor]:
+    if backend == "serial" or (backend == "process" and workers == 1):
+        yield _Serial()
+        return
     if backend == "process":
         with cf.ProcessPoolExecutor(max_workers=workers) as ex:
             yield ex
         return
     if backend != "dask":
-        raise ConfigError(f"unknown backend {backend!r} (process or dask)")
+        raise ConfigError(f"unknown backend {backend!r} (process, serial or dask)")
     try:
         from distributed import Client
     except ImportError:
@@ -299,36 +314,50 @@ def _executor(backend: str, workers: int) -> Iterator[cf.Executor]:
         yield client.get_executor()
 
 
+def _as_done(futures: list[cf.Future[Any]]) -> Iterator[cf.Future[Any]]:
+    """The futures as they finish (a serial executor's are all finished: in their order)."""
+    if all(f.done() for f in futures):
+        return iter(futures)
+    return cf.as_completed(futures)
+
+
 def run_sweep(sweep: Sweep, results: Path, max_workers: int | None = None,
               backend: str = "process", progress: IO[str] | None = None
               ) -> dict[int, dict[str, Any]]:
-    """Run the sweep's missing runs into ``results`` (JSONL); returns every run by index."""
+    """Run the sweep's missing runs into ``results`` (JSONL); returns every run by index.
+
+    Each run is seeded from the master seed and its index (:func:`run_values`), so the
+    records do not depend on ``max_workers`` or on the backend; they are appended in the
+    order the runs finish (a killed sweep keeps every finished run) and read back by index.
+    """
     key = sweep.key
     done = read_results(results, key)
     todo = [i for i in range(sweep.total) if i not in done]
     workers = max_workers or os.cpu_count() or 1
     tasks = [(scenario_text(sweep, i), i, key, sweep.fault is not None) for i in todo]
-    t0 = time.perf_counter()
-    if tasks:
-        results.parent.mkdir(parents=True, exist_ok=True)
-        with _executor(backend, workers) as ex, results.open("a", encoding="utf-8") as out:
-            futures = [ex.submit(run_one, t) for t in tasks]
-            for n, fut in enumerate(cf.as_completed(futures), 1):
-                rec = fut.result()
-                out.write(json.dumps(rec) + "\n")
-                out.flush()  # a killed sweep keeps every finished run
-                done[rec["index"]] = rec
-                if progress is not None:
-                    el = time.perf_counter() - t0
-                    eta = el / n * (len(tasks) - n)
-                    progress.write(f"\r{sweep.name}: {len(done)}/{sweep.total} runs "
-                                   f"({n} now, {el:.0f} s, ~{eta:.0f} s to go)  ")
-                    progress.flush()
+    if not tasks:
         if progress is not None:
-            progress.write("\n")
-    elif progress is not None:
-        progress.write(f"{sweep.name}: all {sweep.total} runs already in {results}\n")
+            progress.write(f"{sweep.name}: all {sweep.total} runs already in {results}\n")
+        return done
+    results.parent.mkdir(parents=True, exist_ok=True)
+    bar = Progress(sweep.name, len(tasks), progress, unit="runs")
+    simulated = 0.0
+    with _executor(backend, workers) as ex, results.open("a", encoding="utf-8") as out:
+        futures = [ex.submit(run_one, t) for t in tasks]
+        for n, fut in enumerate(_as_done(futures), 1):
+            rec = fut.result()
+            out.write(json.dumps(rec) + "\n")
+            out.flush()  # a killed sweep keeps every finished run
+            done[rec["index"]] = rec
+            simulated += rec["duration_s"]
+            bar.update(n, simulated)
+    bar.finish()
     return done
+
+
+def throughput(runs: list[dict[str, Any]], wall: float) -> float:
+    """Simulated hours per wall hour of a sweep's runs that took ``wall`` s in all."""
+    return sum(r["duration_s"] for r in runs) / wall if wall > 0 else math.inf
 
 
 # ---- the summary --------------------------------------------------------------------------
@@ -413,12 +442,13 @@ def plot_summary(rows: list[dict[str, Any]], path: Path) -> str | None:
 
 
 def main_sweep(file: str, out: str | None, max_workers: int | None, backend: str,
-               plot: bool = True) -> int:
+               plot: bool = True, quiet: bool = False) -> int:
     """``svasim sweep``: run, then the table on stdout and in ``<out>.md`` (+ ``<out>.png``)."""
     sweep = load_sweep(file)
     prefix = Path(out) if out else Path(Path(file).stem)
     results = prefix.with_suffix(".jsonl")
-    runs = run_sweep(sweep, results, max_workers, backend, progress=sys.stderr)
+    runs = run_sweep(sweep, results, max_workers, backend,
+                     progress=None if quiet else sys.stderr)
     table = markdown(summarise(runs), sweep.name)
     prefix.with_suffix(".md").write_text(table, encoding="utf-8")
     sys.stdout.write(table)
