@@ -73,12 +73,13 @@ class StuckAtDetector:
         buf.append((t, value, reference))
         # Monotonic deques give the window's max and min in O(1) amortised.
         hi, lo = self._max, self._min
+        item = (t, value)  # one tuple for both (immutable)
         while hi and hi[-1][1] <= value:
             hi.pop()
-        hi.append((t, value))
+        hi.append(item)
         while lo and lo[-1][1] >= value:
             lo.pop()
-        lo.append((t, value))
+        lo.append(item)
         horizon = t - self.window - 1e-9
         while buf[0][0] < horizon:
             buf.popleft()

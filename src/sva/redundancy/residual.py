@@ -42,7 +42,7 @@ import math
 from collections import deque
 
 from scipy import integrate
-from scipy.stats import chi2, norm
+from scipy.stats import chi2
 
 from sva.redundancy.detectors import Observation, Verdict
 
@@ -75,10 +75,24 @@ def cusum_threshold(k: float, arl0: float) -> float:
     return hi
 
 
+_SQRT2 = math.sqrt(2.0)
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+
+
+def _norm_cdf(x: float) -> float:
+    return 0.5 * math.erfc(-x / _SQRT2)
+
+
 def range_below_probability(w: float, n: int) -> float:
-    """P(max - min of n i.i.d. N(0, 1) samples < w): the chance a live sensor looks flat."""
+    """P(max - min of n i.i.d. N(0, 1) samples < w): the chance a live sensor looks flat.
+
+    The normal density and distribution are written with math.exp and math.erfc: scipy.stats'
+    cost ~1 s per firmware start in the quadrature (every svasim run, every sweep worker);
+    the thresholds :func:`flat_line_threshold` finds are the same to the last bit (checked for
+    windows of 11 to 301 samples at 0.01 to 1 false alarms per hour)."""
     def density(x: float) -> float:
-        return float(n * norm.pdf(x) * (norm.cdf(x + w) - norm.cdf(x)) ** (n - 1))
+        return n * (_INV_SQRT_2PI * math.exp(-0.5 * x * x)) * (
+            _norm_cdf(x + w) - _norm_cdf(x)) ** (n - 1)
 
     return float(integrate.quad(density, -10.0, 10.0, limit=200)[0])
 
@@ -133,6 +147,7 @@ class RestCusum:
         self._n = 0
         self._hi = self._lo = 0.0
         self._hi_zero = self._lo_zero = 0.0
+        self._clean = True  # nothing to reset until the next sample at rest
 
     @property
     def ready(self) -> bool:
@@ -147,8 +162,10 @@ class RestCusum:
 
     def update(self, obs: Observation) -> Verdict:
         if not obs.at_rest:
-            self.reset()
+            if not self._clean:  # in motion every period: reset once
+                self.reset()
             return Verdict.IDLE
+        self._clean = False
         if self.reference is None:
             self._sum += obs.value
             self._n += 1
@@ -284,6 +301,7 @@ class TwinRate:
         self.dt = dt
         self.n_sigma = n_sigma
         self._slopes = tuple(_Slope(n, dt) for n in windows)
+        self._clean = True
         self._since = 0.0  # start of the present run of comparable samples
         self.onset = 0.0
         self.last_ratio = 0.0
@@ -291,12 +309,15 @@ class TwinRate:
     def reset(self) -> None:
         for s in self._slopes:
             s.reset()
+        self._clean = True  # nothing to reset until the next comparable sample
 
     def update(self, obs: Observation) -> Verdict:
         if not math.isfinite(obs.twin_rate_sigma):
-            self.reset()
+            if not self._clean:  # every period at rest: reset once
+                self.reset()
             self._since = obs.t
             return Verdict.IDLE  # not in steady motion: no opinion
+        self._clean = False
         r = obs.value - obs.twin
         verdict = Verdict.IDLE  # until a window is full
         ratio = 0.0
