@@ -1,57 +1,166 @@
 #!/usr/bin/env python3
-"""Benchmark: how much faster than real time the actuator loop runs (svasim, no bus).
+"""Benchmark: how much faster than real time svasim runs, and a sweep's throughput.
 
-    .venv/bin/python scripts/bench_sim.py [--repeat 3] [paper-1 paper-2 ...]
+    .venv/bin/python scripts/bench_sim.py [--base DIR] [--repeat 3] [--rounds 2]
+                                          [--no-sweep] [paper-1 healthy-1h ...]
 
-Reports, per scenario, the wall time and the process CPU time of each run and the real-time
-factor (simulated seconds / wall seconds), median over the repeats, all measured in this run.
+Every figure is measured in this one run, side by side:
+
+* per scenario, the real-time factor (simulated s / wall s of ``run_scenario``, median of
+  ``--repeat`` runs in one process) and its CPU time, in a child process per tree and round,
+  the trees alternating (this tree, and ``--base``: another checkout, e.g. a worktree of the
+  commit before a change, ``git worktree add /work/wt/simbase main``); also the first
+  actuator's construction in a fresh process (the detector design it computes once);
+* a small sweep (``--sweep-runs`` runs of ``--sweep-duration`` s of paper-1) with
+  ``--jobs`` 1 and 2: simulated hours per wall hour, pool start and every run included
+  (the simulation's modules imported before the clock starts).
+
+On a loaded machine the absolute figures are noisy: read the ratios of the same round.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
+import subprocess
 import sys
-import time
+import tempfile
+from pathlib import Path
+from typing import Any
 
+HERE = Path(__file__).resolve().parent.parent
+
+#: Run in a child with PYTHONPATH=<tree>/src: the same code measures either tree.
+CHILD = r"""
+import json, statistics, sys, time
 from sva.sim.runner import run_scenario
 from sva.sim.scenario import load_scenario
+from sva.sim.actuator import Actuator
+name, repeat = sys.argv[1], int(sys.argv[2])
+sc = load_scenario(name)
+t0 = time.perf_counter()
+Actuator(sc.actuator)  # the first in this process: designs the detectors
+setup = time.perf_counter() - t0
+walls, cpus = [], []
+for _ in range(repeat):
+    c0, w0 = time.process_time(), time.perf_counter()
+    run_scenario(sc)
+    walls.append(time.perf_counter() - w0)
+    cpus.append(time.process_time() - c0)
+print(json.dumps({"setup_s": setup, "wall_s": statistics.median(walls),
+                  "cpu_s": statistics.median(cpus), "walls": walls,
+                  "duration_s": sc.duration,
+                  "steps": round(sc.duration / sc.actuator.controller.period)}))
+"""
+
+SWEEP = """name: bench
+base: paper-1
+duration: {duration}
+runs: {runs}
+seed: 11
+"""
+
+#: The sweep in a child: this tree, jobs 1 and 2 (fresh results files: everything runs).
+SWEEP_CHILD = r"""
+import json, sys, time
+from pathlib import Path
+from sva.sim.sweep import load_sweep, run_sweep, throughput
+import sva.sim.runner  # imported before the clock starts, for either number of jobs
+sweep = load_sweep(sys.argv[1])
+out = {}
+for jobs in map(int, sys.argv[3:]):
+    results = Path(sys.argv[2]) / f"jobs{jobs}.jsonl"
+    t0 = time.perf_counter()
+    runs = run_sweep(sweep, results, max_workers=jobs)
+    wall = time.perf_counter() - t0
+    out[jobs] = {"wall_s": wall, "runs": len(runs),
+                 "sim_h_per_wall_h": throughput(list(runs.values()), wall)}
+print(json.dumps(out))
+"""
+
+
+def _child(tree: Path, code: str, *args: str) -> dict[str, Any]:
+    env = {**os.environ, "PYTHONPATH": str(tree / "src")}
+    out = subprocess.run([sys.executable, "-c", code, *args], env=env, check=True,
+                         capture_output=True, text=True, timeout=3600)
+    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def bench_runs(trees: dict[str, Path], names: list[str], repeat: int, rounds: int
+               ) -> list[dict[str, Any]]:
+    rows = []
+    for name in names:
+        for rnd in range(1, rounds + 1):
+            for label, tree in trees.items():
+                r = _child(tree, CHILD, name, str(repeat))
+                rows.append({"scenario": name, "tree": label, "round": rnd, **r,
+                             "rtf_wall": r["duration_s"] / r["wall_s"],
+                             "rtf_cpu": r["duration_s"] / r["cpu_s"],
+                             "us_per_step": 1e6 * r["wall_s"] / r["steps"]})
+    return rows
+
+
+def bench_sweep(runs: int, duration: float) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / "bench.yaml"
+        f.write_text(SWEEP.format(duration=duration, runs=runs), encoding="utf-8")
+        out = _child(HERE, SWEEP_CHILD, str(f), tmp, "1", "2")
+    return {"runs": runs, "duration_s": duration, "jobs": out}
+
+
+def _print(rows: list[dict[str, Any]], sweep: dict[str, Any] | None, repeat: int) -> None:
+    print(f"python {sys.version.split()[0]} on {platform.machine()}, {os.cpu_count()} cores; "
+          f"median of {repeat} runs per process")
+    print(f"{'scenario':12s} {'tree':6s} {'round':>5s} {'wall s':>7s} {'cpu s':>7s} "
+          f"{'x real time':>11s} {'x (cpu)':>8s} {'us/period':>9s} {'setup s':>8s}")
+    for r in rows:
+        print(f"{r['scenario']:12s} {r['tree']:6s} {r['round']:5d} {r['wall_s']:7.2f} "
+              f"{r['cpu_s']:7.2f} {r['rtf_wall']:11.0f} {r['rtf_cpu']:8.0f} "
+              f"{r['us_per_step']:9.1f} {r['setup_s']:8.2f}")
+    trees = sorted({r["tree"] for r in rows})
+    if "base" in trees:
+        print("speed-up (base cpu / this cpu, same round):")
+        for name in dict.fromkeys(r["scenario"] for r in rows):
+            ratios = []
+            for rnd in sorted({r["round"] for r in rows}):
+                by = {r["tree"]: r for r in rows if r["scenario"] == name and r["round"] == rnd}
+                ratios.append(by["base"]["cpu_s"] / by["this"]["cpu_s"])
+            print(f"  {name:12s} " + "  ".join(f"{x:.2f}x" for x in ratios)
+                  + f"  (median {statistics.median(ratios):.2f}x)")
+    if sweep:
+        print(f"sweep: {sweep['runs']} runs of {sweep['duration_s']:.0f} s (paper-1), "
+              "simulated hours per wall hour:")
+        for jobs, s in sweep["jobs"].items():
+            print(f"  --jobs {jobs}: {s['wall_s']:6.2f} s wall  {s['sim_h_per_wall_h']:7.0f}")
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenarios", nargs="*", default=["paper-1", "paper-2"])
+    p.add_argument("scenarios", nargs="*", default=["paper-1", "healthy-1h"])
     p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--base", type=Path, help="another checkout to measure alongside")
+    p.add_argument("--no-sweep", action="store_true")
+    p.add_argument("--sweep-runs", type=int, default=8)
+    p.add_argument("--sweep-duration", type=float, default=60.0)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
-    results = []
-    for name in args.scenarios:
-        sc = load_scenario(name)
-        walls, cpus = [], []
-        for _ in range(args.repeat):
-            c0, w0 = time.process_time(), time.perf_counter()
-            run_scenario(sc)
-            walls.append(time.perf_counter() - w0)
-            cpus.append(time.process_time() - c0)
-        steps = round(sc.duration / sc.actuator.controller.period)
-        w, c = statistics.median(walls), statistics.median(cpus)
-        results.append({"scenario": name, "simulated_s": sc.duration, "steps": steps,
-                        "wall_s": w, "cpu_s": c, "rtf_wall": sc.duration / w,
-                        "rtf_cpu": sc.duration / c, "us_per_step": 1e6 * w / steps,
-                        "walls": walls})
+    trees = {"this": HERE}
+    if args.base is not None:
+        if not (args.base / "src" / "sva").is_dir():
+            p.error(f"--base {args.base}: no src/sva there")
+        trees = {"base": args.base.resolve(), "this": HERE}
+    rows = bench_runs(trees, args.scenarios, args.repeat, args.rounds)
+    sweep = None if args.no_sweep else bench_sweep(args.sweep_runs, args.sweep_duration)
     if args.json:
         print(json.dumps({"python": sys.version.split()[0], "machine": platform.machine(),
-                          "results": results}, indent=2))
+                          "cores": os.cpu_count(), "runs": rows, "sweep": sweep}, indent=2))
         return 0
-    print(f"python {sys.version.split()[0]} on {platform.machine()}, median of {args.repeat}")
-    print(f"{'scenario':12s} {'sim s':>7s} {'wall s':>7s} {'cpu s':>7s} {'x real time':>12s}"
-          f" {'us/period':>10s}")
-    for r in results:
-        print(f"{r['scenario']:12s} {r['simulated_s']:7.0f} {r['wall_s']:7.2f} {r['cpu_s']:7.2f}"
-              f" {r['rtf_wall']:12.0f} {r['us_per_step']:10.1f}")
+    _print(rows, sweep, args.repeat)
     return 0
 
 

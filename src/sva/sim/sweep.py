@@ -340,6 +340,9 @@ def run_sweep(sweep: Sweep, results: Path, max_workers: int | None = None,
             progress.write(f"{sweep.name}: all {sweep.total} runs already in {results}\n")
         return done
     results.parent.mkdir(parents=True, exist_ok=True)
+    # Imported here, once: forked pool workers inherit it instead of each importing the
+    # simulation (scipy included) before its first run.
+    import sva.sim.runner  # noqa: F401
     bar = Progress(sweep.name, len(tasks), progress, unit="runs")
     simulated = 0.0
     with _executor(backend, workers) as ex, results.open("a", encoding="utf-8") as out:
