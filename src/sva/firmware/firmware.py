@@ -172,7 +172,7 @@ class Firmware:
     def status(self) -> Status | None:
         """What the last period published (None before the boot)."""
         if self._status is None and self._publish is not None:
-            self._status = self._build_status(*self._publish)
+            self._status = _build_status(self, *self._publish)
         return self._status
 
     @property
@@ -184,7 +184,7 @@ class Firmware:
         """Build the last period's status now: something is about to change what it shows
         (a command, a setting), and it must show the period as it ended."""
         if self._status is None and self._publish is not None:
-            self._status = self._build_status(*self._publish)
+            self._status = _build_status(self, *self._publish)
 
     # ---- commands ----------------------------------------------------------------------------
     @property
@@ -346,31 +346,6 @@ class Firmware:
             self._n_updates = n_updates
             self._push_parameters()
 
-    def _build_status(self, r: Readings, feedback: float, torque: float, twin_torque: float
-                      ) -> Status:
-        pos_ch, tq_ch = self.channels["position"], self.channels["torque"]
-        eo, ec, ef = self.est_open, self.est_close, self.est_friction
-        fvar = ef.filter.variance
-        flags = (EstimatorFlags.OPEN_FROZEN if eo.filter.frozen else 0) \
-            | (EstimatorFlags.CLOSE_FROZEN if ec.filter.frozen else 0) \
-            | (EstimatorFlags.FRICTION_FROZEN if ef.filter.frozen else 0)
-        return Status(
-            t=r.t, state=self.fsm.state, last_refusal=self.last_refusal,
-            last_command=self.last_command, target=self.target,
-            position=feedback, position_source=pos_ch.source, position_sensor=r.position,
-            position_twin=self.twin.angle_deg,
-            torque=torque, torque_source=tq_ch.source, torque_sensor=r.torque,
-            torque_twin=twin_torque,
-            p_a=r.p_a, p_b=r.p_b, p_spring=r.p_spring, p_comp=r.p_comp,
-            oil_temperature=r.oil_temperature,
-            motor_speed_rpm=r.motor_speed / RPM,
-            motor_current=r.motor_current,
-            eta_open=eo.eta, eta_open_var=eo.variance, eta_close=ec.eta,
-            eta_close_var=ec.variance, coulomb=ef.coulomb, coulomb_var=float(fvar[0]),
-            process_torque=ef.process_torque, process_torque_var=float(fvar[1]),
-            estimator_flags=int(flags), position_flags=pos_ch.flags(),
-            torque_flags=tq_ch.flags(), **self.wear.status_fields(eo, ec, ef))
-
     # ---- supervision -----------------------------------------------------------------------
     def _preloaded(self, r: Readings) -> bool:
         c, p = self.config.controller, self.config.plant
@@ -495,3 +470,31 @@ class Firmware:
             feedback_source=pos_ch.source, eta_estimate=est.eta, eta_variance=est.variance)
         for listener in list(self.stroke_listeners):
             listener(summary)
+
+
+def _build_status(fw: Firmware, r: Readings, feedback: float, torque: float,
+                  twin_torque: float) -> Status:
+    """The Status a period ended with: ``fw`` as the period left it, and what the period
+    computed (built when read: see :attr:`Firmware.status`)."""
+    pos_ch, tq_ch = fw.channels["position"], fw.channels["torque"]
+    eo, ec, ef = fw.est_open, fw.est_close, fw.est_friction
+    fvar = ef.filter.variance
+    flags = (EstimatorFlags.OPEN_FROZEN if eo.filter.frozen else 0) \
+        | (EstimatorFlags.CLOSE_FROZEN if ec.filter.frozen else 0) \
+        | (EstimatorFlags.FRICTION_FROZEN if ef.filter.frozen else 0)
+    return Status(
+        t=r.t, state=fw.fsm.state, last_refusal=fw.last_refusal,
+        last_command=fw.last_command, target=fw.target,
+        position=feedback, position_source=pos_ch.source, position_sensor=r.position,
+        position_twin=fw.twin.angle_deg,
+        torque=torque, torque_source=tq_ch.source, torque_sensor=r.torque,
+        torque_twin=twin_torque,
+        p_a=r.p_a, p_b=r.p_b, p_spring=r.p_spring, p_comp=r.p_comp,
+        oil_temperature=r.oil_temperature,
+        motor_speed_rpm=r.motor_speed / RPM,
+        motor_current=r.motor_current,
+        eta_open=eo.eta, eta_open_var=eo.variance, eta_close=ec.eta,
+        eta_close_var=ec.variance, coulomb=ef.coulomb, coulomb_var=float(fvar[0]),
+        process_torque=ef.process_torque, process_torque_var=float(fvar[1]),
+        estimator_flags=int(flags), position_flags=pos_ch.flags(),
+        torque_flags=tq_ch.flags(), **fw.wear.status_fields(eo, ec, ef))

@@ -352,6 +352,8 @@ def run_scenario(scenario: Scenario, progress: Callable[[float], None] | None = 
     steps = round(scenario.duration / a.dt)
     prev_state = a.state
     world = a.world
+    fw = a.firmware
+    pos_ch, tq_ch = fw.channels["position"], fw.channels["torque"]
     trace_period = scenario.trace_period
     report_every = max(1, round(10.0 / a.dt))
     opening, closing = S.S10_OPENING, S.S9_CLOSING
@@ -371,8 +373,9 @@ def run_scenario(scenario: Scenario, progress: Callable[[float], None] | None = 
         if now >= plant.next_update - 1e-9:
             plant.poll(now)
         a.advance()
-        fw = a.firmware
-        pos_ch, tq_ch = fw.channels["position"], fw.channels["torque"]
+        if a.firmware is not fw:  # booted (or reset): its channels
+            fw = a.firmware
+            pos_ch, tq_ch = fw.channels["position"], fw.channels["torque"]
         # The common case (sensors trusted, nothing faulty) costs one test, not a call.
         if pos_ch.faulty or tq_ch.faulty or pos_ch.source or tq_ch.source or log.faulty_any:
             log.watch(a.sample)

@@ -47,6 +47,14 @@ class NoiseSource:
         self._i += 1
         return value
 
+    def normals(self, n: int) -> list[float]:
+        """The next ``n`` samples: the same numbers as ``n`` calls of :meth:`normal`."""
+        i = self._i
+        if i + n <= len(self._buf):
+            self._i = i + n
+            return self._buf[i:i + n]
+        return [self.normal() for _ in range(n)]
+
 
 class FaultState:
     """An injectable fault on one measurement channel (shared by every kind of channel).
@@ -96,13 +104,13 @@ class FaultState:
 class AnalogueSensor(FaultState):
     """One analogue sensor channel with its fault injection."""
 
-    __slots__ = ("_hi", "_last", "_levels", "_lo", "_span", "_std", "params")
+    __slots__ = ("_hi", "_last", "_levels", "_lo", "_span", "noise_std", "params")
 
     def __init__(self, params: SensorParams, noise: NoiseSource) -> None:
         super().__init__(noise)
         self.params = params
         # The parameters as plain attributes: read() runs for every sensor every period.
-        self._lo, self._hi, self._std = params.range_lo, params.range_hi, params.noise_std
+        self._lo, self._hi, self.noise_std = params.range_lo, params.range_hi, params.noise_std
         self._span = params.range_hi - params.range_lo
         self._levels = 2**params.adc_bits - 1
         self._last = params.range_lo
@@ -110,7 +118,7 @@ class AnalogueSensor(FaultState):
     def read(self, true_value: float, t: float) -> float:
         """Sample the sensor at time t for the physical value ``true_value``."""
         lo = self._lo
-        value = true_value + self._std * self._noise.normal()
+        value = true_value + self.noise_std * self._noise.normal()
         f = self.fault
         if f is not None:
             value, hold = self.apply(f, value, t, self._last)
@@ -119,6 +127,22 @@ class AnalogueSensor(FaultState):
             if value == -math.inf:  # 0 V: exactly the bottom of the range
                 value = lo
         # 0-10 V transmitter into the ADC: clip to the rails, quantise.
+        if not math.isfinite(value):  # a broken transmitter saturates; NaN reads bottom
+            value = self._hi if value > 0.0 else lo
+        span, levels = self._span, self._levels
+        code = round((value - lo) / span * levels)
+        if code < 0:
+            code = 0
+        elif code > levels:
+            code = levels
+        reading = lo + code * span / levels
+        self._last = reading
+        return reading
+
+    def adc(self, value: float) -> float:
+        """A healthy transmitter's output ``value`` (noise included) through the ADC: what
+        :meth:`read` returns without a fault (the world samples every sensor at once)."""
+        lo = self._lo
         if not math.isfinite(value):  # a broken transmitter saturates; NaN reads bottom
             value = self._hi if value > 0.0 else lo
         span, levels = self._span, self._levels

@@ -107,15 +107,30 @@ class World:
         t = s.t
         out = self.model.outputs(s)
         self._outputs = out
-        pos = self._position_sensor.read(math.degrees(out.angle), t)
-        tq = self._torque_sensor.read(out.stem_torque, t)
+        pos_s, tq_s = self._position_sensor, self._torque_sensor
         pa, pb, ps, pc = self.pressure_sensors
+        current_noise = self.config.sensors.motor_current_noise
+        if pos_s.fault is None and tq_s.fault is None and pa.fault is None \
+                and pb.fault is None and ps.fault is None and pc.fault is None:
+            # No fault anywhere (the common case): the seven draws at once, in the order
+            # the sensors are read one by one below.
+            z = self._noise.normals(7)
+            return Readings(
+                t, pos_s.adc(math.degrees(out.angle) + pos_s.noise_std * z[0]),
+                tq_s.adc(out.stem_torque + tq_s.noise_std * z[1]),
+                pa.adc(out.p_a / BAR + pa.noise_std * z[2]),
+                pb.adc(out.p_b / BAR + pb.noise_std * z[3]),
+                ps.adc(out.p_s / BAR + ps.noise_std * z[4]),
+                pc.adc(out.p_comp / BAR + pc.noise_std * z[5]), omega_meas,
+                s.current + current_noise * z[6], self.config.plant.environment.oil_temperature)
+        pos = pos_s.read(math.degrees(out.angle), t)
+        tq = tq_s.read(out.stem_torque, t)
         # Positional (the field order of Readings): cheaper than keywords, every period. The
         # arguments are evaluated left to right: the noise is drawn in the documented order.
         return Readings(
             t, pos, tq, pa.read(out.p_a / BAR, t), pb.read(out.p_b / BAR, t),
             ps.read(out.p_s / BAR, t), pc.read(out.p_comp / BAR, t), omega_meas,
-            s.current + self.config.sensors.motor_current_noise * self._noise.normal(),
+            s.current + current_noise * self._noise.normal(),
             self.config.plant.environment.oil_temperature)
 
     # ---- the plant changing under the firmware (wear, leaks, a jam: simulation only) -------
