@@ -321,15 +321,17 @@ class ReconnectingHubBus(can.BusABC):
         while True:
             down = time.monotonic() - lost_at
             if self.reconnect_timeout is not None and down >= self.reconnect_timeout:
-                self.gave_up.set()
-                with self._cond:
-                    self._cond.notify_all()
+                # Logged before the event is set: whoever waits on gave_up (svanode's exit,
+                # a test) finds the reason already written.
                 logger.error(
                     "gave up reconnecting to CAN hub %s after %.1f s (%d attempts)",
                     self.url,
                     down,
                     attempts,
                 )
+                self.gave_up.set()
+                with self._cond:
+                    self._cond.notify_all()
                 return False
             wait = delay
             if self.reconnect_timeout is not None:
