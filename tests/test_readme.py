@@ -171,7 +171,9 @@ COMMANDS: dict[str, Run | Bounded | Skip] = {
     "svamaster reset": Run(where=NODE, status=3, check=("refused",)),  # no fault to reset
     "svamaster goto 45": SVAMASTER,
     "svamaster status --json": Run(where=NODE, check=('"state": "S',)),
+    "svamaster status --estimates": Run(where=NODE, check=("eta open", "var")),
     "svamaster monitor --duration 20": Bounded(ready="deg", where=NODE, stop=signal.SIGINT),
+    "svamaster monitor --json --count 5": Run(where=NODE, check=('"position"',)),
     "svamaster fault inject --sensor position --kind ZERO_VOLT": SVAMASTER,
     "svamaster fault clear --sensor position": SVAMASTER,
     "svamaster nmt start|stop|preop|reset|reset-comm": Run(where=NODE, forms=(
@@ -203,6 +205,8 @@ SHOWN: dict[str, Compare | Skip] = {
     # the last refusal, the history, and whether TPDO3 came within the status window vary
     "svamaster status": Compare("shape", frozenset({"ALREADY_THERE", "NONE", "-", "(tpdo)",
                                                     "(sdo)"})),
+    "svamaster status --estimates": Compare("shape", frozenset({"ALREADY_THERE", "NONE", "-",
+                                                                "(tpdo)", "(sdo)"})),
     "svamaster monitor --duration 0.3 --json | head -1": Compare("json"),
     "svamaster sdo read 0x1018 2": Compare(),
     "svamaster sdo read 0x1008 0": Compare(),
