@@ -9,8 +9,8 @@ sensors and drive) to one :class:`~sva.node.device.CanopenDevice`:
   sampled, the firmware computes the next one. It counts deadline overruns (a step that ends
   after the start of the next period) and never skips a step: if it falls more than
   ``max_lag`` behind, it logs, counts a lag reset and carries on from now;
-* after each period the firmware's status is published into the object dictionary
-  (:mod:`sva.node.publish`), which drives the TPDOs;
+* after each period the firmware's status is published: the object dictionary serves it
+  from then on, read when an SDO upload or a TPDO needs it (:mod:`sva.node.publish`);
 * remote writes to the command, the fault-injection action and the live settings are
   applied inside the write veto, atomically with the check: a command the actuator's state
   refuses gets abort 0x08000022, the reason lands in the refusal object and nothing else
@@ -61,7 +61,7 @@ from sva.profile import (
     Setting,
     Sva,
 )
-from sva.profile.objects import Channel, Obj
+from sva.profile.objects import Obj
 
 logger = logging.getLogger(__name__)
 
@@ -135,8 +135,12 @@ class ActuatorNode:
         self._write_stroke_log()  # an empty log, not the EDS's empty DOMAIN
         self.status: Status = self.firmware.boot(io.read())
         self.stats = LoopStats(period_us=round(self.firmware.dt * 1e6))
-        self._writer = StatusWriter(self._set, self._publish_channel, self.device.raise_error,
-                                    self.device.clear_error)
+        dev = self.device
+        self._writer = StatusWriter(
+            self.status, get_value=self._get, set_value=self._set,
+            set_live=lambda obj, reader: dev.set_live_value(obj.index, obj.subindex, reader),
+            live_updated=dev.live_values_updated, raise_error=dev.raise_error,
+            clear_error=dev.clear_error)
         self.device.add_batch_write_listener(self._on_rpdo_written)
         self.device.add_reset_hook(self._on_reset_node)
         # Set by the device's master consumer (0x2500) when the master is lost; the next
@@ -265,11 +269,6 @@ class ActuatorNode:
     def _get(self, obj: Obj) -> Value:
         return self.device.get_value(obj.index, obj.subindex)
 
-    def _publish_channel(self, ch: Channel, value: float, *, invalid: bool = False,
-                         substituted: bool = False) -> int:
-        return self.device.publish_channel(ch.index, ch.number, value, invalid=invalid,
-                                           substituted=substituted)
-
     def _initialise_objects(self) -> None:
         """Power-on values of the application settings.
 
@@ -320,13 +319,10 @@ class ActuatorNode:
             if generation is not None and generation != self._generation:
                 return False
             self.stats.publishes += 1
-            self._writer.write(s, *self._sensor_flags(s))
             st = self.stats
-            for obj, value in ((Sva.LOOP_PERIOD_US, st.period_us), (Sva.LOOP_STEPS, st.steps),
-                               (Sva.LOOP_OVERRUNS, st.overruns),
-                               (Sva.LOOP_MAX_STEP_US, st.max_step_us),
-                               (Sva.LOOP_TIME_MS, round(s.t * 1000))):
-                self._set(obj, value & 0xFFFFFFFF)
+            # in the order of publish.LOOP_VALUES
+            loop = (st.period_us, st.steps, st.overruns, st.max_step_us, round(s.t * 1000))
+            self._writer.write(s, *self._sensor_flags(s), loop)
         return True
 
     # ---- remote writes -------------------------------------------------------------------------

@@ -284,6 +284,24 @@ class CanopenDevice:
         with self._lock:
             self._store.set(index, subindex, value, Origin.APPLICATION)
 
+    def set_live_value(self, index: int, subindex: int,
+                       reader: Callable[[], Value] | None) -> None:
+        """Serve a read-only object from ``reader()`` whenever it is read (SDO, TPDO) instead
+        of a stored value; call :meth:`live_values_updated` when the readers' source changed."""
+        with self._lock:
+            try:
+                self._store.set_live(index, subindex, reader)
+            except SdoAbort as exc:
+                raise NodeError(f"no object 0x{index:04X}:{subindex:02X}") from exc
+            self._pdo.refresh_live()
+
+    def live_values_updated(self) -> None:
+        """The live values changed: change-of-state TPDOs mapping them compare (at the end of
+        the enclosing :meth:`batch`)."""
+        with self._lock:
+            if self._running:
+                self._pdo.on_live_updated(self._clock())
+
     def get_value(self, index: int, subindex: int = 0) -> Value:
         """The present value of an object."""
         with self._lock:

@@ -47,6 +47,8 @@ WriteVeto = Callable[[int, int, Value], "int | None"]
 WriteObserver = Callable[[int, int, Value, Origin], None]
 #: Read override: return raw data, ``None`` for the stored value, or raise SdoAbort.
 ReadHook = Callable[[Entry], "bytes | None"]
+#: A live value's source: called on every read of the object.
+LiveReader = Callable[[], Value]
 
 
 class ObjectStore:
@@ -58,6 +60,9 @@ class ObjectStore:
         self._checks: dict[int, list[WriteCheck]] = {}
         self._actions: dict[int, WriteAction] = {}
         self._read_hooks: dict[int, ReadHook] = {}
+        # Objects whose value is the application's present one, taken when read (SDO upload,
+        # TPDO payload, get_value) instead of written into the store every period.
+        self._live: dict[tuple[int, int], LiveReader] = {}
         self._observers: list[WriteObserver] = []
         self._veto: WriteVeto | None = None
         #: Decoded values of a multi-object write while it is being checked and committed.
@@ -84,6 +89,23 @@ class ObjectStore:
     def set_read_hook(self, index: int, hook: ReadHook) -> None:
         self._read_hooks[index] = hook
 
+    def set_live(self, index: int, subindex: int, reader: LiveReader | None) -> None:
+        """Serve the object's value from ``reader()`` on every read (None: the stored value
+        again). For read-only process values the application would otherwise write into the
+        store every period whether anyone reads them or not. A local :meth:`set` of a live
+        object still stores and notifies, but reads keep coming from the reader."""
+        entry = self.dictionary.entry(index, subindex)
+        if reader is None:
+            self._live.pop((index, subindex), None)
+            return
+        if entry.writable:
+            # a remote write would be stored and then never read back
+            raise NodeError(f"{entry.name} is writable: it cannot be served live")
+        self._live[(index, subindex)] = reader
+
+    def is_live(self, index: int, subindex: int) -> bool:
+        return (index, subindex) in self._live
+
     def add_observer(self, observer: WriteObserver) -> None:
         self._observers.append(observer)
 
@@ -99,14 +121,18 @@ class ObjectStore:
         return self.dictionary.entry(index, subindex)
 
     def raw(self, index: int, subindex: int = 0) -> bytes:
-        """Stored raw data (no access check, no read hook)."""
-        self.dictionary.entry(index, subindex)
+        """Present raw data: the live value if the object is live, else the stored one (no
+        access check, no read hook)."""
+        entry = self.dictionary.entry(index, subindex)
+        reader = self._live.get((index, subindex))
+        if reader is not None:
+            return entry.encode(reader())
         return self._data[(index, subindex)]
 
     def value(self, index: int, subindex: int = 0) -> Value:
-        """Stored value, decoded."""
+        """Present value, decoded (a live value goes through its encoding, as if stored)."""
         entry = self.dictionary.entry(index, subindex)
-        return entry.decode(self._data[(index, subindex)])
+        return entry.decode(self.raw(index, subindex))
 
     def upload(self, index: int, subindex: int) -> bytes:
         """Raw data for an SDO upload: checks existence and read access (0x06010001)."""
@@ -118,7 +144,7 @@ class ObjectStore:
             data = hook(entry)
             if data is not None:
                 return data
-        return self._data[(index, subindex)]
+        return self.raw(index, subindex)
 
     # -- writing -------------------------------------------------------------------------
     def validate(
@@ -223,7 +249,7 @@ class ObjectStore:
             self._data[key] = data if data is not None else entry.default_bytes()
 
     def snapshot(self, keys: Iterable[tuple[int, int]]) -> dict[tuple[int, int], bytes]:
-        return {key: self._data[key] for key in keys if key in self._data}
+        return {key: self.raw(*key) for key in keys if key in self._data}
 
     def _notify(self, index: int, subindex: int, value: Value, origin: Origin) -> None:
         for observer in list(self._observers):

@@ -20,6 +20,16 @@ where CiA 301 leaves the choice open):
 Transmission types: 0 acyclic synchronous (on SYNC, when the mapped data changed since the
 last transmission), 1-240 every n-th SYNC, 254/255 event-driven: change of state of the
 mapped data (subject to the inhibit time, sub 3 in 100 us) and the event timer (sub 5, ms).
+
+Change of state (types 0, 254, 255) follows CiA 443's value differences: a mapped channel
+value (0x61xx sub 8(n-1)+1) counts as changed only when it moved, since the last
+transmission, by more than its channel's difference: the positive difference (sub +7) for
+a rise and the negative difference (sub +6) for a fall when those are set (> 0), else the
+value difference (sub +5); a difference of 0 means any change. Every other mapped object
+(status bytes, states, flags) counts at any change. The payload is taken from the store at
+transmission time: values the application serves live (:meth:`ObjectStore.set_live`) are
+read then, and :meth:`PdoService.on_live_updated` tells the TPDOs mapping them that new
+values are there to compare.
 TPDOs are sent only in OPERATIONAL; on entering OPERATIONAL every TPDO sends once (at the
 first SYNC for the synchronous types). RPDOs are processed only in OPERATIONAL, through the
 same validation as an SDO download, all objects or none; a frame shorter than the mapping
@@ -44,7 +54,7 @@ from sva.profile.cob import (
     EXTENDED_ID_BITS,
     RESTRICTED_CAN_IDS,
 )
-from sva.profile.objects import PDO_COUNT, pdo_communication, pdo_mapping
+from sva.profile.objects import PDO_COUNT, channel_of, pdo_communication, pdo_mapping
 
 logger = logging.getLogger(__name__)
 
@@ -83,6 +93,10 @@ class _Pdo:
     inhibit: float = 0.0
     event_timer: float = 0.0
     mapped: list[Entry] = field(default_factory=list)
+    #: Per mapped entry: its channel's (value, negative, positive) difference objects, or None.
+    differences: list[tuple[Entry, Entry, Entry] | None] = field(default_factory=list)
+    #: Maps an object the application serves live.
+    live: bool = False
     # TPDO run-time state
     last_tx: float | None = None
     last_payload: bytes | None = None
@@ -198,7 +212,26 @@ class PdoService:
                 mapped = []
                 break
         pdo.mapped = mapped
+        pdo.differences = [self._differences_of(entry) for entry in mapped]
+        pdo.live = any(self._store.is_live(e.index, e.subindex) for e in mapped)
         pdo.sync_buffer = None
+
+    def _differences_of(self, entry: Entry) -> tuple[Entry, Entry, Entry] | None:
+        """The CiA 443 difference objects of a mapped channel value, if it is one."""
+        found = channel_of(entry.index, entry.subindex)
+        if found is None or found[1] != "value":
+            return None
+        ch = found[0]
+        try:
+            return tuple(self._store.entry(*obj.key) for obj in (  # type: ignore[return-value]
+                ch.value_difference, ch.negative_difference, ch.positive_difference))
+        except SdoAbort:  # an EDS without them: any change counts
+            return None
+
+    def refresh_live(self) -> None:
+        """The application changed which objects it serves live."""
+        for pdo in self.tpdos:
+            pdo.live = any(self._store.is_live(e.index, e.subindex) for e in pdo.mapped)
 
     def _optional(self, index: int, subindex: int) -> int:
         if (index, subindex) in self._store.dictionary:
@@ -322,6 +355,17 @@ class PdoService:
                 if pdo.pending and pdo.active and pdo.event_driven:
                     self._try_event_send(pdo, now)
 
+    def on_live_updated(self, now: float) -> None:
+        """The application has new live values: the TPDOs mapping any compare (at the end of
+        the batch, or now)."""
+        if not self.operational:
+            return
+        for pdo in self.tpdos:
+            if pdo.live and pdo.active and pdo.event_driven:
+                pdo.pending = True
+                if not self._batch_depth:
+                    self._try_event_send(pdo, now)
+
     def on_value_changed(self, index: int, subindex: int, now: float) -> None:
         pdos = self._tpdo_by_object.get((index, subindex))
         if not pdos or not self.operational:
@@ -344,7 +388,7 @@ class PdoService:
                 continue
             payload = self._payload(pdo)
             if pdo.tx_type == 0:
-                if payload != pdo.last_payload:
+                if self._changed(pdo, payload):
                     self._transmit(pdo, payload, now)
             else:
                 pdo.sync_count += 1
@@ -373,8 +417,40 @@ class PdoService:
             return
         pdo.pending = False
         payload = self._payload(pdo)
-        if payload != pdo.last_payload:
+        if self._changed(pdo, payload):
             self._transmit(pdo, payload, now)
+
+    def _changed(self, pdo: _Pdo, payload: bytes) -> bool:
+        """Whether ``payload`` differs from the last transmitted one enough to be sent."""
+        last = pdo.last_payload
+        if last is None:
+            return True
+        if payload == last:
+            return False
+        offset = 0
+        for entry, differences in zip(pdo.mapped, pdo.differences, strict=True):
+            end = offset + entry.bit_length // 8
+            new, old = payload[offset:end], last[offset:end]
+            offset = end
+            if new == old:
+                continue
+            if differences is None or self._moved_enough(entry, differences, new, old):
+                return True
+        return False
+
+    def _moved_enough(self, entry: Entry, differences: tuple[Entry, Entry, Entry],
+                      new: bytes, old: bytes) -> bool:
+        change = float(entry.decode(new)) - float(entry.decode(old))
+        value = self._store.value
+        any_way, negative, positive = (float(value(e.index, e.subindex)) for e in differences)
+        if change > 0 and positive > 0:
+            threshold = positive
+        elif change < 0 and negative > 0:
+            threshold = negative
+        else:
+            threshold = any_way
+        # NaN (a change from or to an invalid reading) compares false: it is sent
+        return not abs(change) <= threshold
 
     @staticmethod
     def _inhibit_elapsed(pdo: _Pdo, now: float) -> bool:

@@ -1,8 +1,18 @@
-"""The firmware's status written into the object dictionary, by the device profile's names.
+"""The firmware's status served from the object dictionary, by the device profile's names.
 
-One table (:data:`CHANNEL_VALUES`, :data:`PLAIN_VALUES`) says which :class:`Status` field goes
-into which object; the node writes them as one batch per publish, so a TPDO never carries half
-an update. EMCY follows the sensors' and the actuator's fault state.
+One table (:data:`CHANNEL_VALUES`, :data:`PLAIN_VALUES`, :data:`LOOP_VALUES`) says which
+:class:`Status` field goes into which object. The objects are *live*
+(:meth:`ObjectStore.set_live <sva.node.objects.ObjectStore.set_live>`): a publish only swaps
+the snapshot they are read from, and an SDO upload or a TPDO takes its value when it reads
+it, so nothing is encoded that no one reads (writing the ~55 objects every 10 ms period cost
+3.7 times the firmware's step). The swap happens under the device lock inside a batch, so a
+TPDO never carries half an update; the change-of-state TPDOs mapping live objects then
+compare their payload (:meth:`CanopenDevice.live_values_updated
+<sva.node.device.CanopenDevice.live_values_updated>`).
+
+:data:`STORED_VALUES` (state, refusal, last command) stay stored objects: a command from the
+bus sets them at once, before the next period's status shows them; a publish writes them
+only when they changed. EMCY follows the sensors' and the actuator's fault state.
 """
 
 from __future__ import annotations
@@ -11,6 +21,8 @@ import logging
 from collections.abc import Callable
 
 from sva.firmware.status import Status
+from sva.node.device import channel_status
+from sva.node.od import Value
 from sva.profile import (
     EMCY_OF_SENSOR,
     EmcyCode,
@@ -53,11 +65,18 @@ INVALID_WHEN_FAULTY: dict[Channel, SensorId] = {
     Sva.TORQUE_SENSOR: SensorId.TORQUE,
 }
 
-#: Plain objects: (object, value).
-PLAIN_VALUES: tuple[tuple[Obj, Callable[[Status], float | int]], ...] = (
+#: Objects the application also writes itself, on a command: stored, written on change.
+STORED_VALUES: tuple[tuple[Obj, Callable[[Status], int]], ...] = (
     (Sva.STATE, lambda s: int(s.state)),
     (Sva.REFUSAL, lambda s: int(s.last_refusal)),
     (Sva.LAST_COMMAND, lambda s: int(s.last_command)),
+)
+#: The loop's counters, in the order :meth:`StatusWriter.write` takes them.
+LOOP_VALUES: tuple[Obj, ...] = (Sva.LOOP_PERIOD_US, Sva.LOOP_STEPS, Sva.LOOP_OVERRUNS,
+                                Sva.LOOP_MAX_STEP_US, Sva.LOOP_TIME_MS)
+
+#: Plain live objects: (object, value).
+PLAIN_VALUES: tuple[tuple[Obj, Callable[[Status], float | int]], ...] = (
     (Sva.ETA_OPEN, lambda s: s.eta_open),
     (Sva.ETA_OPEN_VAR, lambda s: s.eta_open_var),
     (Sva.ETA_CLOSE, lambda s: s.eta_close),
@@ -84,31 +103,70 @@ PLAIN_VALUES: tuple[tuple[Obj, Callable[[Status], float | int]], ...] = (
 
 
 class StatusWriter:
-    """Writes a status into the device and keeps the device's EMCY in step with it."""
+    """Serves a status from the device and keeps the device's EMCY in step with it.
 
-    def __init__(self, set_value: Callable[[Obj, float | int], None],
-                 publish_channel: Callable[..., int],
+    :param get_value: / ``set_value``: the device's present value of an object, a local write.
+    :param set_live: ``(obj, reader)``: serve ``obj`` from ``reader()`` when it is read.
+    :param live_updated: the live values changed (the TPDOs mapping them compare).
+    """
+
+    def __init__(self, initial: Status, *, get_value: Callable[[Obj], Value],
+                 set_value: Callable[[Obj, Value], None],
+                 set_live: Callable[[Obj, Callable[[], Value]], None],
+                 live_updated: Callable[[], None],
                  raise_error: Callable[[int, int, bytes], bool],
                  clear_error: Callable[[int], bool]) -> None:
+        self._get = get_value
         self._set = set_value
-        self._channel = publish_channel
+        self._live_updated = live_updated
         self._raise = raise_error
         self._clear = clear_error
         self.emcy_active: set[int] = set()
-
-    def write(self, s: Status, position_flags: int, torque_flags: int) -> None:
-        """``*_flags``: the 0x2100 flags to show (the firmware's, plus INJECTED in test mode)."""
+        # The snapshot the live objects are read from (swapped whole, under the device lock).
+        self._status = initial
+        self._flags = {SensorId.POSITION: 0, SensorId.TORQUE: 0}
+        self._loop: tuple[int, ...] = (0,) * len(LOOP_VALUES)
         for obj, get in PLAIN_VALUES:
-            self._set(obj, get(s))
-        flags = {SensorId.POSITION: position_flags, SensorId.TORQUE: torque_flags}
-        for ch, value in CHANNEL_VALUES:
-            source = SUBSTITUTED.get(ch)
-            sensor = INVALID_WHEN_FAULTY.get(ch)
-            self._channel(ch, value(s),
-                          invalid=sensor is not None and bool(flags[sensor] & SensorFlags.FAULTY),
-                          substituted=source is not None and source(s) == Source.TWIN)
-        self._set(Sva.POSITION_FLAGS, position_flags)
-        self._set(Sva.TORQUE_FLAGS, torque_flags)
+            set_live(obj, self._reader(get))
+        for ch, get in CHANNEL_VALUES:
+            set_live(ch.value, self._reader(get))
+            set_live(ch.status, self._status_reader(ch))
+        for obj, sensor in ((Sva.POSITION_FLAGS, SensorId.POSITION),
+                            (Sva.TORQUE_FLAGS, SensorId.TORQUE)):
+            set_live(obj, lambda sensor=sensor: self._flags[sensor])  # type: ignore[misc]
+        for k, obj in enumerate(LOOP_VALUES):
+            set_live(obj, lambda k=k: self._loop[k])  # type: ignore[misc]
+
+    def _reader(self, get: Callable[[Status], float | int]) -> Callable[[], Value]:
+        return lambda: get(self._status)
+
+    def _status_reader(self, ch: Channel) -> Callable[[], Value]:
+        value = dict(CHANNEL_VALUES)[ch]
+        source = SUBSTITUTED.get(ch)
+        sensor = INVALID_WHEN_FAULTY.get(ch)
+
+        def status() -> int:
+            s = self._status
+            invalid = sensor is not None and bool(self._flags[sensor] & SensorFlags.FAULTY)
+            substituted = source is not None and source(s) == Source.TWIN
+            return int(channel_status(value(s), float(self._get(ch.lower_limit)),
+                                      float(self._get(ch.upper_limit)), invalid=invalid,
+                                      substituted=substituted))
+        return status
+
+    def write(self, s: Status, position_flags: int, torque_flags: int,
+              loop: tuple[int, ...] | None = None) -> None:
+        """``*_flags``: the 0x2100 flags to show (the firmware's, plus INJECTED in test mode);
+        ``loop``: the values of :data:`LOOP_VALUES` (default: unchanged)."""
+        self._status = s
+        self._flags = {SensorId.POSITION: position_flags, SensorId.TORQUE: torque_flags}
+        if loop is not None:
+            self._loop = tuple(v & 0xFFFFFFFF for v in loop)
+        for obj, get in STORED_VALUES:
+            value = get(s)
+            if self._get(obj) != value:
+                self._set(obj, value)
+        self._live_updated()
         self._update_emcy(s, position_flags, torque_flags)
 
     def _update_emcy(self, s: Status, position_flags: int, torque_flags: int) -> None:
