@@ -199,7 +199,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         node_id = start_node_id(args, store)
         node = ActuatorNode(bus, node_id, eds, config, io=world, speed=args.speed,
                             test_mode=args.test_mode, parameter_file=params,
-                            serial_number=args.serial, lss_store=store)
+                            serial_number=args.serial, lss_store=store,
+                            receive_filters=True)  # the bus is the node's own
         node.start()
         name = "unconfigured (LSS)" if node_id == UNCONFIGURED else f"0x{node_id:02X}"
         print(f"svanode: node {name} on {bus.channel_info}, serial 0x{args.serial:08X}, "

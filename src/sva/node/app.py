@@ -99,6 +99,8 @@ class ActuatorNode:
     :param node_id: 1..127, or 0xFF: unconfigured, waiting for a node-ID by LSS.
     :param serial_number: 0x1018 sub 4 (the LSS address); ``lss_store``: where LSS store
         configuration writes (see :mod:`sva.node.lss`).
+    :param receive_filters: filter the bus to the node's own CAN-IDs (see
+        :class:`~sva.node.device.CanopenDevice`); for a bus the node has to itself.
     """
 
     def __init__(self, bus: can.BusABC, node_id: int, eds_path: str | PathLike[str],
@@ -107,7 +109,7 @@ class ActuatorNode:
                  parameter_file: str | PathLike[str] | None = None,
                  clock: Callable[[], float] = time.monotonic, max_lag: float = 1.0,
                  publish_period: float = 0.01, serial_number: int | None = None,
-                 lss_store: LssStore | None = None) -> None:
+                 lss_store: LssStore | None = None, receive_filters: bool = False) -> None:
         if not speed > 0.0:
             raise ValueError("speed must be > 0")
         self.config = config or ActuatorConfig()
@@ -127,7 +129,8 @@ class ActuatorNode:
         self.firmware = Firmware(self.config)
         self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
                                     parameter_file=parameter_file, write_veto=self._veto,
-                                    serial_number=serial_number, lss_store=lss_store)
+                                    serial_number=serial_number, lss_store=lss_store,
+                                    receive_filters=receive_filters)
         self.firmware = Firmware(self.config)
         # The node keeps the stroke history (object 0x2600); the firmware only reports.
         self.strokes = StrokeLog()

@@ -21,6 +21,7 @@ from os import PathLike
 
 import can
 import canopen
+from can.typechecking import CanFilters
 
 from sva.node.dispatch import FrameDispatcher
 from sva.node.emcy import ActiveError, EmcyProducer
@@ -108,6 +109,14 @@ class CanopenDevice:
     :param serial_number: 0x1018 sub 4 (default: the EDS's); ``lss_store``: see sva.node.lss.
     :param use_notifier: if False, no Notifier is started: feed received frames to
         :attr:`listener` yourself (e.g. from a redundancy layer).
+    :param receive_filters: with the device's own Notifier, set the bus's receive filters
+        (:meth:`can.BusABC.set_filters`) to exactly the CAN-IDs its services listen on (NMT,
+        SYNC, SDO, RPDOs, LSS, the consumed heartbeats), kept in step when a COB-ID changes;
+        restored when the device stops. Frames filtered out are not counted in
+        :attr:`stats`. On SocketCAN the kernel filters; on python-can's virtual interface
+        and on a hub session python-can filters in :meth:`~can.BusABC.recv` (python-can-remote
+        sends a session's filters to the hub only when the session opens, so a hub still
+        relays every frame to the node's process).
     """
 
     def __init__(
@@ -122,6 +131,7 @@ class CanopenDevice:
         sdo_timeout: float = DEFAULT_SDO_TIMEOUT,
         write_veto: WriteVeto | None = None,
         serial_number: int | None = None, lss_store: LssStore | None = None,
+        receive_filters: bool = False,
     ) -> None:
         if not valid_node_id(node_id):
             raise ValueError(f"node-ID must be 1..127 or 0xFF (unconfigured), not {node_id}")
@@ -129,6 +139,8 @@ class CanopenDevice:
         self.node_id = node_id
         self._clock = clock
         self._use_notifier = use_notifier
+        self._receive_filters = receive_filters and use_notifier
+        self._saved_filters: CanFilters | None = None
         self._lock = threading.RLock()
         self._running = False
         self._notifier: can.Notifier | None = None
@@ -193,6 +205,9 @@ class CanopenDevice:
                 raise NodeError("device already started")
             self._running = True
             self._dispatcher.clear()
+            if self._receive_filters:
+                self._saved_filters = self.bus.filters
+                self._dispatcher.on_change = self._set_filters
             self._pdo.forget_subscriptions()
             self._supervision.forget()
             self._dispatcher.subscribe(cob.LSS_MASTER, self._lss.on_request)
@@ -208,6 +223,9 @@ class CanopenDevice:
                 return
             self._running = False
             self._dispatcher.clear()
+            if self._receive_filters:
+                self._dispatcher.on_change = None
+                self._set_bus_filters(self._saved_filters)
             self._heartbeat.stop()
             notifier, self._notifier = self._notifier, None
             self._pdo.set_operational(False)
@@ -416,6 +434,19 @@ class CanopenDevice:
             self._nmt.add_listener(listener)
 
     # -- frames --------------------------------------------------------------------------
+    def _set_filters(self, can_ids: frozenset[int]) -> None:
+        """Receive exactly the frames the services listen on (see ``receive_filters``)."""
+        # (no IDs: between a clear and the first subscription; python-can's empty filter
+        # list receives everything, which the dispatcher then drops as before)
+        self._set_bus_filters([{"can_id": can_id, "can_mask": cob.CAN_ID_MASK, "extended": False}
+                               for can_id in sorted(can_ids)])
+
+    def _set_bus_filters(self, filters: CanFilters | None) -> None:
+        try:
+            self.bus.set_filters(filters)
+        except Exception as exc:  # a bus that cannot filter still works: unfiltered
+            logger.warning("Cannot set receive filters on %s: %s", self.bus, exc)
+
     def _send(self, can_id: int, data: bytes) -> None:
         if self._lss.muted(self._clock()):  # LSS bit-timing switch: silent meanwhile
             return

@@ -37,6 +37,10 @@ class FrameDispatcher(can.Listener):
         # table without taking the subscription lock.
         self._handlers: dict[int, tuple[Handler, ...]] = {}
         self._subscriptions = threading.Lock()
+        #: Called with the subscribed CAN-IDs after every change of the table (under the
+        #: subscription lock, so calls arrive in the order of the changes): the device keeps
+        #: its bus's receive filters in step with it.
+        self.on_change: Callable[[frozenset[int]], None] | None = None
         self.frames_received = 0
         #: Error, remote, extended-ID and CAN FD frames (no CANopen service uses them here).
         self.frames_ignored = 0
@@ -50,6 +54,7 @@ class FrameDispatcher(can.Listener):
             current = self._handlers.get(can_id, ())
             if handler not in current:
                 self._handlers = {**self._handlers, can_id: (*current, handler)}
+                self._changed()
 
     def unsubscribe(self, can_id: int, handler: Handler) -> None:
         with self._subscriptions:
@@ -59,11 +64,20 @@ class FrameDispatcher(can.Listener):
                 handlers[can_id] = current
             else:
                 handlers.pop(can_id, None)
-            self._handlers = handlers
+            if handlers.keys() != self._handlers.keys():
+                self._handlers = handlers
+                self._changed()
+            else:
+                self._handlers = handlers
 
     def clear(self) -> None:
         with self._subscriptions:
             self._handlers = {}
+            self._changed()
+
+    def _changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change(frozenset(self._handlers))
 
     def on_message_received(self, msg: can.Message) -> None:
         handlers = self._handlers.get(msg.arbitration_id, ())
