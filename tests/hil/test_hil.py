@@ -40,6 +40,7 @@ from .conftest import (
     TORQUE_FLAGS,
     TRANSPORTS,
     Hil,
+    poll_until,
 )
 
 pytestmark = pytest.mark.parametrize("transport", TRANSPORTS, indirect=True)
@@ -210,6 +211,10 @@ def test_hold_in_mid_stroke_keeps_position(hil: Hil) -> None:
     hil.wait_sim_time(0.5)  # the motor stops
     still = hil.tpdo.mark()
     hil.wait_sim_time(2.0)
+    # At rest the position moves less than its channel's value difference (0x6103 sub 6):
+    # TPDO1 comes on its event timer, which runs in wall-clock time whatever the speed.
+    poll_until(lambda: len(hil.tpdo.values(POSITION, still)) >= 2, hil.timeout(2.0),
+               "two position TPDOs while holding")
     positions = [float(v) for v in hil.tpdo.values(POSITION, still)]
     assert len(positions) >= 2, positions
     assert min(positions) > 40.0 and max(positions) < 85.0

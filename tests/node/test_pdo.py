@@ -72,10 +72,11 @@ def test_initial_transmission_and_default_content(rig: Rig) -> None:
 
 
 def test_change_of_state_inhibit_and_event_timer(rig: Rig) -> None:
-    # set the 10 ms inhibit time explicitly: disable, set, enable (CiA 301)
+    # set a 10 ms inhibit time and a 100 ms event timer: disable, set, enable (CiA 301)
     cob = 0x180 + rig.device.node_id
     assert rig.download(0x1800, 1, (cob | 0x80000000).to_bytes(4, "little")) is None
     assert rig.download(0x1800, 3, (100).to_bytes(2, "little")) is None
+    assert rig.download(0x1800, 5, (100).to_bytes(2, "little")) is None
     assert rig.download(0x1800, 1, cob.to_bytes(4, "little")) is None
     operational(rig)
     rig.log.clear()
@@ -121,12 +122,16 @@ def test_sync_acyclic_type_0(rig: Rig) -> None:
     rig.send(SYNC, b"\x07")  # with a counter byte
     barrier(rig)
     assert len(rig.log.frames(TPDO1)) == 1  # no change, nothing sent
-    rig.device.publish_channel(0x6105, 1, 5.0)
+    rig.device.publish_channel(0x6105, 1, 5.0)  # within the torque's value difference
+    rig.send(SYNC, b"")
+    barrier(rig)
+    assert len(rig.log.frames(TPDO1)) == 1
+    rig.device.publish_channel(0x6105, 1, 50.0)
     rig.tick(1.0)  # not event-driven: the event timer does not apply
     barrier(rig)
     assert len(rig.log.frames(TPDO1)) == 1
     rig.send(SYNC, b"")
-    assert rig.log.wait_count(TPDO1, 2)[1] == f32(0.0, 5.0)
+    assert rig.log.wait_count(TPDO1, 2)[1] == f32(0.0, 50.0)
 
 
 def test_sync_every_third(rig: Rig) -> None:
@@ -173,10 +178,10 @@ def test_remap_tpdo_by_sdo(rig: Rig) -> None:
     rig.device.set_value(0x2004, 0, 2)
     operational(rig)
     assert rig.log.data(TPDO1) == [bytes([6]) + f32(33.0) + bytes([2])]
-    rig.tick(0.06)  # past the 50 ms inhibit time
+    rig.tick(0.11)  # past the 100 ms inhibit time
     rig.device.set_value(0x2004, 0, 4)
     assert rig.log.wait_count(TPDO1, 2)[1] == bytes([6]) + f32(33.0) + bytes([4])
-    rig.tick(0.06)  # past the 50 ms inhibit time
+    rig.tick(0.11)  # past the 100 ms inhibit time
     rig.device.publish_channel(0x6105, 1, 1.0)  # no longer mapped
     barrier(rig)
     assert len(rig.log.frames(TPDO1)) == 2

@@ -74,6 +74,7 @@ def test_negative_and_positive_differences_by_direction(rig: Rig) -> None:
 def test_zero_difference_sends_any_change_and_other_objects_always_count(rig: Rig) -> None:
     _no_timers(rig)
     _difference(rig, Sva.POSITION.value_difference.key, 100.0)
+    _difference(rig, Sva.TORQUE.value_difference.key, 0.0)
     operational(rig)
     tpdo2_before = len(rig.log.frames(TPDO2))
     # substituted: the status byte (TPDO2) changes, the value (TPDO1) within its difference

@@ -20,9 +20,11 @@ from __future__ import annotations
 _STUFFED_OVERHEAD = {False: 34, True: 54}
 #: Never stuffed: CRC delimiter 1, ACK slot and delimiter 2, end of frame 7, intermission 3.
 _FIXED_TAIL = 13
-_CRC15_POLY = 0x4599
+#: x^15 + x^14 + x^10 + x^8 + x^7 + x^4 + x^3 + 1 (ISO 11898-1), the x^15 term implied.
+_CRC15_POLY = sum(1 << k for k in (14, 10, 8, 7, 4, 3, 0))
 _MAX_DLC = 8
 _STUFF_RUN = 5
+_CRC15_MASK = (1 << 15) - 1
 
 
 def _check(arbitration_id: int, dlc: int, data: bytes | None, extended: bool) -> None:
@@ -44,7 +46,7 @@ def _crc15(bits: list[int]) -> int:
     crc = 0
     for bit in bits:
         feedback = bit ^ ((crc >> 14) & 1)
-        crc = (crc << 1) & 0x7FFF
+        crc = (crc << 1) & _CRC15_MASK
         if feedback:
             crc ^= _CRC15_POLY
     return crc
