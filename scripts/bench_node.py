@@ -14,11 +14,11 @@
    (operational, opening), once publishing as before (every status object written into the
    dictionary every period: emulated by writing them on top of the live ones) and once as now,
    interleaved in chunks; CPU time per period and what it makes of one core at 1x.
-6. Frames per node with the default PDO configuration, at rest and during a full opening
-   stroke, counted on a virtual bus in simulated time (fake clock, so the rates are per
-   simulated second and do not depend on the machine), with their bit lengths
-   (:func:`sva.bus.bitrate.frame_bits`: exact stuffing and worst case) and the load of a
-   12-node line at 50 kbit/s.
+6. Frames per node with the default PDO configuration, at rest, during a full opening
+   stroke and during an ESD (the spring closing the valve), counted on a virtual bus in
+   simulated time (fake clock, so the rates are per simulated second and do not depend on
+   the machine), with their bit lengths (:func:`sva.bus.bitrate.frame_bits`: exact stuffing
+   and worst case) and the load of a 12-node line at 50 kbit/s.
 """
 
 from __future__ import annotations
@@ -322,6 +322,15 @@ def bench_frames(rest_s: float = 30.0) -> dict[str, dict[str, float]]:
         _drain(buses[0], counter)
         out["moving"] = _rates(counter.frames[start:], clock.now - t0)
         out["moving"]["stroke_s"] = clock.now - t0
+        _step(node, clock, 100)  # at rest, open
+        _drain(buses[0], counter)
+        start, t0 = len(counter.frames), clock.now
+        assert node._veto(*Sva.COMMAND.key, int(Command.ESD)) is None  # closed by the spring
+        while node.firmware.state == State.S7_ESD:
+            _step(node, clock, 1)
+        _drain(buses[0], counter)
+        out["esd"] = _rates(counter.frames[start:], clock.now - t0)
+        out["esd"]["stroke_s"] = clock.now - t0
     finally:
         notifier.stop()
         node.stop()
@@ -378,14 +387,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  ratio before / after: {cost['ratio']:.2f}")
     fr = bench_frames()
     print("frames per node, default PDO configuration, per simulated second:")
-    for phase in ("rest", "moving"):
+    for phase in ("rest", "moving", "esd"):
         r = fr[phase]
         line = 100 * 12 * r["bits_per_s"] / LINE_BITRATE
         worst = 100 * 12 * r["worst_bits_per_s"] / LINE_BITRATE
         print(f"  {phase:6s} {r['frames_per_s']:5.1f} frames/s {r['bits_per_s']:6.0f} bit/s "
               f"(worst-case stuffing {r['worst_bits_per_s']:6.0f}): 12 nodes = {line:4.1f} % "
               f"of {LINE_BITRATE // 1000} kbit/s ({worst:4.1f} % worst case)")
-    print(f"  (moving: a full opening stroke of {fr['moving']['stroke_s']:.1f} s)")
+    print(f"  (moving: a full opening stroke of {fr['moving']['stroke_s']:.1f} s; esd: the "
+          f"spring closing it, {fr['esd']['stroke_s']:.1f} s)")
     cpu = bench_cpu(args.seconds)
     print(f"svanode process at 1x, operational, opening, over {cpu['wall_s']:.1f} s: CPU "
           f"{cpu['cpu_s']:.2f} s = {cpu['cpu_pct_of_one_core']:.1f} % of one core "

@@ -78,6 +78,7 @@ def test_change_of_state_inhibit_and_event_timer(rig: Rig) -> None:
     assert rig.download(0x1800, 3, (100).to_bytes(2, "little")) is None
     assert rig.download(0x1800, 5, (100).to_bytes(2, "little")) is None
     assert rig.download(0x1800, 1, cob.to_bytes(4, "little")) is None
+    assert rig.download(0x6103, 6, f32(0.0)) is None  # every change of the position counts
     operational(rig)
     rig.log.clear()
     rig.device.publish_channel(0x6103, 1, 10.0)  # within the 10 ms inhibit time
@@ -178,10 +179,10 @@ def test_remap_tpdo_by_sdo(rig: Rig) -> None:
     rig.device.set_value(0x2004, 0, 2)
     operational(rig)
     assert rig.log.data(TPDO1) == [bytes([6]) + f32(33.0) + bytes([2])]
-    rig.tick(0.11)  # past the 100 ms inhibit time
+    rig.tick(0.06)  # past the 10 ms inhibit time
     rig.device.set_value(0x2004, 0, 4)
     assert rig.log.wait_count(TPDO1, 2)[1] == bytes([6]) + f32(33.0) + bytes([4])
-    rig.tick(0.11)  # past the 100 ms inhibit time
+    rig.tick(0.06)  # past the 10 ms inhibit time
     rig.device.publish_channel(0x6105, 1, 1.0)  # no longer mapped
     barrier(rig)
     assert len(rig.log.frames(TPDO1)) == 2

@@ -11,6 +11,7 @@ import pytest
 
 from canutil import FakeClock
 from sva.node.app import ActuatorNode
+from sva.node.dispatch import FrameDispatcher, ReceiveFilters
 from sva.node.errors import NodeError
 from sva.node.objects import Origin
 from sva.node.od import default_eds_path
@@ -64,7 +65,7 @@ def test_live_values_refuse_writable_objects_and_can_be_dropped(rig: Rig) -> Non
     with pytest.raises(NodeError):
         store.set_live(*Sva.TARGET.key, lambda: 1.0)  # an SDO write would never read back
     key = Sva.POSITION.value.key
-    rig.device.set_live_value(*key, lambda: 42.0)
+    rig.device.set_live_value(*key, lambda: 42.0)  # (no TPDO: the device is PRE-OPERATIONAL)
     assert struct.unpack("<f", rig.upload(*key)) == (42.0,)
     rig.device.set_live_value(*key, None)
     assert struct.unpack("<f", rig.upload(*key)) == (0.0,)  # the stored value again
@@ -74,7 +75,18 @@ def test_live_values_refuse_writable_objects_and_can_be_dropped(rig: Rig) -> Non
 
 @pytest.fixture
 def filtered(bus_factory: Callable[[], can.BusABC]) -> Iterator[Rig]:
-    yield from make_rig(bus_factory, receive_filters=True)
+    """A device whose bus is filtered to its own CAN-IDs (attached before it starts)."""
+    for rig in make_rig(bus_factory, start=False):
+        listener = rig.device.listener
+        assert isinstance(listener, FrameDispatcher)
+        filters = ReceiveFilters(rig.device.bus, listener)
+        filters.attach()
+        rig.device.start()
+        rig.log.wait_count(0x700 + NODE_ID, 1)
+        yield rig
+        rig.device.stop()
+        filters.detach()
+        assert rig.device.bus.filters is None  # the bus's own (none) back
 
 
 def _filter_ids(rig: Rig) -> set[int]:
@@ -116,14 +128,16 @@ def test_filtered_frames_never_reach_the_node(filtered: Rig) -> None:
     assert rig.device.stats.frames_received == before + 1
 
 
-def test_stop_restores_the_bus_filters(bus_factory: Callable[[], can.BusABC]) -> None:
-    rigs = make_rig(bus_factory, receive_filters=True)
-    rig = next(rigs)
-    bus = rig.device.bus
-    assert bus.filters is not None
-    with pytest.raises(StopIteration):
-        next(rigs)  # the rig's cleanup: device stopped
-    assert bus.filters is None
+def test_the_node_filters_its_bus_while_it_runs(node_bus: can.BusABC) -> None:
+    node = ActuatorNode(node_bus, 0x20, default_eds_path(), io=World(), receive_filters=True)
+    node.start(thread=False)
+    try:
+        filters = node_bus.filters
+        assert filters is not None
+        assert {0x000, 0x080, 0x620, 0x7E5, 0x220} <= {f["can_id"] for f in filters}
+    finally:
+        node.stop()
+    assert node_bus.filters is None
 
 
 def test_no_filters_unless_asked(rig: Rig) -> None:

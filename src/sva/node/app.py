@@ -42,6 +42,7 @@ from sva.config.schema import ActuatorConfig
 from sva.firmware import Firmware, Status
 from sva.firmware.io import ActuatorIO, FaultInjector
 from sva.node.device import CanopenDevice
+from sva.node.dispatch import FrameDispatcher, ReceiveFilters
 from sva.node.errors import AbortCode
 from sva.node.lss import LssStore
 from sva.node.od import Value
@@ -99,8 +100,8 @@ class ActuatorNode:
     :param node_id: 1..127, or 0xFF: unconfigured, waiting for a node-ID by LSS.
     :param serial_number: 0x1018 sub 4 (the LSS address); ``lss_store``: where LSS store
         configuration writes (see :mod:`sva.node.lss`).
-    :param receive_filters: filter the bus to the node's own CAN-IDs (see
-        :class:`~sva.node.device.CanopenDevice`); for a bus the node has to itself.
+    :param receive_filters: filter the bus to the node's own CAN-IDs while it runs (see
+        :class:`~sva.node.dispatch.ReceiveFilters`); for a bus the node has to itself.
     """
 
     def __init__(self, bus: can.BusABC, node_id: int, eds_path: str | PathLike[str],
@@ -129,8 +130,10 @@ class ActuatorNode:
         self.firmware = Firmware(self.config)
         self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
                                     parameter_file=parameter_file, write_veto=self._veto,
-                                    serial_number=serial_number, lss_store=lss_store,
-                                    receive_filters=receive_filters)
+                                    serial_number=serial_number, lss_store=lss_store)
+        listener = self.device.listener
+        self._filters = (ReceiveFilters(bus, listener) if receive_filters
+                         and isinstance(listener, FrameDispatcher) else None)
         self.firmware = Firmware(self.config)
         # The node keeps the stroke history (object 0x2600); the firmware only reports.
         self.strokes = StrokeLog()
@@ -142,8 +145,7 @@ class ActuatorNode:
         self._writer = StatusWriter(
             self.status, get_value=self._get, set_value=self._set,
             set_live=lambda obj, reader: dev.set_live_value(obj.index, obj.subindex, reader),
-            live_updated=dev.live_values_updated, raise_error=dev.raise_error,
-            clear_error=dev.clear_error)
+            raise_error=dev.raise_error, clear_error=dev.clear_error)
         self.device.add_batch_write_listener(self._on_rpdo_written)
         self.device.add_reset_hook(self._on_reset_node)
         # Set by the device's master consumer (0x2500) when the master is lost; the next
@@ -161,6 +163,8 @@ class ActuatorNode:
     def start(self, *, thread: bool = True) -> None:
         """Start the CANopen services (boot-up, PRE-OPERATIONAL) and the loop."""
         self._stop.clear()
+        if self._filters is not None:
+            self._filters.attach()
         self.device.start()
         self._publish(self.status)
         if thread:
@@ -175,6 +179,8 @@ class ActuatorNode:
         self._thread = None
         if self.device.running:
             self.device.stop()
+        if self._filters is not None:
+            self._filters.detach()
 
     def __enter__(self) -> ActuatorNode:
         self.start()

@@ -21,7 +21,6 @@ from os import PathLike
 
 import can
 import canopen
-from can.typechecking import CanFilters
 
 from sva.node.dispatch import FrameDispatcher
 from sva.node.emcy import ActiveError, EmcyProducer
@@ -29,7 +28,7 @@ from sva.node.errors import NodeError, SdoAbort
 from sva.node.heartbeat import HeartbeatConsumer, HeartbeatProducer
 from sva.node.lss import LssSlave, LssStore, rebase_node_id, set_serial_number, valid_node_id
 from sva.node.nmt import NmtSlave, StateListener
-from sva.node.objects import ObjectStore, Origin, WriteVeto
+from sva.node.objects import LiveReader, ObjectStore, Origin, WriteVeto
 from sva.node.od import DeviceDictionary, Entry, Value, load_object_dictionary
 from sva.node.pdo import PdoService
 from sva.node.sdo import DEFAULT_SDO_TIMEOUT, SdoService
@@ -109,14 +108,6 @@ class CanopenDevice:
     :param serial_number: 0x1018 sub 4 (default: the EDS's); ``lss_store``: see sva.node.lss.
     :param use_notifier: if False, no Notifier is started: feed received frames to
         :attr:`listener` yourself (e.g. from a redundancy layer).
-    :param receive_filters: with the device's own Notifier, set the bus's receive filters
-        (:meth:`can.BusABC.set_filters`) to exactly the CAN-IDs its services listen on (NMT,
-        SYNC, SDO, RPDOs, LSS, the consumed heartbeats), kept in step when a COB-ID changes;
-        restored when the device stops. Frames filtered out are not counted in
-        :attr:`stats`. On SocketCAN the kernel filters; on python-can's virtual interface
-        and on a hub session python-can filters in :meth:`~can.BusABC.recv` (python-can-remote
-        sends a session's filters to the hub only when the session opens, so a hub still
-        relays every frame to the node's process).
     """
 
     def __init__(
@@ -131,7 +122,6 @@ class CanopenDevice:
         sdo_timeout: float = DEFAULT_SDO_TIMEOUT,
         write_veto: WriteVeto | None = None,
         serial_number: int | None = None, lss_store: LssStore | None = None,
-        receive_filters: bool = False,
     ) -> None:
         if not valid_node_id(node_id):
             raise ValueError(f"node-ID must be 1..127 or 0xFF (unconfigured), not {node_id}")
@@ -139,8 +129,6 @@ class CanopenDevice:
         self.node_id = node_id
         self._clock = clock
         self._use_notifier = use_notifier
-        self._receive_filters = receive_filters and use_notifier
-        self._saved_filters: CanFilters | None = None
         self._lock = threading.RLock()
         self._running = False
         self._notifier: can.Notifier | None = None
@@ -205,9 +193,6 @@ class CanopenDevice:
                 raise NodeError("device already started")
             self._running = True
             self._dispatcher.clear()
-            if self._receive_filters:
-                self._saved_filters = self.bus.filters
-                self._dispatcher.on_change = self._set_filters
             self._pdo.forget_subscriptions()
             self._supervision.forget()
             self._dispatcher.subscribe(cob.LSS_MASTER, self._lss.on_request)
@@ -223,9 +208,6 @@ class CanopenDevice:
                 return
             self._running = False
             self._dispatcher.clear()
-            if self._receive_filters:
-                self._dispatcher.on_change = None
-                self._set_bus_filters(self._saved_filters)
             self._heartbeat.stop()
             notifier, self._notifier = self._notifier, None
             self._pdo.set_operational(False)
@@ -302,23 +284,10 @@ class CanopenDevice:
         with self._lock:
             self._store.set(index, subindex, value, Origin.APPLICATION)
 
-    def set_live_value(self, index: int, subindex: int,
-                       reader: Callable[[], Value] | None) -> None:
-        """Serve a read-only object from ``reader()`` whenever it is read (SDO, TPDO) instead
-        of a stored value; call :meth:`live_values_updated` when the readers' source changed."""
+    def set_live_value(self, index: int, subindex: int, reader: LiveReader | None) -> None:
+        """Serve a read-only object from ``reader()`` when read (:meth:`ObjectStore.set_live`)."""
         with self._lock:
-            try:
-                self._store.set_live(index, subindex, reader)
-            except SdoAbort as exc:
-                raise NodeError(f"no object 0x{index:04X}:{subindex:02X}") from exc
-            self._pdo.refresh_live()
-
-    def live_values_updated(self) -> None:
-        """The live values changed: change-of-state TPDOs mapping them compare (at the end of
-        the enclosing :meth:`batch`)."""
-        with self._lock:
-            if self._running:
-                self._pdo.on_live_updated(self._clock())
+            self._store.set_live(index, subindex, reader)
 
     def get_value(self, index: int, subindex: int = 0) -> Value:
         """The present value of an object."""
@@ -434,19 +403,6 @@ class CanopenDevice:
             self._nmt.add_listener(listener)
 
     # -- frames --------------------------------------------------------------------------
-    def _set_filters(self, can_ids: frozenset[int]) -> None:
-        """Receive exactly the frames the services listen on (see ``receive_filters``)."""
-        # (no IDs: between a clear and the first subscription; python-can's empty filter
-        # list receives everything, which the dispatcher then drops as before)
-        self._set_bus_filters([{"can_id": can_id, "can_mask": cob.CAN_ID_MASK, "extended": False}
-                               for can_id in sorted(can_ids)])
-
-    def _set_bus_filters(self, filters: CanFilters | None) -> None:
-        try:
-            self.bus.set_filters(filters)
-        except Exception as exc:  # a bus that cannot filter still works: unfiltered
-            logger.warning("Cannot set receive filters on %s: %s", self.bus, exc)
-
     def _send(self, can_id: int, data: bytes) -> None:
         if self._lss.muted(self._clock()):  # LSS bit-timing switch: silent meanwhile
             return

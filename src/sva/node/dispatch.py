@@ -14,6 +14,9 @@ import time
 from collections.abc import Callable
 
 import can
+from can.typechecking import CanFilters
+
+from sva.profile.cob import CAN_ID_MASK
 
 logger = logging.getLogger(__name__)
 
@@ -118,3 +121,43 @@ class FrameDispatcher(can.Listener):
             logger.debug("Bus receive error: %s", exc)
         if running:
             time.sleep(BUS_ERROR_BACKOFF)  # throttling the Notifier thread, not synchronising
+
+
+class ReceiveFilters:
+    """Keeps a bus's receive filters (:meth:`can.BusABC.set_filters`) to exactly the CAN-IDs
+    a dispatcher's services subscribe (NMT, SYNC, SDO, RPDOs, LSS, consumed heartbeats), in
+    step with every change of its table (a COB-ID written by SDO, a new node-ID by LSS).
+
+    For a bus the device has to itself: :meth:`attach` before the device starts,
+    :meth:`detach` (the bus's own filters back) after it stopped. Frames filtered out are
+    not counted in the device's statistics. On SocketCAN the kernel filters; on python-can's
+    virtual interface and on a hub session python-can does, in :meth:`~can.BusABC.recv`:
+    python-can-remote sends a session's ``can_filters`` to the hub only in the request that
+    opens the session, and has no message to change them, so the hub still relays every frame
+    to the node's process, and the filter saves the node's receive path only.
+    """
+
+    def __init__(self, bus: can.BusABC, dispatcher: FrameDispatcher) -> None:
+        self.bus = bus
+        self._dispatcher = dispatcher
+        self._saved: CanFilters | None = None
+
+    def attach(self) -> None:
+        self._saved = self.bus.filters
+        self._dispatcher.on_change = self._follow
+        self._follow(frozenset(self._dispatcher._handlers))
+
+    def detach(self) -> None:
+        self._dispatcher.on_change = None
+        self._set(self._saved)
+
+    def _follow(self, can_ids: frozenset[int]) -> None:
+        # (no IDs: python-can's empty filter list receives everything, as before a start)
+        self._set([{"can_id": can_id, "can_mask": CAN_ID_MASK, "extended": False}
+                   for can_id in sorted(can_ids)])
+
+    def _set(self, filters: CanFilters | None) -> None:
+        try:
+            self.bus.set_filters(filters)
+        except Exception as exc:  # a bus that cannot filter still works, unfiltered
+            logger.warning("Cannot set receive filters on %s: %s", self.bus, exc)

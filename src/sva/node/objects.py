@@ -63,6 +63,8 @@ class ObjectStore:
         # Objects whose value is the application's present one, taken when read (SDO upload,
         # TPDO payload, get_value) instead of written into the store every period.
         self._live: dict[tuple[int, int], LiveReader] = {}
+        #: Counts the changes of which objects are live (users that cache it compare).
+        self.live_generation = 0
         self._observers: list[WriteObserver] = []
         self._veto: WriteVeto | None = None
         #: Decoded values of a multi-object write while it is being checked and committed.
@@ -94,14 +96,18 @@ class ObjectStore:
         again). For read-only process values the application would otherwise write into the
         store every period whether anyone reads them or not. A local :meth:`set` of a live
         object still stores and notifies, but reads keep coming from the reader."""
-        entry = self.dictionary.entry(index, subindex)
+        try:
+            entry = self.dictionary.entry(index, subindex)
+        except SdoAbort as exc:
+            raise NodeError(f"no object 0x{index:04X}:{subindex:02X}") from exc
         if reader is None:
             self._live.pop((index, subindex), None)
-            return
-        if entry.writable:
+        elif entry.writable:
             # a remote write would be stored and then never read back
             raise NodeError(f"{entry.name} is writable: it cannot be served live")
-        self._live[(index, subindex)] = reader
+        else:
+            self._live[(index, subindex)] = reader
+        self.live_generation += 1
 
     def is_live(self, index: int, subindex: int) -> bool:
         return (index, subindex) in self._live

@@ -28,8 +28,8 @@ a rise and the negative difference (sub +6) for a fall when those are set (> 0),
 value difference (sub +5); a difference of 0 means any change. Every other mapped object
 (status bytes, states, flags) counts at any change. The payload is taken from the store at
 transmission time: values the application serves live (:meth:`ObjectStore.set_live`) are
-read then, and :meth:`PdoService.on_live_updated` tells the TPDOs mapping them that new
-values are there to compare.
+read then, and the end of every application batch (:meth:`PdoService.end_batch`) has the
+TPDOs mapping them compare.
 TPDOs are sent only in OPERATIONAL; on entering OPERATIONAL every TPDO sends once (at the
 first SYNC for the synchronous types). RPDOs are processed only in OPERATIONAL, through the
 same validation as an SDO download, all objects or none; a frame shorter than the mapping
@@ -166,6 +166,7 @@ class PdoService:
         #: RPDOs with a wrong length.
         self.rpdo_length_errors = 0
         self.tpdo_sent = 0
+        self._live_generation = -1
         store.add_check(self._by_index, self._check_write)
 
     # -- configuration -------------------------------------------------------------------
@@ -228,10 +229,12 @@ class PdoService:
         except SdoAbort:  # an EDS without them: any change counts
             return None
 
-    def refresh_live(self) -> None:
-        """The application changed which objects it serves live."""
-        for pdo in self.tpdos:
-            pdo.live = any(self._store.is_live(e.index, e.subindex) for e in pdo.mapped)
+    def _refresh_live(self) -> None:
+        """Which TPDOs map a live object, if that changed since the last look."""
+        if self._live_generation != self._store.live_generation:
+            self._live_generation = self._store.live_generation
+            for pdo in self.tpdos:
+                pdo.live = any(self._store.is_live(e.index, e.subindex) for e in pdo.mapped)
 
     def _optional(self, index: int, subindex: int) -> int:
         if (index, subindex) in self._store.dictionary:
@@ -349,21 +352,14 @@ class PdoService:
         self._batch_depth += 1
 
     def end_batch(self, now: float) -> None:
+        """The end of an application update: the TPDOs with a written object, and those
+        mapping live objects (their values are read, never written), compare and send."""
         self._batch_depth -= 1
         if self._batch_depth == 0 and self.operational:
+            self._refresh_live()
             for pdo in self.tpdos:
-                if pdo.pending and pdo.active and pdo.event_driven:
-                    self._try_event_send(pdo, now)
-
-    def on_live_updated(self, now: float) -> None:
-        """The application has new live values: the TPDOs mapping any compare (at the end of
-        the batch, or now)."""
-        if not self.operational:
-            return
-        for pdo in self.tpdos:
-            if pdo.live and pdo.active and pdo.event_driven:
-                pdo.pending = True
-                if not self._batch_depth:
+                if (pdo.pending or pdo.live) and pdo.active and pdo.event_driven:
+                    pdo.pending = True
                     self._try_event_send(pdo, now)
 
     def on_value_changed(self, index: int, subindex: int, now: float) -> None:

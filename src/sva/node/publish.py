@@ -5,10 +5,9 @@ One table (:data:`CHANNEL_VALUES`, :data:`PLAIN_VALUES`, :data:`LOOP_VALUES`) sa
 (:meth:`ObjectStore.set_live <sva.node.objects.ObjectStore.set_live>`): a publish only swaps
 the snapshot they are read from, and an SDO upload or a TPDO takes its value when it reads
 it, so nothing is encoded that no one reads (writing the ~55 objects every 10 ms period cost
-3.7 times the firmware's step). The swap happens under the device lock inside a batch, so a
-TPDO never carries half an update; the change-of-state TPDOs mapping live objects then
-compare their payload (:meth:`CanopenDevice.live_values_updated
-<sva.node.device.CanopenDevice.live_values_updated>`).
+3.7 times the firmware's step). The swap happens inside the device's batch (its lock held),
+so a TPDO never carries half an update; at the end of the batch the change-of-state TPDOs
+mapping live objects compare their payload with the last one sent.
 
 :data:`STORED_VALUES` (state, refusal, last command) stay stored objects: a command from the
 bus sets them at once, before the next period's status shows them; a publish writes them
@@ -107,18 +106,15 @@ class StatusWriter:
 
     :param get_value: / ``set_value``: the device's present value of an object, a local write.
     :param set_live: ``(obj, reader)``: serve ``obj`` from ``reader()`` when it is read.
-    :param live_updated: the live values changed (the TPDOs mapping them compare).
     """
 
     def __init__(self, initial: Status, *, get_value: Callable[[Obj], Value],
                  set_value: Callable[[Obj, Value], None],
                  set_live: Callable[[Obj, Callable[[], Value]], None],
-                 live_updated: Callable[[], None],
                  raise_error: Callable[[int, int, bytes], bool],
                  clear_error: Callable[[int], bool]) -> None:
         self._get = get_value
         self._set = set_value
-        self._live_updated = live_updated
         self._raise = raise_error
         self._clear = clear_error
         self.emcy_active: set[int] = set()
@@ -166,7 +162,6 @@ class StatusWriter:
             value = get(s)
             if self._get(obj) != value:
                 self._set(obj, value)
-        self._live_updated()
         self._update_emcy(s, position_flags, torque_flags)
 
     def _update_emcy(self, s: Status, position_flags: int, torque_flags: int) -> None:
