@@ -25,8 +25,7 @@ from canutil import FakeClock
 from sva.master import SvaMaster
 from sva.node.app import ActuatorNode
 from sva.node.od import default_eds_path
-from sva.profile import PdoParameter, State, Sva
-from sva.profile.objects import pdo_communication
+from sva.profile import State, Sva
 from sva.world import World
 
 NODE_ID = 0x20
@@ -53,14 +52,13 @@ def make_node(buses: BusFactory, clock: FakeClock, *, test_mode: bool = True
               ) -> ActuatorNode:
     """The one place tests/master construct a node (its own bus, the fake clock).
 
-    Its TPDO1 sends every change of the reported position and torque at once (no CiA 443
-    value difference, 10 ms inhibit time, instead of the EDS's bus-saving defaults): the
-    tests freeze the node at a position and expect the master to have seen it."""
+    Its TPDO1 sends every change of the reported position and torque (no CiA 443 value
+    difference, instead of the EDS's bus-saving 1 deg / 25 N m): the tests freeze the node at
+    a position and expect the master to have seen it."""
     node = ActuatorNode(buses(), NODE_ID, default_eds_path(), io=World(), test_mode=test_mode,
                         clock=clock)
     for ch in (Sva.POSITION, Sva.TORQUE):
         node.device.set_value(*ch.value_difference.key, 0.0)
-    node.device.set_value(pdo_communication("tpdo", 1), PdoParameter.INHIBIT_TIME, 100)
     return node
 
 
