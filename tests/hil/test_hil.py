@@ -242,8 +242,10 @@ def test_reset_node_mid_stroke_leaves_the_valve_where_it_is(hil: Hil) -> None:
     before = float(hil.tpdo.values(POSITION, mark)[-1])
     assert before > 40.0
     assert hil.read(0x2002) == State.S6_HOLDING
-    hil.start_operational()
+    # (marked before the start: at rest the position moves less than its value difference,
+    # so the TPDO1 that entering OPERATIONAL sends may be the only one for a while)
     after = hil.tpdo.mark()
+    hil.start_operational()
     hil.wait_sim_time(1.0)  # the motor has stopped: the valve holds where it is
     positions = [float(v) for v in hil.tpdo.values(POSITION, after)]
     assert positions, "no TPDO1 after the restart"
