@@ -54,7 +54,7 @@ def var(od: canopen.ObjectDictionary, index: int, sub: int = 0) -> ODVariable:
         (0x1800, 1, U32, "rw", 0x180 + NODE_ID),
         (0x1803, 1, U32, "rw", 0x80000480 + NODE_ID),
         (0x1800, 3, U16, "rw", 100),
-        (0x1800, 5, U16, "rw", 1000),
+        (0x1800, 5, U16, "rw", 100),
         (0x1801, 5, U16, "rw", 1000),
         (0x1802, 5, U16, "rw", 5000),
         (0x2000, 0, U8, "rw", 0),
