@@ -48,15 +48,21 @@ def wait_until(condition: Callable[[], bool], timeout: float = TIMEOUT) -> None:
         waited += 0.005
 
 
+#: The node's SDO server timeout in fake-clock seconds (see make_node).
+SDO_TIMEOUT_ON_FAKE_CLOCK = 600.0
+
+
 def make_node(buses: BusFactory, clock: FakeClock, *, test_mode: bool = True
               ) -> ActuatorNode:
     """The one place tests/master construct a node (its own bus, the fake clock).
 
     Its TPDO1 sends every change of the reported position and torque (no CiA 443 value
     difference, instead of the EDS's bus-saving 1 deg / 25 N m): the tests freeze the node at
-    a position and expect the master to have seen it."""
+    a position and expect the master to have seen it. Its SDO timeout is long: the driver
+    runs it on the fake clock as fast as it goes, where 1 s is a few ms of wall time (a
+    segmented upload on a loaded machine took longer)."""
     node = ActuatorNode(buses(), NODE_ID, default_eds_path(), io=World(), test_mode=test_mode,
-                        clock=clock)
+                        clock=clock, sdo_timeout=SDO_TIMEOUT_ON_FAKE_CLOCK)
     for ch in (Sva.POSITION, Sva.TORQUE):
         node.device.set_value(*ch.value_difference.key, 0.0)
     return node

@@ -46,6 +46,7 @@ from sva.node.dispatch import FrameDispatcher, ReceiveFilters
 from sva.node.errors import AbortCode
 from sva.node.lss import LssStore
 from sva.node.od import Value
+from sva.node.sdo import DEFAULT_SDO_TIMEOUT
 from sva.node.publish import StatusWriter
 from sva.node.strokelog import StrokeLog
 from sva.profile import (
@@ -100,6 +101,8 @@ class ActuatorNode:
     :param node_id: 1..127, or 0xFF: unconfigured, waiting for a node-ID by LSS.
     :param serial_number: 0x1018 sub 4 (the LSS address); ``lss_store``: where LSS store
         configuration writes (see :mod:`sva.node.lss`).
+    :param sdo_timeout: seconds on ``clock`` after which a silent segmented SDO transfer is
+        aborted (see :class:`~sva.node.device.CanopenDevice`).
     :param receive_filters: filter the bus to the node's own CAN-IDs while it runs (see
         :class:`~sva.node.dispatch.ReceiveFilters`); for a bus the node has to itself.
     """
@@ -110,7 +113,8 @@ class ActuatorNode:
                  parameter_file: str | PathLike[str] | None = None,
                  clock: Callable[[], float] = time.monotonic, max_lag: float = 1.0,
                  publish_period: float = 0.01, serial_number: int | None = None,
-                 lss_store: LssStore | None = None, receive_filters: bool = False) -> None:
+                 lss_store: LssStore | None = None, receive_filters: bool = False,
+                 sdo_timeout: float = DEFAULT_SDO_TIMEOUT) -> None:
         if not speed > 0.0:
             raise ValueError("speed must be > 0")
         self.config = config or ActuatorConfig()
@@ -130,7 +134,8 @@ class ActuatorNode:
         self.firmware = Firmware(self.config)
         self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
                                     parameter_file=parameter_file, write_veto=self._veto,
-                                    serial_number=serial_number, lss_store=lss_store)
+                                    serial_number=serial_number, lss_store=lss_store,
+                                    sdo_timeout=sdo_timeout)
         listener = self.device.listener
         self._filters = (ReceiveFilters(bus, listener) if receive_filters
                          and isinstance(listener, FrameDispatcher) else None)
