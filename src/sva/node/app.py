@@ -46,8 +46,8 @@ from sva.node.dispatch import FrameDispatcher, ReceiveFilters
 from sva.node.errors import AbortCode
 from sva.node.lss import LssStore
 from sva.node.od import Value
-from sva.node.sdo import DEFAULT_SDO_TIMEOUT
 from sva.node.publish import StatusWriter
+from sva.node.sdo import DEFAULT_SDO_TIMEOUT
 from sva.node.strokelog import StrokeLog
 from sva.profile import (
     SETTINGS,
