@@ -188,6 +188,8 @@ COMMANDS: dict[str, Run | Bounded | Skip] = {
                                             stop=signal.SIGINT),
     ".venv/bin/python scripts/bench_sim.py": Skip("a benchmark (minutes of CPU); the README's "
                                                   "numbers come from it"),
+    ".venv/bin/python scripts/bench_startup.py": Skip("a benchmark (svanode and a bare "
+                                                      "LocalNode started again and again)"),
     ".venv/bin/python scripts/bench_node.py": Skip("a benchmark (minutes of CPU); the README's "
                                                    "numbers come from it"),
 }
@@ -207,7 +209,10 @@ SHOWN: dict[str, Compare | Skip] = {
                                                     "(sdo)"})),
     "svamaster status --estimates": Compare("shape", frozenset({"ALREADY_THERE", "NONE", "-",
                                                                 "(tpdo)", "(sdo)"})),
-    "svamaster monitor --duration 0.3 --json | head -1": Compare("json"),
+    # the hub's port; an estimate with its variance ("0.874/7.7e-07")
+    "svamaster monitor | head -5": Compare(
+        "shape", pattern=r"ws://127\.0\.0\.1:\d+/|[-+.\de]+/[-+.\de]+"),
+    "svamaster monitor --json | head -1": Compare("json"),
     "svamaster sdo read 0x1018 2": Compare(),
     "svamaster sdo read 0x1008 0": Compare(),
     "svamaster sdo read 0x6103 1 DOMAIN": Compare("shape", pattern="[0-9a-f]{2}"),

@@ -40,6 +40,7 @@ from .conftest import (
     TORQUE_FLAGS,
     TRANSPORTS,
     Hil,
+    poll_until,
 )
 
 pytestmark = pytest.mark.parametrize("transport", TRANSPORTS, indirect=True)
@@ -210,6 +211,10 @@ def test_hold_in_mid_stroke_keeps_position(hil: Hil) -> None:
     hil.wait_sim_time(0.5)  # the motor stops
     still = hil.tpdo.mark()
     hil.wait_sim_time(2.0)
+    # At rest the position moves less than its channel's value difference (0x6103 sub 6):
+    # TPDO1 comes on its event timer, which runs in wall-clock time whatever the speed.
+    poll_until(lambda: len(hil.tpdo.values(POSITION, still)) >= 2, hil.timeout(2.0),
+               "two position TPDOs while holding")
     positions = [float(v) for v in hil.tpdo.values(POSITION, still)]
     assert len(positions) >= 2, positions
     assert min(positions) > 40.0 and max(positions) < 85.0
@@ -237,8 +242,10 @@ def test_reset_node_mid_stroke_leaves_the_valve_where_it_is(hil: Hil) -> None:
     before = float(hil.tpdo.values(POSITION, mark)[-1])
     assert before > 40.0
     assert hil.read(0x2002) == State.S6_HOLDING
-    hil.start_operational()
+    # (marked before the start: at rest the position moves less than its value difference,
+    # so the TPDO1 that entering OPERATIONAL sends may be the only one for a while)
     after = hil.tpdo.mark()
+    hil.start_operational()
     hil.wait_sim_time(1.0)  # the motor has stopped: the valve holds where it is
     positions = [float(v) for v in hil.tpdo.values(POSITION, after)]
     assert positions, "no TPDO1 after the restart"

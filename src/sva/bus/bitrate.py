@@ -91,3 +91,11 @@ def frame_bits(arbitration_id: int, dlc: int, data: bytes | None = None,
         bits += _msb(crc15(bits), 15)
         stuff = stuff_count(bits)
     return stuffed_len + stuff + _TAIL_BITS + INTERFRAME_BITS
+
+
+def frame_time(arbitration_id: int, dlc: int, data: bytes | None = None,
+               extended: bool = False, *, bitrate: int) -> float:
+    """Seconds the frame holds a line at ``bitrate`` bit/s (:func:`frame_bits` / bitrate)."""
+    if bitrate <= 0:
+        raise ValueError(f"bit rate must be > 0, not {bitrate}")
+    return frame_bits(arbitration_id, dlc, data, extended) / bitrate

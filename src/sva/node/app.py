@@ -9,8 +9,8 @@ sensors and drive) to one :class:`~sva.node.device.CanopenDevice`:
   sampled, the firmware computes the next one. It counts deadline overruns (a step that ends
   after the start of the next period) and never skips a step: if it falls more than
   ``max_lag`` behind, it logs, counts a lag reset and carries on from now;
-* after each period the firmware's status is published into the object dictionary
-  (:mod:`sva.node.publish`), which drives the TPDOs;
+* after each period the firmware's status is published: the object dictionary serves it
+  from then on, read when an SDO upload or a TPDO needs it (:mod:`sva.node.publish`);
 * remote writes to the command, the fault-injection action and the live settings are
   applied inside the write veto, atomically with the check: a command the actuator's state
   refuses gets abort 0x08000022, the reason lands in the refusal object and nothing else
@@ -46,11 +46,13 @@ from sva.config.schema import ActuatorConfig
 from sva.firmware import Firmware, Status
 from sva.firmware.io import ActuatorIO, FaultInjector
 from sva.node.device import CanopenDevice
+from sva.node.dispatch import FrameDispatcher, ReceiveFilters
 from sva.node.errors import AbortCode
 from sva.node.lss import LssStore
 from sva.node.od import Value
 from sva.node.program import BOOTLOADER_DRIVE
 from sva.node.publish import StatusWriter
+from sva.node.sdo import DEFAULT_SDO_TIMEOUT
 from sva.node.strokelog import StrokeLog
 from sva.profile import (
     SETTINGS,
@@ -66,7 +68,7 @@ from sva.profile import (
     Setting,
     Sva,
 )
-from sva.profile.objects import Channel, Obj
+from sva.profile.objects import Obj
 
 logger = logging.getLogger(__name__)
 
@@ -107,6 +109,10 @@ class ActuatorNode:
     :param use_notifier: False when something else feeds the device its frames (a
         :class:`~sva.node.field.NodeSet`: one receive path for many nodes on one bus).
     :param autostart: False: SIIS power-up in bootloader mode (see the module doc).
+    :param sdo_timeout: seconds on ``clock`` after which a silent segmented SDO transfer is
+        aborted (see :class:`~sva.node.device.CanopenDevice`).
+    :param receive_filters: filter the bus to the node's own CAN-IDs while it runs (see
+        :class:`~sva.node.dispatch.ReceiveFilters`); for a bus the node has to itself.
     """
 
     def __init__(self, bus: can.BusABC, node_id: int, eds_path: str | PathLike[str],
@@ -116,7 +122,8 @@ class ActuatorNode:
                  clock: Callable[[], float] = time.monotonic, max_lag: float = 1.0,
                  publish_period: float = 0.01, serial_number: int | None = None,
                  lss_store: LssStore | None = None, use_notifier: bool = True,
-                 autostart: bool = True) -> None:
+                 autostart: bool = True, receive_filters: bool = False,
+                 sdo_timeout: float = DEFAULT_SDO_TIMEOUT) -> None:
         if not speed > 0.0:
             raise ValueError("speed must be > 0")
         self.config = config or ActuatorConfig()
@@ -138,7 +145,11 @@ class ActuatorNode:
         self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
                                     parameter_file=parameter_file, write_veto=self._veto,
                                     serial_number=serial_number, lss_store=lss_store,
-                                    use_notifier=use_notifier, autostart=autostart)
+                                    use_notifier=use_notifier, autostart=autostart,
+                                    sdo_timeout=sdo_timeout)
+        listener = self.device.listener
+        self._filters = (ReceiveFilters(bus, listener) if receive_filters
+                         and isinstance(listener, FrameDispatcher) else None)
         self.firmware = Firmware(self.config)
         # The node keeps the stroke history (object 0x2600); the firmware only reports.
         self.strokes = StrokeLog()
@@ -146,8 +157,11 @@ class ActuatorNode:
         self._write_stroke_log()  # an empty log, not the EDS's empty DOMAIN
         self.status: Status = self.firmware.boot(io.read())
         self.stats = LoopStats(period_us=round(self.firmware.dt * 1e6))
-        self._writer = StatusWriter(self._set, self._publish_channel, self.device.raise_error,
-                                    self.device.clear_error)
+        dev = self.device
+        self._writer = StatusWriter(
+            self.status, get_value=self._get, set_value=self._set,
+            set_live=lambda obj, reader: dev.set_live_value(obj.index, obj.subindex, reader),
+            raise_error=dev.raise_error, clear_error=dev.clear_error)
         self.device.add_batch_write_listener(self._on_rpdo_written)
         self.device.add_reset_hook(self._on_reset_node)
         # Set by the device's master consumer (0x2500) when the master is lost; the next
@@ -165,6 +179,8 @@ class ActuatorNode:
     def start(self, *, thread: bool = True) -> None:
         """Start the CANopen services (boot-up, PRE-OPERATIONAL) and the loop."""
         self._stop.clear()
+        if self._filters is not None:
+            self._filters.attach()
         self.device.start()
         self._publish(self.status)
         if thread:
@@ -179,6 +195,8 @@ class ActuatorNode:
         self._thread = None
         if self.device.running:
             self.device.stop()
+        if self._filters is not None:
+            self._filters.detach()
 
     def __enter__(self) -> ActuatorNode:
         self.start()
@@ -261,11 +279,6 @@ class ActuatorNode:
     def _get(self, obj: Obj) -> Value:
         return self.device.get_value(obj.index, obj.subindex)
 
-    def _publish_channel(self, ch: Channel, value: float, *, invalid: bool = False,
-                         substituted: bool = False) -> int:
-        return self.device.publish_channel(ch.index, ch.number, value, invalid=invalid,
-                                           substituted=substituted)
-
     def _initialise_objects(self) -> None:
         """Power-on values of the application settings.
 
@@ -316,13 +329,10 @@ class ActuatorNode:
             if generation is not None and generation != self._generation:
                 return False
             self.stats.publishes += 1
-            self._writer.write(s, *self._sensor_flags(s))
             st = self.stats
-            for obj, value in ((Sva.LOOP_PERIOD_US, st.period_us), (Sva.LOOP_STEPS, st.steps),
-                               (Sva.LOOP_OVERRUNS, st.overruns),
-                               (Sva.LOOP_MAX_STEP_US, st.max_step_us),
-                               (Sva.LOOP_TIME_MS, round(s.t * 1000))):
-                self._set(obj, value & 0xFFFFFFFF)
+            # in the order of publish.LOOP_VALUES
+            loop = (st.period_us, st.steps, st.overruns, st.max_step_us, round(s.t * 1000))
+            self._writer.write(s, *self._sensor_flags(s), loop)
         return True
 
     # ---- remote writes -------------------------------------------------------------------------

@@ -29,7 +29,7 @@ from sva.node.heartbeat import HeartbeatConsumer, HeartbeatProducer, ReceiveWatc
 from sva.node.lines import LineObjects, NodeLines
 from sva.node.lss import LssSlave, LssStore, rebase_node_id, set_serial_number, valid_node_id
 from sva.node.nmt import NmtSlave, StateListener
-from sva.node.objects import ObjectStore, Origin, WriteVeto
+from sva.node.objects import LiveReader, ObjectStore, Origin, WriteVeto
 from sva.node.od import DeviceDictionary, Entry, Value, load_object_dictionary
 from sva.node.pdo import PdoService
 from sva.node.program import ProgramControl, software_identification
@@ -280,6 +280,11 @@ class CanopenDevice:
         """Publish a value (no access or limit check): TPDOs mapping it see the change."""
         with self._lock:
             self._store.set(index, subindex, value, Origin.APPLICATION)
+
+    def set_live_value(self, index: int, subindex: int, reader: LiveReader | None) -> None:
+        """Serve a read-only object from ``reader()`` when read (:meth:`ObjectStore.set_live`)."""
+        with self._lock:
+            self._store.set_live(index, subindex, reader)
 
     def get_value(self, index: int, subindex: int = 0) -> Value:
         """The present value of an object."""
