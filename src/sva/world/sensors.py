@@ -126,22 +126,12 @@ class AnalogueSensor(FaultState):
                 return value
             if value == -math.inf:  # 0 V: exactly the bottom of the range
                 value = lo
-        # 0-10 V transmitter into the ADC: clip to the rails, quantise.
-        if not math.isfinite(value):  # a broken transmitter saturates; NaN reads bottom
-            value = self._hi if value > 0.0 else lo
-        span, levels = self._span, self._levels
-        code = round((value - lo) / span * levels)
-        if code < 0:
-            code = 0
-        elif code > levels:
-            code = levels
-        reading = lo + code * span / levels
-        self._last = reading
-        return reading
+        return self.adc(value)
 
     def adc(self, value: float) -> float:
-        """A healthy transmitter's output ``value`` (noise included) through the ADC: what
-        :meth:`read` returns without a fault (the world samples every sensor at once)."""
+        """A transmitter's output ``value`` (noise included) through the ADC: the 0-10 V
+        signal clipped to the rails and quantised; what :meth:`read` returns without a fault
+        (the world samples every sensor at once)."""
         lo = self._lo
         if not math.isfinite(value):  # a broken transmitter saturates; NaN reads bottom
             value = self._hi if value > 0.0 else lo
