@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import http.client
 import json
-import logging
 import os
 import queue
 import signal
@@ -12,7 +11,6 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -292,24 +290,6 @@ def test_a_running_hub_with_wire_time_relays_and_serves_its_statistics() -> None
             a.shutdown()
             b.shutdown()
     assert Hub().line_stats() is None
-
-
-@pytest.fixture
-def restored_logging() -> Iterator[None]:
-    """The tool's configure_logging (basicConfig(force=True)) replaces the root logger's
-    handlers and level: put pytest's back afterwards."""
-    root = logging.getLogger()
-    level, handlers = root.level, list(root.handlers)
-    try:
-        yield
-    finally:
-        for handler in list(root.handlers):
-            if handler not in handlers:
-                root.removeHandler(handler)
-        for handler in handlers:
-            if handler not in root.handlers:
-                root.addHandler(handler)
-        root.setLevel(level)
 
 
 def test_svahub_refuses_a_bad_bitrate_or_interval(

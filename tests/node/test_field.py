@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import struct
 import threading
 from collections.abc import Callable, Iterator
@@ -335,24 +334,6 @@ def test_node_ranges() -> None:
     for first, last in ((0x23, 0x20), (0, 3), (1, 128)):
         with pytest.raises(ValueError, match="range"):
             node_range(first, last)
-
-
-@pytest.fixture
-def restored_logging() -> Iterator[None]:
-    """The tool's configure_logging (basicConfig(force=True)) replaces the root logger's
-    handlers and level: put pytest's back afterwards."""
-    root = logging.getLogger()
-    level, handlers = root.level, list(root.handlers)
-    try:
-        yield
-    finally:
-        for handler in list(root.handlers):
-            if handler not in handlers:
-                root.removeHandler(handler)
-        for handler in handlers:
-            if handler not in root.handlers:
-                root.addHandler(handler)
-        root.setLevel(level)
 
 
 # -- svanode with a node set --------------------------------------------------------------------
