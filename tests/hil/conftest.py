@@ -342,6 +342,16 @@ def _open_virtual(channel: str) -> can.BusABC:
     return can.Bus(interface="virtual", channel=channel)
 
 
+def open_transport(transport: str, channel: str) -> can.BusABC:
+    """A new bus on ``channel`` (virtual) or on the SocketCAN interface :data:`VCAN`."""
+    return _open_virtual(channel) if transport == "virtual" else _open_socketcan()
+
+
+def bus_spec(transport: str, channel: str) -> str:
+    """The ``--bus`` of a tool on the same bus as :func:`open_transport`."""
+    return f"virtual:{channel}" if transport == "virtual" else VCAN
+
+
 def _open_socketcan() -> can.BusABC:
     return can.Bus(interface="socketcan", channel=VCAN)
 

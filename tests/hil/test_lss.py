@@ -29,7 +29,7 @@ from sva.node.lss import LssConfig, LssStore
 from sva.profile.lss import UNCONFIGURED, LssCommand
 from sva.world import World
 
-from .conftest import EDS, SPEED, scaled
+from .conftest import EDS, SPEED, TRANSPORTS, bus_spec, open_transport, scaled
 
 SERIALS = (0x10, 0x11)
 FIRST = 0x30
@@ -39,6 +39,7 @@ Capture = pytest.CaptureFixture[str]
 
 @dataclass
 class LssBus:
+    transport: str
     channel: str
     tmp: Path
     log: FrameLog
@@ -50,7 +51,7 @@ class LssBus:
         return LssStore(self.tmp / f"lss-sn-{serial:08X}.json")
 
     def node(self, serial: int, node_id: int = UNCONFIGURED) -> ActuatorNode:
-        bus = can.Bus(interface="virtual", channel=self.channel)
+        bus = open_transport(self.transport, self.channel)
         self.buses.append(bus)
         node = ActuatorNode(bus, node_id, EDS, io=World(), speed=SPEED, serial_number=serial,
                             lss_store=self.store(serial))
@@ -59,7 +60,7 @@ class LssBus:
         return node
 
     def svamaster(self, *argv: str) -> int:
-        return svamaster.main(["--bus", f"virtual:{self.channel}", "--timeout",
+        return svamaster.main(["--bus", bus_spec(self.transport, self.channel), "--timeout",
                                str(scaled(30)), *argv])
 
     @property
@@ -68,15 +69,15 @@ class LssBus:
 
 
 @pytest.fixture
-def lss_bus(tmp_path: Path) -> Iterator[LssBus]:
+def lss_bus(tmp_path: Path, transport: str) -> Iterator[LssBus]:
     channel = f"sva-hil-lss-{next(_numbers)}"
-    master_bus = can.Bus(interface="virtual", channel=channel)
+    master_bus = open_transport(transport, channel)
     log = FrameLog(timeout=scaled(5))
     network = canopen.Network(master_bus)
     network.listeners.append(log)
     network.NOTIFIER_CYCLE = 0.02
     network.connect()
-    rig = LssBus(channel, tmp_path, log, network, [master_bus], [])
+    rig = LssBus(transport, channel, tmp_path, log, network, [master_bus], [])
     try:
         yield rig
     finally:
@@ -93,6 +94,7 @@ def _boot_ups(log: FrameLog, since: int) -> set[int]:
             if 0x701 <= m.arbitration_id <= 0x77F and bytes(m.data) == b"\x00"}
 
 
+@pytest.mark.parametrize("transport", TRANSPORTS, indirect=True)
 def test_two_unconfigured_nodes_numbered_stored_commanded_and_restarted(
         lss_bus: LssBus, capsys: Capture) -> None:
     mark = lss_bus.log.mark()

@@ -31,7 +31,16 @@ from sva.profile.lss import UNCONFIGURED
 from sva.profile.program import ProgramStatus
 from sva.world import World
 
-from .conftest import EDS, SPEED, master_dictionary, poll_until, scaled
+from .conftest import (
+    EDS,
+    SPEED,
+    TRANSPORTS,
+    bus_spec,
+    master_dictionary,
+    open_transport,
+    poll_until,
+    scaled,
+)
 
 SERIALS = (0x21, 0x22)
 FIRST = 0x38
@@ -41,6 +50,7 @@ Capture = pytest.CaptureFixture[str]
 
 @dataclass
 class SiisBus:
+    transport: str
     channel: str
     tmp: Path
     log: FrameLog
@@ -53,7 +63,7 @@ class SiisBus:
 
     def power_up(self, serial: int, node_id: int = UNCONFIGURED) -> ActuatorNode:
         """A node powered up the SIIS way: bootloader mode."""
-        bus = can.Bus(interface="virtual", channel=self.channel)
+        bus = open_transport(self.transport, self.channel)
         self.buses.append(bus)
         node = ActuatorNode(bus, node_id, EDS, io=World(), speed=SPEED, serial_number=serial,
                             lss_store=self.store(serial), autostart=False)
@@ -70,7 +80,7 @@ class SiisBus:
         return remote
 
     def svamaster(self, *argv: str) -> int:
-        return svamaster.main(["--bus", f"virtual:{self.channel}", *argv])
+        return svamaster.main(["--bus", bus_spec(self.transport, self.channel), *argv])
 
     def boot_ups(self, since: int) -> list[int]:
         return [m.arbitration_id - 0x700 for m in self.log.frames(since=since)
@@ -81,15 +91,15 @@ class SiisBus:
 
 
 @pytest.fixture
-def siis(tmp_path: Path) -> Iterator[SiisBus]:
+def siis(tmp_path: Path, transport: str) -> Iterator[SiisBus]:
     channel = f"sva-hil-siis-{next(_numbers)}"
-    master_bus = can.Bus(interface="virtual", channel=channel)
+    master_bus = open_transport(transport, channel)
     log = FrameLog(timeout=scaled(5))
     network = canopen.Network(master_bus)
     network.listeners.append(log)
     network.NOTIFIER_CYCLE = 0.02
     network.connect()
-    rig = SiisBus(channel, tmp_path, log, network, [master_bus], [])
+    rig = SiisBus(transport, channel, tmp_path, log, network, [master_bus], [])
     try:
         yield rig
     finally:
@@ -123,6 +133,7 @@ def open_valve(siis: SiisBus, node_id: int) -> None:
                f"node 0x{node_id:02X} open")
 
 
+@pytest.mark.parametrize("transport", TRANSPORTS, indirect=True)
 def test_two_unconfigured_nodes_found_numbered_stored_started_and_commanded(
         siis: SiisBus, capsys: Capture) -> None:
     mark = siis.log.mark()
