@@ -8,6 +8,7 @@
     svamaster fault inject --sensor position --kind ZERO_VOLT
     svamaster nmt reset
     svamaster log                                # the stroke log (0x2600), by SDO block upload
+    svamaster signature --plot sig.png           # the last stroke's torque vs angle (0x2601)
     svamaster lss scan --first 0x20 --store --bus vcan0   # number the unconfigured nodes
     svamaster boot                               # start the application (0x1F51, SIIS)
     svamaster sdo read 0x1018 2                  # raw SDO, decoded by the EDS (or give TYPE)
@@ -47,7 +48,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from enum import Enum
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import can
 
@@ -78,6 +79,9 @@ from sva.master import (
 )
 from sva.master.errors import is_no_answer
 from sva.profile import Command, FaultKind, SensorId, State
+
+if TYPE_CHECKING:  # imported where used: the node's modules cost every command start-up
+    from sva.node.signature import Signature
 
 logger = logging.getLogger("sva.svamaster")
 
@@ -225,6 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="broadcast to every node (node-ID 0); does not wait")
     sub.add_parser("log", parents=[common, as_json], help="the stroke log (0x2600), read by "
                    "SDO block upload")
+    _add_signature_parser(sub, common, as_json)
     _add_lss_parser(sub, common, as_json)
     _add_boot_parser(sub, common, as_json)
     _add_raw_parsers(sub, common, as_json)
@@ -473,6 +478,106 @@ def _run_log(master: SvaMaster, args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _add_signature_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser],
+                          common: argparse.ArgumentParser,
+                          as_json: argparse.ArgumentParser) -> None:
+    p = sub.add_parser("signature", parents=[common, as_json],
+                       help="the valve signature (0x2601): torque against angle over the last "
+                            "completed stroke, read by SDO block upload")
+    p.add_argument("--plot", metavar="FILE",
+                   help="also write a PNG of torque against angle to FILE (needs matplotlib: "
+                        "the plot extra)")
+    p.add_argument("--every", type=_positive_int, metavar="N",
+                   help="the table shows every Nth point (default: about 20 rows)")
+
+
+#: Rows of the signature table when --every is not given.
+SIGNATURE_ROWS = 20
+
+
+def _run_signature(master: SvaMaster, args: argparse.Namespace) -> int:
+    """Read the valve signature by block upload (up to 2064 bytes), print it, plot it."""
+    from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+
+    from sva.node import signature as sig
+    from sva.profile import Sva
+
+    if args.plot is not None:  # say so before the transfer, not after it
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            print("svamaster: signature: --plot needs matplotlib, which is not installed: "
+                  "pip install 'sva-twin[plot]'", file=sys.stderr)
+            return EXIT_USAGE
+    try:
+        with master.node.sdo[Sva.VALVE_SIGNATURE.index].open("rb",
+                                                             block_transfer=True) as stream:
+            data = stream.read()
+        signature = sig.decode(data)
+    except SdoAbortedError as exc:
+        print(f"svamaster: signature: the node refused the block upload: {exc}",
+              file=sys.stderr)
+        return EXIT_ERROR
+    except SdoCommunicationError as exc:
+        print(f"svamaster: signature: {_no_answer_message(args.bus_spec, master.node_id, exc)}",
+              file=sys.stderr)
+        return EXIT_ERROR
+    except ValueError as exc:
+        print(f"svamaster: signature: not a valve signature: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    if signature is None:
+        print("[]" if args.json else "no valve signature yet: the node has not completed a "
+              "stroke since power-on", flush=True)
+        if args.plot is not None:
+            print(f"svamaster: signature: no stroke to plot; {args.plot} not written",
+                  file=sys.stderr)
+        return EXIT_OK
+    _print_signature(signature, args, len(data))
+    return EXIT_OK if args.plot is None else _plot_signature(signature, args.plot)
+
+
+def _print_signature(signature: Signature, args: argparse.Namespace, size: int) -> None:
+    from sva.node import signature as sig
+
+    info = sig.summary(signature)
+    if args.json:
+        info["points"] = [list(p) for p in signature.points]
+        print(json.dumps([info], indent=2))
+        return
+    peak = ("" if info["peak_torque"] is None else
+            f", peak |torque| {info['peak_torque']:.1f} N m at {info['peak_angle']:.1f} deg, "
+            f"breakaway {info['breakaway_torque']:.1f} N m")
+    print(f"{signature.kind} stroke ended at {signature.t_end_ms / 1000:.2f} s after "
+          f"{signature.duration:.2f} s: {len(signature.points)} point(s){peak} ({size} bytes)")
+    every = args.every or max(1, math.ceil(len(signature.points) / SIGNATURE_ROWS))
+    print("  angle deg  torque N m")
+    for p in signature.points[::every]:
+        print(f"  {p.angle:9.2f}  {p.torque:10.1f}")
+
+
+def _plot_signature(signature: Signature, path: str) -> int:
+    """A PNG of torque against angle; matplotlib's Figure without pyplot (no GUI backend,
+    no global state)."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.4, 4.0))
+    ax = fig.add_subplot()
+    ax.plot([p.angle for p in signature.points], [p.torque for p in signature.points],
+            marker=".", linewidth=1.0)
+    ax.set_xlabel("angle, deg")
+    ax.set_ylabel("torque, N m")
+    ax.set_title(f"valve signature: {signature.kind} stroke ending at "
+                 f"{signature.t_end_ms / 1000:.2f} s")
+    ax.grid(True)
+    try:
+        fig.savefig(path, format="png", dpi=100)
+    except OSError as exc:
+        print(f"svamaster: signature: cannot write the plot: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    print(f"plot written to {path}", file=sys.stderr)
+    return EXIT_OK
+
+
 def _source_or_none(value: int) -> Enum | None:
     from sva.profile import Source
 
@@ -491,6 +596,7 @@ def _state_or_none(value: int) -> Enum | None:
 
 _RUNNERS: dict[str, Callable[[SvaMaster, argparse.Namespace], int]] = {
     "log": _run_log,
+    "signature": _run_signature,
     **{word: _run_actuator_command for word in ACTUATOR_COMMANDS},
     "status": _run_status,
     "monitor": _run_monitor,

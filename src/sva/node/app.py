@@ -53,6 +53,7 @@ from sva.node.od import Value
 from sva.node.program import BOOTLOADER_DRIVE
 from sva.node.publish import StatusWriter
 from sva.node.sdo import DEFAULT_SDO_TIMEOUT
+from sva.node.signature import SignatureRecorder
 from sva.node.strokelog import StrokeLog
 from sva.profile import (
     SETTINGS,
@@ -151,9 +152,10 @@ class ActuatorNode:
         self._filters = (ReceiveFilters(bus, listener) if receive_filters
                          and isinstance(listener, FrameDispatcher) else None)
         self.firmware = Firmware(self.config)
-        # The node keeps the stroke history (object 0x2600); the firmware only reports.
-        self.strokes = StrokeLog()
-        self.firmware.stroke_listeners.append(self.strokes.on_stroke)
+        # The node keeps the stroke history (0x2600) and the last stroke's torque against
+        # angle (0x2601); the firmware only reports.
+        self.strokes, self.signature = StrokeLog(), SignatureRecorder()
+        self.firmware.stroke_listeners += (self.strokes.on_stroke, self.signature.on_stroke)
         self._write_stroke_log()  # an empty log, not the EDS's empty DOMAIN
         self.status: Status = self.firmware.boot(io.read())
         self.stats = LoopStats(period_us=round(self.firmware.dt * 1e6))
@@ -245,6 +247,7 @@ class ActuatorNode:
                 self.status = status
                 generation = self._generation
                 self.strokes.observe_torque(status.torque)
+                self.signature.observe(status.position, status.torque)
                 if self.strokes.generation != self._strokes_written:
                     self._write_stroke_log()
             self.stats.steps += 1
@@ -272,6 +275,7 @@ class ActuatorNode:
     def _write_stroke_log(self) -> None:
         self._strokes_written = self.strokes.generation
         self._set(Sva.STROKE_LOG, self.strokes.encode())
+        self._set(Sva.VALVE_SIGNATURE, self.signature.encode())  # same stroke end
 
     def _set(self, obj: Obj, value: Value) -> None:
         self.device.set_value(obj.index, obj.subindex, value)
@@ -476,7 +480,8 @@ class ActuatorNode:
         where it is (the I/O, and the valve behind it, are not reset)."""
         with self._lock:
             self.firmware = Firmware(self.config)
-            self.firmware.stroke_listeners.append(self.strokes.on_stroke)
+            self.firmware.stroke_listeners += (self.strokes.on_stroke, self.signature.on_stroke)
+            self.signature.abandon()  # the stroke in progress, if any, will not end
             self._write_stroke_log()  # the log outlives a reset node; the object is rewritten
             self.status = self.firmware.boot(self.io.read())
             self._generation += 1

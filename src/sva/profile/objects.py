@@ -216,6 +216,8 @@ class Sva:
     # The last strokes, newest last, as one read-only DOMAIN (docs/block-transfer.md for its
     # layout); long enough that a block upload is the transfer to read it with.
     STROKE_LOG = Obj("stroke_log", 0x2600, 0, DataType.DOMAIN)
+    # The last completed stroke's torque against angle (docs/block-transfer.md), read-only.
+    VALVE_SIGNATURE = Obj("valve_signature", 0x2601, 0, DataType.DOMAIN)
 
     HARDWARE_MODULE_VERSION = Obj("hardware_module_version", 0x6001, 1, U32)
 
