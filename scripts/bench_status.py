@@ -14,8 +14,9 @@ Starts ``svahub --port 0`` and ``svanode --node-id 0x20 --params none`` as proce
 * as a process (``python -m sva.cli.svamaster status``): what a person waits for, with the
   interpreter start, the imports and the exit.
 
-Variants: ``status`` (2 SDO reads + the objects of the TPDOs not seen within 50 ms),
-``status --pdo-window 0.6`` (waits for TPDO2's 500 ms event timer instead),
+Variants: ``status`` (2 SDO reads + the objects of the TPDOs not seen within 50 ms and not
+answering the remote request that follows within 100 ms),
+``status --pdo-window 1.1`` (waits for the 1 s event timers of TPDO2 and TPDO3 instead),
 ``status --estimates`` (the twin's estimates too: 9 reads more) and, with ``--old-src``
 (default ``/work/main/src`` when it exists), ``status`` of that source tree: the code before
 this change, measured by the same harness.
@@ -186,7 +187,7 @@ def _process_run(variant: Variant, url: str, env: dict[str, str]) -> float:
 
 def _variants(old_src: str | None) -> list[Variant]:
     variants = [Variant("status", SRC, ["status"]),
-                Variant("status --pdo-window 0.6", SRC, ["status", "--pdo-window", "0.6"]),
+                Variant("status --pdo-window 1.1", SRC, ["status", "--pdo-window", "1.1"]),
                 Variant("status --estimates", SRC, ["status", "--estimates"])]
     if old_src:
         variants.append(Variant(f"old status ({old_src})", old_src, ["status"]))

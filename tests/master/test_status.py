@@ -10,11 +10,12 @@ from collections.abc import Iterator
 import pytest
 
 from sva.master import SvaMaster, TpdoConfig
+from sva.master import status as status_module
 from sva.master.records import KEY_STATE, KEY_TWIN_POSITION
 from sva.node.app import ActuatorNode
 from sva.profile import Sva, cob
 
-from .conftest import NODE_ID, TIMEOUT, BusFactory, FrameSpy, node_state
+from .conftest import NODE_ID, TIMEOUT, BusFactory, FrameSpy, NodeDriver, node_state
 
 SDO_REQUEST = cob.sdo_rx(NODE_ID)
 POSITION = Sva.POSITION.value.key
@@ -23,6 +24,8 @@ TORQUE = Sva.TORQUE.value.key
 STATUS_READS = 2
 #: ... plus, at most, the objects of TPDO2 (6) and TPDO3 (2) when they did not come.
 STATUS_READS_MAX = STATUS_READS + 8
+#: The target of issue 8 (item 3) for a status at rest: "a few SDO reads".
+STATUS_READS_AT_REST = 4
 ESTIMATE_READS = 9
 
 
@@ -119,3 +122,33 @@ def test_objects_of_a_missing_tpdo_come_by_sdo_and_say_so(fast: SvaMaster,
     assert KEY_STATE in st.read_by_sdo and KEY_TWIN_POSITION in st.read_by_sdo
     assert st.state == node_state(node) and st.twin_via == "sdo"
     assert st.position is None and st.pdo_age is None  # position is never polled
+
+
+def test_a_status_at_rest_asks_for_the_tpdos_it_did_not_see(
+        buses: BusFactory, master: SvaMaster, driver: NodeDriver, spy: FrameSpy,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # At rest TPDO2 and TPDO3 come once a second, after the 50 ms window of svamaster status:
+    # here the node is frozen in simulated time (no TPDO at all but the answers to remote
+    # requests), with no inhibit time, so that it answers each request at once (the inhibit
+    # time's delay is the node's tests' matter), and the RTR window is long enough for a
+    # loaded machine (the status returns as soon as every TPDO came).
+    mapping = master.read_pdo_configuration()
+    master.configure_pdos({n: TpdoConfig(mapping[n], inhibit_time=0) for n in (1, 2, 3)})
+    master.ensure_operational()
+    master.wait_for_process_data(TIMEOUT)
+    hold = driver.hold_at(lambda node: True)
+    monkeypatch.setattr(status_module, "RTR_WINDOW", TIMEOUT)
+    try:
+        hold.wait_reached()
+        with SvaMaster(buses(), NODE_ID, pdo_mapping="eds") as fast:
+            before = _requests(spy)
+            rtr = len([m for m in spy.frames if m.is_remote_frame])
+            st = fast.status(estimates=False, pdo_window=0.05)
+            assert _requests(spy) - before <= STATUS_READS_AT_REST
+            assert _requests(spy) - before == STATUS_READS  # every TPDO answered
+            assert st.read_by_sdo == () and st.twin_via == "tpdo"
+            assert st.state == node_state(driver.node)
+            asked = sorted(m.arbitration_id for m in spy.frames[rtr:] if m.is_remote_frame)
+            assert asked == [0x180 + NODE_ID, 0x280 + NODE_ID, 0x380 + NODE_ID]
+    finally:
+        hold.release()

@@ -43,6 +43,7 @@ import time
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 
+import can
 import canopen
 from canopen.objectdictionary import ODArray, ODRecord, ODVariable
 from canopen.pdo.base import PdoMap, PdoVariable
@@ -337,6 +338,33 @@ class TpdoReceiver:
             subscribers = network.subscribers.get(pdo_map.cob_id or 0, [])
             if pdo_map.on_message in subscribers:
                 network.unsubscribe(pdo_map.cob_id, pdo_map.on_message)
+
+    # -- remote requests -------------------------------------------------------------------
+    def remote_request(self, layouts: Collection[TpdoLayout]) -> list[int]:
+        """Ask the device to send these TPDOs now: a CiA 301 remote frame on the COB-ID of
+        each one whose COB-ID allows it (bit 30 clear), with the DLC of the TPDO's data
+        frame (CAN asks a remote frame to carry that DLC; canopen's
+        ``PdoMap.remote_request`` sends 0). The COB-IDs asked; a send that fails ends the
+        requests (the caller reads what did not come by SDO)."""
+        network = self._connection.network
+        bus = network.bus
+        asked: list[int] = []
+        if bus is None:
+            return asked
+        for lay in layouts:
+            if not lay.pdo_map.rtr_allowed:
+                continue
+            msg = can.Message(arbitration_id=lay.cob_id, is_extended_id=False,
+                              is_remote_frame=True, dlc=(lay.length + 7) // 8)
+            try:
+                with network.send_lock:
+                    bus.send(msg)
+            except (can.CanError, OSError) as exc:
+                logger.warning("remote request for TPDO%d 0x%03X not sent: %s",
+                               lay.number, lay.cob_id, exc)
+                break
+            asked.append(lay.cob_id)
+        return asked
 
     # -- reception (notifier thread) -------------------------------------------------------
     def _on_map(self, pdo_map: PdoMap) -> None:

@@ -9,8 +9,11 @@ entry of the history); the twin's parameter estimates (9 objects) only when aske
 then from a TPDO where one carries them.
 
 ``svamaster status`` (see :meth:`StatusReader.status` with ``pdo_window``): a TPDO that has
-not come within the window (TPDO2, state and flags, is sent every 500 ms at rest) has its
-objects read by SDO instead of waited for.
+not come within the window (at rest TPDO2, state and flags, and TPDO3, the twin, come once a
+second) is asked for by a remote request (CiA 301 RTR, one frame each, no SDO transfer) and
+waited for up to :data:`RTR_WINDOW` more; only the objects of those that still did not come
+(a device that does not answer remote requests, a request inside the TPDO's inhibit time
+that ends too late) are read by SDO.
 """
 
 from __future__ import annotations
@@ -41,7 +44,12 @@ from sva.master.records import (
 from sva.master.sdo import SdoAccess
 from sva.profile import Cia301, Obj, Sva
 
-__all__ = ["StatusReader"]
+__all__ = ["RTR_WINDOW", "StatusReader"]
+
+#: How long (s) the status waits for the TPDOs it asked for by remote request: the node
+#: answers at once, or when the TPDO's inhibit time ends (TPDO3's is 200 ms: a TPDO3 sent
+#: less than 100 ms before the request comes too late and its 2 objects are read by SDO).
+RTR_WINDOW = 0.1
 
 #: What the status shows, and whether it may be read by SDO when unmapped.
 _STATUS_KEYS: tuple[tuple[ObjectKey, bool], ...] = (
@@ -107,6 +115,19 @@ class StatusReader:
             image.cond.wait_for(
                 lambda: receiver.stale or all(image.frames(c) for c in cob_ids), window)
 
+    def _ask_for_missing(self, window: float) -> None:
+        """Remote requests for the enabled TPDOs not received yet, then wait up to
+        ``window`` s for them (as :meth:`_wait_for_pdos`)."""
+        receiver, image = self._receiver, self._image
+        if receiver.stale or window <= 0.0:
+            return
+        asked = receiver.remote_request(
+            [lay for lay in receiver.layouts() if not image.frames(lay.cob_id)])
+        if asked:
+            with image.cond:
+                image.cond.wait_for(
+                    lambda: receiver.stale or all(image.frames(c) for c in asked), window)
+
     def _merged(self, *, fill_missing: bool) -> tuple[ProcessData, list[ObjectKey]]:
         """The process image plus the unmapped status objects, read by SDO now; with
         ``fill_missing`` also the mapped ones whose TPDO has not come yet."""
@@ -128,7 +149,8 @@ class StatusReader:
 
     def status(self, node_id: int, nmt_state: str | Callable[[], str],
                emcy: tuple[EmcyRecord, ...], *, parameters: bool = True,
-               estimates: bool | None = None, pdo_window: float | None = None) -> Status:
+               estimates: bool | None = None, pdo_window: float | None = None,
+               rtr_window: float | None = None) -> Status:
         """A status snapshot (``nmt_state``: the state, or how to get it once the TPDOs
         came); with ``parameters=False`` nothing is read by SDO except
         unmapped status objects; ``estimates`` (default: as ``parameters``) adds the twin's
@@ -136,8 +158,10 @@ class StatusReader:
 
         With ``pdo_window`` (s), the parameters are read first (their SDO transfers take the
         time the TPDOs need to come), then the status waits what is left of the window for
-        every enabled TPDO and reads the objects of those that did not come by SDO: a slow
-        TPDO (TPDO2, 500 ms) does not set the time of the call. Should the frames show that
+        every enabled TPDO, asks for those that did not come by remote request and waits up
+        to ``rtr_window`` (default :data:`RTR_WINDOW`) for them, and reads the objects of
+        those still missing by SDO: a slow TPDO (TPDO2, 1 s at rest) does not set the time
+        of the call, nor cost SDO reads. Should the frames show that
         the device has another mapping than the one in use (see
         :meth:`~sva.master.pdo.TpdoReceiver.assume_defaults`), the configuration is read
         from the device and the window starts again."""
@@ -146,9 +170,12 @@ class StatusReader:
             if parameters else None
         if pdo_window is not None:
             self._wait_for_pdos(max(0.0, pdo_window - (time.monotonic() - start)))
+            rtr = RTR_WINDOW if rtr_window is None else rtr_window
+            self._ask_for_missing(rtr)
             if self._receiver.stale:
                 self._receiver.read_configuration()
                 self._wait_for_pdos(pdo_window)
+                self._ask_for_missing(rtr)
         elif self._receiver.stale:
             self._receiver.read_configuration()
         merged, by_sdo = self._merged(fill_missing=pdo_window is not None)

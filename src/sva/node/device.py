@@ -178,7 +178,7 @@ class CanopenDevice:
             clear_error=lambda code: self._emcy.clear_error(code, now=self._clock()),
             subscribe=lambda can_id: self._dispatcher.subscribe(can_id, self._pdo.on_rpdo),
             unsubscribe=lambda can_id: self._dispatcher.unsubscribe(can_id, self._pdo.on_rpdo),
-        )
+            remote=self._dispatcher, clock=clock)
         self._store.add_check((Cia301.SYNC_COB_ID.index,), lambda entry, value: check_cob_id(
             int(value), taken=self._pdo.valid_cob_ids()))
         self._store.set_veto(write_veto)

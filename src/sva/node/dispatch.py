@@ -22,6 +22,8 @@ logger = logging.getLogger(__name__)
 
 #: ``(can_id, data, timestamp)``.
 Handler = Callable[[int, bytes, float], None]
+#: ``(can_id, dlc, timestamp)`` -> whether the remote request was taken (else: ignored).
+RemoteHandler = Callable[[int, int, float], bool]
 #: After a receive error on a running device: a dead bus raises at once, so do not spin.
 BUS_ERROR_BACKOFF = 0.01
 
@@ -39,13 +41,15 @@ class FrameDispatcher(can.Listener):
         # Replaced as a whole on every change, so that the Notifier thread reads a consistent
         # table without taking the subscription lock.
         self._handlers: dict[int, tuple[Handler, ...]] = {}
+        #: Remote frames (RTR) are served by one producer per CAN-ID (a TPDO), no other service.
+        self._remote: dict[int, RemoteHandler] = {}
         self._subscriptions = threading.Lock()
         #: Called with the subscribed CAN-IDs after every change of the table (under the
         #: subscription lock, so calls arrive in the order of the changes): the device keeps
         #: its bus's receive filters in step with it.
         self.on_change: Callable[[frozenset[int]], None] | None = None
         self.frames_received = 0
-        #: Error, remote, extended-ID and CAN FD frames (no CANopen service uses them here).
+        #: Error, extended-ID and CAN FD frames, and remote frames no TPDO answered.
         self.frames_ignored = 0
         self.handler_errors = 0
         self.bus_errors = 0
@@ -73,6 +77,20 @@ class FrameDispatcher(can.Listener):
             else:
                 self._handlers = handlers
 
+    def subscribe_remote(self, can_id: int, handler: RemoteHandler) -> None:
+        """Remote frames on ``can_id`` go to ``handler`` (replacing any before)."""
+        with self._subscriptions:
+            known = can_id in self._remote
+            self._remote = {**self._remote, can_id: handler}
+            if not known:
+                self._changed()
+
+    def unsubscribe_remote(self, can_id: int) -> None:
+        with self._subscriptions:
+            if can_id in self._remote:
+                self._remote = {k: h for k, h in self._remote.items() if k != can_id}
+                self._changed()
+
     def wants(self, can_id: int) -> bool:
         """Whether a handler is subscribed to ``can_id`` (for one receiver that routes the
         frames of a bus to several devices: :mod:`sva.node.field`)."""
@@ -81,17 +99,26 @@ class FrameDispatcher(can.Listener):
     def clear(self) -> None:
         with self._subscriptions:
             self._handlers = {}
+            self._remote = {}
             self._changed()
+
+    @property
+    def can_ids(self) -> frozenset[int]:
+        """Every CAN-ID a service takes frames on: data frames and remote requests."""
+        return frozenset(self._handlers) | frozenset(self._remote)
 
     def _changed(self) -> None:
         if self.on_change is not None:
-            self.on_change(frozenset(self._handlers))
+            self.on_change(self.can_ids)
 
     def on_message_received(self, msg: can.Message) -> None:
         handlers = self._handlers.get(msg.arbitration_id, ())
-        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
+        if msg.is_error_frame or msg.is_extended_id or msg.is_fd:
             with self._lock:
                 self.frames_ignored += 1
+            return
+        if msg.is_remote_frame:
+            self._on_remote(msg)
             return
         with self._lock:
             if self._failing:
@@ -109,6 +136,24 @@ class FrameDispatcher(can.Listener):
                     logger.exception(
                         "Handler failed for frame 0x%03X %s", msg.arbitration_id, data.hex()
                     )
+
+    def _on_remote(self, msg: can.Message) -> None:
+        """A remote frame goes to the one producer of its CAN-ID, never to a data handler
+        (an SDO server or NMT slave would take its empty data as a request)."""
+        remote = self._remote.get(msg.arbitration_id)
+        with self._lock:
+            taken = False
+            if remote is not None and self._is_running():
+                try:
+                    taken = remote(msg.arbitration_id, msg.dlc, msg.timestamp)
+                except Exception:
+                    self.handler_errors += 1
+                    logger.exception("Remote request handler failed for 0x%03X",
+                                     msg.arbitration_id)
+            if taken:
+                self.frames_received += 1
+            else:
+                self.frames_ignored += 1
 
     def on_error(self, exc: Exception) -> None:
         # A dead bus raises on every receive: one ERROR line when receiving starts failing,
@@ -130,7 +175,8 @@ class FrameDispatcher(can.Listener):
 
 class ReceiveFilters:
     """Keeps a bus's receive filters (:meth:`can.BusABC.set_filters`) to exactly the CAN-IDs
-    a dispatcher's services subscribe (NMT, SYNC, SDO, RPDOs, LSS, consumed heartbeats), in
+    a dispatcher's services subscribe (NMT, SYNC, SDO, RPDOs, LSS, consumed heartbeats, and the
+    valid TPDOs that allow remote requests: a filter matches remote frames too), in
     step with every change of its table (a COB-ID written by SDO, a new node-ID by LSS).
 
     For a bus the device has to itself: :meth:`attach` before the device starts,
@@ -150,7 +196,7 @@ class ReceiveFilters:
     def attach(self) -> None:
         self._saved = self.bus.filters
         self._dispatcher.on_change = self._follow
-        self._follow(frozenset(self._dispatcher._handlers))
+        self._follow(self._dispatcher.can_ids)
 
     def detach(self) -> None:
         self._dispatcher.on_change = None

@@ -30,6 +30,15 @@ value difference (sub +5); a difference of 0 means any change. Every other mappe
 transmission time: values the application serves live (:meth:`ObjectStore.set_live`) are
 read then, and the end of every application batch (:meth:`PdoService.end_batch`) has the
 TPDOs mapping them compare.
+Remote requests (CiA 301): a remote frame on the CAN-ID of a valid TPDO whose COB-ID allows
+RTR (bit 30 = 0) is answered in OPERATIONAL by sending that TPDO with its payload taken then,
+whatever its transmission type (0-240, 254, 255). The request's DLC is to be the PDO's
+length (CAN: a remote frame carries the DLC of the data frame it asks for), but DLC 0 is
+taken too, because masters send that (python canopen's ``PdoMap.remote_request``); another
+DLC is ignored. The inhibit time holds: a request inside it is answered once when it ends,
+and several requests inside it make that one frame. A request on a TPDO with bit 30 set, an
+invalid one, or outside OPERATIONAL is ignored (the dispatcher counts it). RTR-only types
+252/253 are not supported (the write check refuses them).
 TPDOs are sent only in OPERATIONAL; on entering OPERATIONAL every TPDO sends once (at the
 first SYNC for the synchronous types). RPDOs are processed only in OPERATIONAL, through the
 same validation as an SDO download, all objects or none; a frame shorter than the mapping
@@ -42,6 +51,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Protocol
 
 from sva.node.errors import AbortCode, SdoAbort
 from sva.node.objects import ObjectStore, Origin
@@ -51,6 +61,7 @@ from sva.profile.cob import (
     CAN_ID_MASK,
     COB_ID_EXTENDED,
     COB_ID_INVALID,
+    COB_ID_NO_RTR,
     EXTENDED_ID_BITS,
     RESTRICTED_CAN_IDS,
 )
@@ -66,6 +77,15 @@ TIME_TOLERANCE = 1e-6
 
 Send = Callable[[int, bytes], None]
 Subscribe = Callable[[int], None]
+
+
+class RemoteRequests(Protocol):
+    """Where remote frames are subscribed (:class:`sva.node.dispatch.FrameDispatcher`)."""
+
+    def subscribe_remote(self, can_id: int,
+                         handler: Callable[[int, int, float], bool]) -> None: ...
+
+    def unsubscribe_remote(self, can_id: int) -> None: ...
 
 
 def is_restricted_can_id(can_id: int) -> bool:
@@ -89,6 +109,7 @@ class _Pdo:
     map_index: int
     cob_id: int = 0
     valid: bool = False
+    rtr_allowed: bool = False  # COB-ID bit 30 clear
     tx_type: int = 255
     inhibit: float = 0.0
     event_timer: float = 0.0
@@ -101,6 +122,8 @@ class _Pdo:
     last_tx: float | None = None
     last_payload: bytes | None = None
     pending: bool = False
+    #: A remote request came inside the inhibit time: answered when it ends.
+    rtr_pending: bool = False
     sync_count: int = 0
     # RPDO run-time state
     sync_buffer: bytes | None = None
@@ -144,6 +167,8 @@ class PdoService:
         subscribe: Subscribe,
         unsubscribe: Subscribe,
         count: int = PDO_COUNT,
+        remote: RemoteRequests | None = None,
+        clock: Callable[[], float] | None = None,
     ) -> None:
         self._batch_depth = 0
         self._store = store
@@ -160,6 +185,10 @@ class PdoService:
             self._by_index[pdo.comm_index] = pdo
             self._by_index[pdo.map_index] = pdo
         self._rpdo_by_cob: dict[int, _Pdo] = {}
+        # (without a clock, no remote request is served: they need "now" for the inhibit)
+        self._remote = remote if clock is not None else None
+        self._clock = clock
+        self._rtr_by_cob: dict[int, _Pdo] = {}
         self._tpdo_by_object: dict[tuple[int, int], list[_Pdo]] = {}
         #: RPDOs refused by validation (limits, veto, ...).
         self.rpdo_refused = 0
@@ -177,6 +206,7 @@ class PdoService:
     def forget_subscriptions(self) -> None:
         """The receiver dropped every subscription (device stopped)."""
         self._rpdo_by_cob = {}
+        self._rtr_by_cob = {}
 
     def configure_all(self) -> None:
         for pdo in self.tpdos + self.rpdos:
@@ -192,6 +222,7 @@ class PdoService:
         if pdo.is_tpdo and self.operational:
             pdo.last_payload = None
             pdo.pending = pdo.event_driven
+            pdo.rtr_pending = False
             pdo.sync_count = 0
 
     def _load(self, pdo: _Pdo) -> None:
@@ -199,6 +230,7 @@ class PdoService:
         cob = int(value(pdo.comm_index, 1))
         pdo.cob_id = cob & CAN_ID_MASK
         pdo.valid = not cob & COB_ID_INVALID
+        pdo.rtr_allowed = pdo.is_tpdo and not cob & COB_ID_NO_RTR
         pdo.tx_type = int(value(pdo.comm_index, 2))
         if pdo.is_tpdo:
             pdo.inhibit = self._optional(pdo.comm_index, 3) * 100e-6
@@ -248,6 +280,13 @@ class PdoService:
         for cob in set(wanted) - set(self._rpdo_by_cob):
             self._subscribe(cob)
         self._rpdo_by_cob = wanted
+        if self._remote is not None:
+            rtr = {pdo.cob_id: pdo for pdo in self.tpdos if pdo.valid and pdo.rtr_allowed}
+            for cob in set(self._rtr_by_cob) - set(rtr):
+                self._remote.unsubscribe_remote(cob)
+            for cob in set(rtr) - set(self._rtr_by_cob):
+                self._remote.subscribe_remote(cob, self.on_remote_request)
+            self._rtr_by_cob = rtr
         by_object: dict[tuple[int, int], list[_Pdo]] = {}
         for pdo in self.tpdos:
             for entry in pdo.mapped:
@@ -342,6 +381,7 @@ class PdoService:
             pdo.last_tx = None
             pdo.sync_count = 0
             pdo.pending = operational and pdo.event_driven
+            pdo.rtr_pending = False
         for pdo in self.rpdos:
             pdo.sync_buffer = None
 
@@ -392,10 +432,26 @@ class PdoService:
                     pdo.sync_count = 0
                     self._transmit(pdo, payload, now)
 
+    def on_remote_request(self, can_id: int, dlc: int, timestamp: float) -> bool:
+        """A remote frame on ``can_id``: whether it was taken (answered now or when the
+        inhibit time ends); the dispatcher counts the others as ignored."""
+        pdo = self._rtr_by_cob.get(can_id)
+        if (pdo is None or self._clock is None or not self.operational or not pdo.active
+                or not pdo.rtr_allowed or dlc not in (0, pdo.length)):
+            return False
+        now = self._clock()
+        if self._inhibit_elapsed(pdo, now):
+            self._transmit(pdo, self._payload(pdo), now)
+        else:
+            pdo.rtr_pending = True  # one answer when the inhibit time ends, however many
+        return True
+
     def process(self, now: float) -> None:
         if not self.operational:
             return
         for pdo in self.tpdos:
+            if pdo.rtr_pending and pdo.active and self._inhibit_elapsed(pdo, now):
+                self._transmit(pdo, self._payload(pdo), now)
             if not (pdo.active and pdo.event_driven):
                 continue
             if pdo.pending:
@@ -459,6 +515,7 @@ class PdoService:
         pdo.last_tx = now
         pdo.last_payload = payload
         pdo.pending = False
+        pdo.rtr_pending = False  # this frame answers a request waiting for the inhibit time
         self.tpdo_sent += 1
         self._send(pdo.cob_id, payload)
 
