@@ -65,20 +65,31 @@ class Variant:
     in_process_sdo: list[int] = field(default_factory=list)
     process: list[float] = field(default_factory=list)
     process_sdo: list[int] = field(default_factory=list)
+    remote: int = 0  # remote requests over all its runs
     child: subprocess.Popen[str] | None = None
 
 
 class SdoCounter:
-    """Counts the SDO requests to the node (a python-can listener on the hub)."""
+    """Counts the SDO requests to the node (a python-can listener on the hub), and the
+    remote requests (RTR) the status sends for the TPDOs it has not seen."""
 
     def __init__(self) -> None:
         self.count = 0
+        self.remote = 0
         self.lock = threading.Lock()
 
     def __call__(self, msg: object) -> None:
-        if getattr(msg, "arbitration_id", None) == SDO_RX:
+        if getattr(msg, "is_remote_frame", False):
+            with self.lock:
+                self.remote += 1
+        elif getattr(msg, "arbitration_id", None) == SDO_RX:
             with self.lock:
                 self.count += 1
+
+    def take_remote(self) -> int:
+        with self.lock:
+            remote, self.remote = self.remote, 0
+        return remote
 
     def take(self) -> int:
         with self.lock:
@@ -204,12 +215,14 @@ def _bench(url: str, variants: list[Variant], counter: SdoCounter, runs: int,
             _process_run(v, url, envs[v.label])  # warms the bytecode cache; not counted
             _in_process_run(v)  # the child's imports; not counted
         _quiet_count(counter)
+        counter.take_remote()
         for i in range(runs):
             for v in variants:
                 v.in_process.append(_in_process_run(v))
                 v.in_process_sdo.append(_quiet_count(counter))
                 v.process.append(_process_run(v, url, envs[v.label]))
                 v.process_sdo.append(_quiet_count(counter))
+                v.remote += counter.take_remote()
             print(f"run {i + 1}/{runs}: " + "  ".join(
                 f"{v.label}: {v.in_process[-1] * 1000:.0f}/{v.process[-1] * 1000:.0f} ms "
                 f"{v.in_process_sdo[-1]}/{v.process_sdo[-1]} SDO" for v in variants),
@@ -231,6 +244,8 @@ def _report(variants: list[Variant], runs: int) -> None:
               f"{statistics.median(v.process) * 1000:7.0f} / {_p90(v.process) * 1000:6.0f} "
               f"{statistics.median(v.process_sdo):4g} "
               f"({min(v.process_sdo)}-{max(v.process_sdo)})")
+    print("remote requests (RTR) per status, mean: " + ", ".join(
+        f"{v.label} {v.remote / (2 * runs):.1f}" for v in variants))
     base = variants[-1]
     if base.label.startswith("old"):
         print(f"\nratios to {base.label} (medians):")

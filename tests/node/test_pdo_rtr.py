@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import struct
+import time
 
 import can
 
+from canutil import FakeClock
+from sva.bus import Hub, open_bus
+from sva.node.device import CanopenDevice
 from sva.node.dispatch import FrameDispatcher, ReceiveFilters
 
-from .conftest import NODE_ID, Rig, wait_until
+from .conftest import EDS, NODE_ID, TIMEOUT, Rig, wait_until
 from .test_pdo import TPDO1, TPDO2, TPDO3, TPDO4, barrier, f32, operational
 
 SDO_RX = 0x600 + NODE_ID
@@ -149,3 +153,38 @@ def _moved_cob_id(rig: Rig) -> None:
     assert struct.unpack("<f", rig.log.data(new_id, since=mark)[0][:4])[0] == \
         rig.device.get_value(0x6103, 1)
 
+
+
+def test_a_remote_request_through_the_hub_is_answered() -> None:
+    # the loopback hub (python-can-remote sessions, sva.bus.wire) relays remote frames:
+    # master session -> hub -> node session, and the answer back
+    clock = FakeClock()
+    with Hub(port=0, channel="rtr-hub") as hub:
+        node_bus, master_bus = open_bus(hub.url), open_bus(hub.url)
+        device = CanopenDevice(node_bus, NODE_ID, EDS, clock=clock)
+        try:
+            device.start()
+            _recv(master_bus, 0x700 + NODE_ID)  # boot-up
+            master_bus.send(can.Message(arbitration_id=NMT, data=bytes([0x01, NODE_ID]),
+                                        is_extended_id=False))
+            _recv(master_bus, TPDO2)  # the initial transmission: OPERATIONAL
+            clock.advance(0.05)  # past the inhibit times, no device timer run
+            master_bus.send(can.Message(arbitration_id=TPDO2, is_extended_id=False,
+                                        is_remote_frame=True, dlc=6))
+            answer = _recv(master_bus, TPDO2)
+            assert not answer.is_remote_frame and len(answer.data) == 6
+            assert answer.data[0] == device.get_value(0x2002, 0)
+        finally:
+            device.stop()
+            node_bus.shutdown()
+            master_bus.shutdown()
+
+
+def _recv(bus: can.BusABC, can_id: int, timeout: float = TIMEOUT) -> can.Message:
+    """The next frame on ``can_id`` (others skipped), within ``timeout`` s or fail."""
+    deadline = time.monotonic() + timeout
+    while (left := deadline - time.monotonic()) > 0:
+        msg = bus.recv(left)
+        if msg is not None and msg.arbitration_id == can_id and not msg.is_remote_frame:
+            return msg
+    raise AssertionError(f"no frame on 0x{can_id:03X} within {timeout} s")
