@@ -98,10 +98,11 @@ def _filter_ids(rig: Rig) -> set[int]:
 
 def test_receive_filters_are_the_node_s_own_ids(filtered: Rig) -> None:
     rpdos = {0x200 + NODE_ID, 0x300 + NODE_ID, 0x400 + NODE_ID}
+    tpdos = {0x180 + NODE_ID, 0x280 + NODE_ID, 0x380 + NODE_ID}  # remote requests (RTR)
     ids = _filter_ids(filtered)
-    assert {0x000, 0x080, 0x600 + NODE_ID, 0x7E5} <= ids
-    assert ids - {0x000, 0x080, 0x600 + NODE_ID, 0x7E5} <= rpdos | {0x500 + NODE_ID}
-    assert 0x200 + NODE_ID in ids
+    assert {0x000, 0x080, 0x600 + NODE_ID, 0x7E5} | tpdos <= ids
+    assert ids - {0x000, 0x080, 0x600 + NODE_ID, 0x7E5} <= rpdos | tpdos | {0x500 + NODE_ID}
+    assert 0x200 + NODE_ID in ids and 0x480 + NODE_ID not in ids  # TPDO4 is invalid
 
 
 def test_receive_filters_follow_cob_id_changes(filtered: Rig) -> None:
@@ -121,7 +122,7 @@ def test_receive_filters_follow_cob_id_changes(filtered: Rig) -> None:
 def test_filtered_frames_never_reach_the_node(filtered: Rig) -> None:
     rig = filtered
     before = rig.device.stats.frames_received
-    rig.send(0x185, b"\x00" * 8)  # a TPDO of another node: not ours
+    rig.send(0x180 + NODE_ID + 1, b"\x00" * 8)  # a TPDO of another node: not ours
     rig.send(0x100, b"\x00" * 6)  # TIME: no service here consumes it
     rig.upload(0x1000)  # ours: received (and the barrier for the two before)
     wait_until(lambda: rig.device.stats.frames_received > before)
