@@ -48,7 +48,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from enum import Enum
-from typing import TYPE_CHECKING, TextIO
+from typing import TYPE_CHECKING, TextIO, TypeVar
 
 import can
 
@@ -447,25 +447,14 @@ def _run_nmt(master: SvaMaster, args: argparse.Namespace) -> int:
 
 def _run_log(master: SvaMaster, args: argparse.Namespace) -> int:
     """Read the stroke log by block upload (it is up to 900 bytes) and print it."""
-    from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
-
     from sva.node import strokelog
     from sva.profile import Sva
 
-    try:
-        with master.node.sdo[Sva.STROKE_LOG.index].open("rb", block_transfer=True) as stream:
-            data = stream.read()
-        records = strokelog.decode(data)
-    except SdoAbortedError as exc:
-        print(f"svamaster: log: the node refused the block upload: {exc}", file=sys.stderr)
-        return EXIT_ERROR
-    except SdoCommunicationError as exc:
-        print(f"svamaster: log: {_no_answer_message(args.bus_spec, master.node_id, exc)}",
-              file=sys.stderr)
-        return EXIT_ERROR
-    except ValueError as exc:
-        print(f"svamaster: log: not a stroke log: {exc}", file=sys.stderr)
-        return EXIT_ERROR
+    read = _block_read(master, args, Sva.STROKE_LOG.index, "log", "a stroke log",
+                       strokelog.decode)
+    if isinstance(read, int):
+        return read
+    data, records = read
     if args.json:
         print(json.dumps([r._asdict() for r in records], indent=2))
         return EXIT_OK
@@ -476,6 +465,31 @@ def _run_log(master: SvaMaster, args: argparse.Namespace) -> int:
               f"{r.end_position:6.2f}  {_src(_source_or_none(r.feedback_source)):<5} "
               f"{r.eta_estimate:5.3f} {r.peak_torque:7.1f}  {_state(_state_or_none(r.end_state))}")
     return EXIT_OK
+
+
+#: What a block-read DOMAIN object decodes to.
+T = TypeVar("T")
+
+
+def _block_read(master: SvaMaster, args: argparse.Namespace, index: int, command: str,
+                what: str, decode: Callable[[bytes], T]) -> tuple[bytes, T] | int:
+    """A DOMAIN object read by SDO block upload and decoded; the exit status when it fails
+    (the node's abort, no answer, or bytes that are not ``what``), with the error printed."""
+    from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+
+    try:
+        with master.node.sdo[index].open("rb", block_transfer=True) as stream:
+            data = stream.read()
+        return data, decode(data)
+    except SdoAbortedError as exc:
+        print(f"svamaster: {command}: the node refused the block upload: {exc}",
+              file=sys.stderr)
+    except SdoCommunicationError as exc:
+        print(f"svamaster: {command}: {_no_answer_message(args.bus_spec, master.node_id, exc)}",
+              file=sys.stderr)
+    except ValueError as exc:
+        print(f"svamaster: {command}: not {what}: {exc}", file=sys.stderr)
+    return EXIT_ERROR
 
 
 def _add_signature_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser],
@@ -497,8 +511,6 @@ SIGNATURE_ROWS = 20
 
 def _run_signature(master: SvaMaster, args: argparse.Namespace) -> int:
     """Read the valve signature by block upload (up to 2064 bytes), print it, plot it."""
-    from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
-
     from sva.node import signature as sig
     from sva.profile import Sva
 
@@ -509,22 +521,11 @@ def _run_signature(master: SvaMaster, args: argparse.Namespace) -> int:
             print("svamaster: signature: --plot needs matplotlib, which is not installed: "
                   "pip install 'sva-twin[plot]'", file=sys.stderr)
             return EXIT_USAGE
-    try:
-        with master.node.sdo[Sva.VALVE_SIGNATURE.index].open("rb",
-                                                             block_transfer=True) as stream:
-            data = stream.read()
-        signature = sig.decode(data)
-    except SdoAbortedError as exc:
-        print(f"svamaster: signature: the node refused the block upload: {exc}",
-              file=sys.stderr)
-        return EXIT_ERROR
-    except SdoCommunicationError as exc:
-        print(f"svamaster: signature: {_no_answer_message(args.bus_spec, master.node_id, exc)}",
-              file=sys.stderr)
-        return EXIT_ERROR
-    except ValueError as exc:
-        print(f"svamaster: signature: not a valve signature: {exc}", file=sys.stderr)
-        return EXIT_ERROR
+    read = _block_read(master, args, Sva.VALVE_SIGNATURE.index, "signature",
+                       "a valve signature", sig.decode)
+    if isinstance(read, int):
+        return read
+    data, signature = read
     if signature is None:
         print("[]" if args.json else "no valve signature yet: the node has not completed a "
               "stroke since power-on", flush=True)

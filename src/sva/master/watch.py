@@ -148,6 +148,9 @@ class HeartbeatWatch:
         self.state: int | None = None
         self.seq = 0
         self.received: float | None = None
+        #: The number of the last heartbeat that showed each state: a waiter woken late
+        #: (after a boot-up the next heartbeat already says PRE-OPERATIONAL) still sees it.
+        self._seen: dict[int, int] = {}
 
     def attach(self, network: canopen.Network, node: canopen.RemoteNode) -> None:
         node.nmt.add_heartbeat_callback(self.on_heartbeat)
@@ -156,6 +159,7 @@ class HeartbeatWatch:
         with self.cond:
             self.state = state
             self.seq += 1
+            self._seen[state] = self.seq
             self.received = time.monotonic()
             if state == NmtState.INITIALISING:
                 self._on_boot()  # the node reloaded its communication parameters
@@ -166,8 +170,7 @@ class HeartbeatWatch:
     def wait_state(self, after: int, state: int, timeout: float) -> bool:
         """Wait for a heartbeat after heartbeat number ``after`` showing ``state``."""
         with self.cond:
-            return self.cond.wait_for(lambda: self.seq > after and self.state == state,
-                                      timeout)
+            return self.cond.wait_for(lambda: self._seen.get(state, 0) > after, timeout)
 
 
 class NmtControl:
