@@ -302,7 +302,10 @@ def _script(path: Path, text: str) -> None:
 
 
 def _port_free(port: int) -> bool:
+    """Whether svahub could listen on ``port``: bound as its server binds (SO_REUSEADDR), so
+    that connections of an earlier test still in TIME_WAIT do not count as taken."""
     with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("127.0.0.1", port))
         except OSError:
