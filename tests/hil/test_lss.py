@@ -9,55 +9,31 @@ switch with a wrong identity, frames that are not 8 bytes long.
 
 from __future__ import annotations
 
-import itertools
 import struct
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
-import can
 import canopen
 import pytest
-from can.interfaces import virtual
 from canopen.lss import LssError as CanopenLssError
 
-from canutil import FrameLog
 from sva.cli import svamaster, svanode
 from sva.master.lss import eds_identity
 from sva.node.app import ActuatorNode
-from sva.node.lss import LssConfig, LssStore
+from sva.node.lss import LssConfig
 from sva.profile.lss import UNCONFIGURED, LssCommand
-from sva.world import World
 
-from .conftest import EDS, SPEED, TRANSPORTS, bus_spec, open_transport, scaled
+from .conftest import EDS, TRANSPORTS, bus_spec, scaled
+from .lssrig import NodesOnOneBus, nodes_on_one_bus
 
 SERIALS = (0x10, 0x11)
 FIRST = 0x30
-_numbers = itertools.count()
 Capture = pytest.CaptureFixture[str]
 
 
-@dataclass
-class LssBus:
-    transport: str
-    channel: str
-    tmp: Path
-    log: FrameLog
-    network: canopen.Network
-    buses: list[can.BusABC]
-    nodes: list[ActuatorNode]
-
-    def store(self, serial: int) -> LssStore:
-        return LssStore(self.tmp / f"lss-sn-{serial:08X}.json")
-
+class LssBus(NodesOnOneBus):
     def node(self, serial: int, node_id: int = UNCONFIGURED) -> ActuatorNode:
-        bus = open_transport(self.transport, self.channel)
-        self.buses.append(bus)
-        node = ActuatorNode(bus, node_id, EDS, io=World(), speed=SPEED, serial_number=serial,
-                            lss_store=self.store(serial))
-        self.nodes.append(node)
-        node.start()
-        return node
+        return self.start_node(serial, node_id)
 
     def svamaster(self, *argv: str) -> int:
         return svamaster.main(["--bus", bus_spec(self.transport, self.channel), "--timeout",
@@ -70,28 +46,8 @@ class LssBus:
 
 @pytest.fixture
 def lss_bus(tmp_path: Path, transport: str) -> Iterator[LssBus]:
-    channel = f"sva-hil-lss-{next(_numbers)}"
-    master_bus = open_transport(transport, channel)
-    log = FrameLog(timeout=scaled(5))
-    network = canopen.Network(master_bus)
-    network.listeners.append(log)
-    network.NOTIFIER_CYCLE = 0.02
-    network.connect()
-    rig = LssBus(transport, channel, tmp_path, log, network, [master_bus], [])
-    try:
+    with nodes_on_one_bus(LssBus, tmp_path, transport) as rig:
         yield rig
-    finally:
-        for node in rig.nodes:
-            node.stop()
-        network.disconnect()
-        for bus in rig.buses:
-            bus.shutdown()
-        assert channel not in virtual.channels
-
-
-def _boot_ups(log: FrameLog, since: int) -> set[int]:
-    return {m.arbitration_id - 0x700 for m in log.frames(since=since)
-            if 0x701 <= m.arbitration_id <= 0x77F and bytes(m.data) == b"\x00"}
 
 
 @pytest.mark.parametrize("transport", TRANSPORTS, indirect=True)
@@ -103,7 +59,7 @@ def test_two_unconfigured_nodes_numbered_stored_commanded_and_restarted(
     assert "2 node(s) in range, 2 unconfigured" in capsys.readouterr().out
     assert lss_bus.svamaster("lss", "identify", "--serial-low", "0x11") == svamaster.EXIT_OK
     assert "1 node(s) in range" in capsys.readouterr().out
-    assert lss_bus.log.frames(since=mark) and not _boot_ups(lss_bus.log, mark)  # silent nodes
+    assert lss_bus.log.frames(since=mark) and not set(lss_bus.boot_ups(mark))  # silent nodes
 
     assert lss_bus.svamaster("lss", "--lss-timeout", "0.25", "scan", "--first", hex(FIRST),
                              "--store") == svamaster.EXIT_OK
@@ -111,7 +67,7 @@ def test_two_unconfigured_nodes_numbered_stored_commanded_and_restarted(
     assert "serial 0x00000010 -> node 0x30" in out and "serial 0x00000011 -> node 0x31" in out
     assert "2 node(s) numbered and stored" in out
     assert (first.node_id, second.node_id) == (FIRST, FIRST + 1)
-    assert _boot_ups(lss_bus.log, mark) == {FIRST, FIRST + 1}
+    assert set(lss_bus.boot_ups(mark)) == {FIRST, FIRST + 1}
     for node_id in (FIRST, FIRST + 1):
         assert lss_bus.svamaster("--node-id", hex(node_id), "open") == svamaster.EXIT_OK
         assert "open: S5_OPEN" in capsys.readouterr().out
@@ -126,7 +82,7 @@ def test_two_unconfigured_nodes_numbered_stored_commanded_and_restarted(
             ["--serial", hex(serial), "--lss-store", str(lss_bus.store(serial).path)])
         node_id = svanode.start_node_id(args, svanode.lss_store(args))
         lss_bus.node(serial, node_id)
-    lss_bus.log.wait_for(lambda _: _boot_ups(lss_bus.log, mark) == {FIRST, FIRST + 1})
+    lss_bus.log.wait_for(lambda _: set(lss_bus.boot_ups(mark)) == {FIRST, FIRST + 1})
 
 
 def test_set_id_and_store_by_serial_number(lss_bus: LssBus, capsys: Capture) -> None:
@@ -177,7 +133,7 @@ def test_configure_node_id_range(lss_bus: LssBus, node_id: int, answer: str) -> 
         lss_bus.lss.send_identify_non_configured_remote_slave()
         lss_bus.log.wait_data(0x7E4, lambda d: d[0] == LssCommand.IDENTIFY_NON_CONFIGURED_SLAVE,
                               since=mark)
-        assert node.node_id == UNCONFIGURED and not _boot_ups(lss_bus.log, mark)
+        assert node.node_id == UNCONFIGURED and not set(lss_bus.boot_ups(mark))
 
 
 def test_services_of_the_configuration_state_ignored_while_waiting(lss_bus: LssBus) -> None:

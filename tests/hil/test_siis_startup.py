@@ -9,27 +9,20 @@ commanded; a restart (new node objects on the same LSS store files) keeps their 
 
 from __future__ import annotations
 
-import itertools
 import json
 import threading
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
-import can
 import canopen
 import pytest
-from can.interfaces import virtual
 
-from canutil import FrameLog
 from sva.cli import svamaster, svanode
 from sva.node.app import ActuatorNode
-from sva.node.lss import LssStore
 from sva.node.program import software_identification
 from sva.profile import Command, State
 from sva.profile.lss import UNCONFIGURED
 from sva.profile.program import ProgramStatus
-from sva.world import World
 
 from .conftest import (
     EDS,
@@ -37,39 +30,20 @@ from .conftest import (
     TRANSPORTS,
     bus_spec,
     master_dictionary,
-    open_transport,
     poll_until,
     scaled,
 )
+from .lssrig import NodesOnOneBus, nodes_on_one_bus
 
 SERIALS = (0x21, 0x22)
 FIRST = 0x38
-_numbers = itertools.count()
 Capture = pytest.CaptureFixture[str]
 
 
-@dataclass
-class SiisBus:
-    transport: str
-    channel: str
-    tmp: Path
-    log: FrameLog
-    network: canopen.Network
-    buses: list[can.BusABC]
-    nodes: list[ActuatorNode]
-
-    def store(self, serial: int) -> LssStore:
-        return LssStore(self.tmp / f"lss-sn-{serial:08X}.json")
-
+class SiisBus(NodesOnOneBus):
     def power_up(self, serial: int, node_id: int = UNCONFIGURED) -> ActuatorNode:
         """A node powered up the SIIS way: bootloader mode."""
-        bus = open_transport(self.transport, self.channel)
-        self.buses.append(bus)
-        node = ActuatorNode(bus, node_id, EDS, io=World(), speed=SPEED, serial_number=serial,
-                            lss_store=self.store(serial), autostart=False)
-        self.nodes.append(node)
-        node.start()
-        return node
+        return self.start_node(serial, node_id, autostart=False)
 
     def remote(self, node_id: int) -> canopen.RemoteNode:
         if node_id in self.network.nodes:
@@ -82,33 +56,14 @@ class SiisBus:
     def svamaster(self, *argv: str) -> int:
         return svamaster.main(["--bus", bus_spec(self.transport, self.channel), *argv])
 
-    def boot_ups(self, since: int) -> list[int]:
-        return [m.arbitration_id - 0x700 for m in self.log.frames(since=since)
-                if 0x701 <= m.arbitration_id <= 0x77F and bytes(m.data) == b"\x00"]
-
     def heartbeats(self, node_id: int, since: int) -> list[bytes]:
         return [d for d in self.log.data(0x700 + node_id, since) if d != b"\x00"]
 
 
 @pytest.fixture
 def siis(tmp_path: Path, transport: str) -> Iterator[SiisBus]:
-    channel = f"sva-hil-siis-{next(_numbers)}"
-    master_bus = open_transport(transport, channel)
-    log = FrameLog(timeout=scaled(5))
-    network = canopen.Network(master_bus)
-    network.listeners.append(log)
-    network.NOTIFIER_CYCLE = 0.02
-    network.connect()
-    rig = SiisBus(transport, channel, tmp_path, log, network, [master_bus], [])
-    try:
+    with nodes_on_one_bus(SiisBus, tmp_path, transport) as rig:
         yield rig
-    finally:
-        for node in rig.nodes:
-            node.stop()
-        network.disconnect()
-        for bus in rig.buses:
-            bus.shutdown()
-        assert channel not in virtual.channels
 
 
 def start_application(siis: SiisBus, node_id: int) -> None:
