@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import importlib.util
 import json
 import os
 import re
@@ -33,6 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+
+from cli import toolproc  # the children's environment, shared with tests/cli
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -229,16 +230,6 @@ SHOWN: dict[str, Compare | Skip] = {
 # --------------------------------------------------------------------------------------------
 # Running them
 # --------------------------------------------------------------------------------------------
-def _load_toolproc():  # the children's environment, shared with tests/cli
-    spec = importlib.util.spec_from_file_location("_readme_toolproc",
-                                                  ROOT / "tests" / "cli" / "toolproc.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-toolproc = _load_toolproc()
 
 
 class Shell:

@@ -11,6 +11,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -40,9 +41,10 @@ def run_tool(tool: str, *args: str, env: dict[str, str], timeout: float = TIMEOU
                           timeout=timeout, cwd=cwd)
 
 
-def wait_for_text(log: Path, text: str, proc: subprocess.Popen[bytes]) -> bool:
+def wait_for_text(log: Path, text: str, proc: subprocess.Popen[Any],
+                  timeout: float = TIMEOUT) -> bool:
     """Poll the node's log for ``text`` until it appears or the process ends (bounded)."""
-    deadline = time.monotonic() + TIMEOUT
+    deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if text in log.read_text():
             return True

@@ -29,6 +29,7 @@ from typing import Any
 import pytest
 import yaml
 
+from cli.toolproc import wait_for_text
 from sva.bus import is_loopback_host, parse_bus_spec
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -275,7 +276,7 @@ def _node_with_hub(tmp_path: Path, *args: str) -> Iterator[tuple[subprocess.Pope
                                 stdout=out, stderr=subprocess.STDOUT, text=True,
                                 stdin=subprocess.DEVNULL)
     try:
-        deadline_ok = _wait_for(log, "svanode: node 0x20 on ", proc)
+        deadline_ok = wait_for_text(log, "svanode: node 0x20 on ", proc, TIMEOUT)
         assert deadline_ok, log.read_text()
         proc.log = log  # type: ignore[attr-defined]
         yield proc, port, env
@@ -285,18 +286,6 @@ def _node_with_hub(tmp_path: Path, *args: str) -> Iterator[tuple[subprocess.Pope
             proc.wait()
 
 
-def _wait_for(log: Path, text: str, proc: subprocess.Popen[str]) -> bool:
-    import time
-
-    deadline = time.monotonic() + TIMEOUT
-    while time.monotonic() < deadline:
-        if text in log.read_text():
-            return True
-        if proc.poll() is not None:
-            return False
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            proc.wait(0.1)  # a bounded poll interval, not a synchronisation
-    return False
 
 
 def test_node_with_hub_serves_a_master_and_stops_cleanly(tmp_path: Path) -> None:
