@@ -286,8 +286,6 @@ def _node_with_hub(tmp_path: Path, *args: str) -> Iterator[tuple[subprocess.Pope
             proc.wait()
 
 
-
-
 def test_node_with_hub_serves_a_master_and_stops_cleanly(tmp_path: Path) -> None:
     with _node_with_hub(tmp_path, "--node-id", "0x20", "--test-mode") as (proc, port, env):
         url = f"ws://127.0.0.1:{port}/"
