@@ -52,25 +52,29 @@ import uuid
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, fields
 from types import TracebackType
-from typing import Any, TypeGuard
+from typing import Any, TypeGuard, cast
 from urllib.parse import urlsplit
 
 import can
 import can_remote.server
 from can.broadcastmanager import CyclicSendTaskABC
 from can.interfaces.virtual import VirtualBus
-from can.interfaces.virtual import channels_lock as virtual_channels_lock
+from can.typechecking import CanFilters
 from can_remote.protocol import RemoteProtocolBase
 from can_remote.websocket import WebsocketClosed, get_accept_key
 
 from .lines import LineFaultMode, babble_frame, error_frame, fault_mode
 from .spec import DEFAULT_HUB_HOST, hub_url, is_loopback_host
 from .wire import (
+    FILTERS_ANSWER,
+    FILTERS_MESSAGE,
     BadMessage,
     HubLimits,
     LimitedWebSocket,
     ProtocolViolation,
     parse_binary_frame,
+    parse_filters,
+    parse_filters_message,
     parse_json_event,
     parse_json_frame,
 )
@@ -192,6 +196,9 @@ class Hub:
         self._server: _HubHTTPServer | None = None
         self._thread: threading.Thread | None = None
         self._sessions: set[_HubSession] = set()
+        # Every port (client session or in-process bus); the fan-out reads it without the
+        # lock: it is replaced whole, never changed in place.
+        self._ports: tuple[_HubBus, ...] = ()
         self._accepting = False
         self._stats = HubStats()
         self._line = _LineFault(self)  # fail_line(): the whole hub is one CAN line
@@ -377,6 +384,14 @@ class Hub:
         with self._lock:
             self._sessions.discard(session)
 
+    def _add_port(self, bus: _HubBus) -> None:
+        with self._lock:
+            self._ports = (*self._ports, bus)
+
+    def _remove_port(self, bus: _HubBus) -> None:
+        with self._lock:
+            self._ports = tuple(p for p in self._ports if p is not bus)
+
     def _open_client_bus(self, options: Mapping[str, Any]) -> _HubBus:
         return _HubBus(
             self,
@@ -392,9 +407,9 @@ class Hub:
         for session in slow:
             session.drop_slow()
 
-    def _count(self, name: str) -> None:
+    def _count(self, name: str, n: int = 1) -> None:
         with self._lock:
-            setattr(self._stats, name, getattr(self._stats, name) + 1)
+            setattr(self._stats, name, getattr(self._stats, name) + n)
 
     def _status_line(self) -> str:
         return f"sva CAN hub {self.channel!r}: {self.client_count} client(s)\n"
@@ -511,6 +526,10 @@ class HubStats:
     slow_clients_dropped: int = 0
     unsendable_frames: int = 0
     periodic_refused: int = 0
+    #: ``set_filters`` messages applied, and frames not relayed to a client whose filters
+    #: they do not match (hub-side filtering: the frame costs that client nothing).
+    filter_changes: int = 0
+    frames_filtered: int = 0
 
 
 class _HubBus(VirtualBus):
@@ -519,14 +538,26 @@ class _HubBus(VirtualBus):
     ``VirtualBus.send`` blocks without end on a full bounded queue (or, with a timeout, fails
     the sender for someone else's queue), and deep-copies every frame. Here a full queue is
     reported to the hub, which drops the client owning it; the frame still reaches the others.
+
+    Its receive filters (``can_filters``, :meth:`set_filters`) are applied when a frame is
+    fanned out: a frame no filter of a port matches is not copied into its queue at all, so
+    it costs that client neither the hub's sender thread nor the socket.
     """
 
     def __init__(self, hub: Hub, **kwargs: Any) -> None:
         kwargs.setdefault("rx_queue_size", hub.limits.queue_size)
-        super().__init__(channel=hub._virtual_channel, preserve_timestamps=False, **kwargs)
         self._hub = hub
+        self._match: Callable[[can.Message], bool] | None = None
+        super().__init__(channel=hub._virtual_channel, preserve_timestamps=False, **kwargs)
+        hub._add_port(self)
+
+    def _apply_filters(self, filters: Any) -> None:
+        # python-can's semantics (BusABC._matches_filters), as one precomputed closure that
+        # the fan-out swaps in whole (no lock: another thread may be fanning out).
+        self._match = _matcher(filters)
 
     def shutdown(self) -> None:
+        self._hub._remove_port(self)
         if self._hub._relay is not None:  # a client that left sends no more: its queue goes
             self._hub._relay.forget(self)
         super().shutdown()
@@ -543,12 +574,16 @@ class _HubBus(VirtualBus):
 
     def _fan_out(self, msg: can.Message) -> None:
         timestamp = time.time()
-        with virtual_channels_lock:  # shutdown() of another bus edits the list
-            queues = list(self.channel)
         full = []
-        for bus_queue in queues:
-            if bus_queue is self.queue and not self.receive_own_messages:
+        filtered = 0
+        for port in self._hub._ports:
+            if port is self and not self.receive_own_messages:
                 continue
+            match = port._match
+            if match is not None and not match(msg):
+                filtered += 1
+                continue
+            bus_queue = port.queue
             copy = can.Message(
                 timestamp=timestamp,
                 arbitration_id=msg.arbitration_id,
@@ -567,8 +602,27 @@ class _HubBus(VirtualBus):
                 bus_queue.put_nowait(copy)
             except queue.Full:
                 full.append(bus_queue)
+        if filtered:
+            self._hub._count("frames_filtered", filtered)
         if full:
             self._hub._queues_full(full)
+
+
+def _matcher(filters: Any) -> Callable[[can.Message], bool] | None:
+    """A predicate for python-can ``can_filters`` (``None``: no filter, every frame)."""
+    if not filters:
+        return None
+    rules = tuple((f["can_id"] & f["can_mask"], f["can_mask"], f.get("extended"))
+                  for f in filters)
+
+    def match(msg: can.Message) -> bool:
+        arbitration_id, extended = msg.arbitration_id, msg.is_extended_id
+        for can_id, mask, ext in rules:
+            if (ext is None or ext == extended) and arbitration_id & mask == can_id:
+                return True
+        return False
+
+    return match
 
 
 class _HubSession:
@@ -730,7 +784,11 @@ class _HubSession:
             logger.debug("CAN hub client %s: ignoring bus options %s", self.peer, ignored)
         if not isinstance(options.get("receive_own_messages", False), bool):
             raise _SessionError("receive_own_messages must be true or false")
-        _check_filters(options.get("can_filters"))
+        try:
+            options["can_filters"] = parse_filters(options.get("can_filters"),
+                                                   self.hub.limits.max_filters)
+        except BadMessage as exc:
+            raise _SessionError(f"bad can_filters: {exc}") from exc
         bus = self.hub._open_client_bus(options)
         try:
             self._protocol.send(
@@ -784,12 +842,22 @@ class _HubSession:
                 self._periodic_start(bus, payload)
             elif kind == "periodic_stop":
                 self._periodic_stop(payload)
+            elif kind == FILTERS_MESSAGE:
+                self._set_filters(bus, payload)
             elif kind == "error":
                 logger.warning("CAN hub client %s reported an error: %.200s", self.peer, payload)
             else:
                 raise BadMessage(f"unknown message type {kind!r:.40}")
         except BadMessage as exc:
             self._refuse(exc)
+
+    def _set_filters(self, bus: _HubBus, payload: Any) -> None:
+        """The hub's protocol extension: new receive filters for this session (wire.py)."""
+        filters = parse_filters_message(payload, self.hub.limits.max_filters)
+        bus.set_filters(cast(CanFilters, filters))
+        self.hub._count("filter_changes")
+        logger.debug("CAN hub client %s: %d receive filters", self.peer, len(filters or ()))
+        self._protocol.send(FILTERS_ANSWER, {"count": len(filters or ())})
 
     def _refuse(self, exc: BadMessage) -> None:
         self.hub._count("bad_messages")
@@ -834,21 +902,6 @@ def _is_number(value: object) -> TypeGuard[float]:
         return math.isfinite(value)
     except OverflowError:  # an integer of hundreds of digits
         return False
-
-
-def _check_filters(filters: Any) -> None:
-    if filters is None:
-        return
-    if not isinstance(filters, list):
-        raise _SessionError("can_filters must be a list")
-    for item in filters:
-        if not (
-            isinstance(item, dict)
-            and _is_int(item.get("can_id"))
-            and _is_int(item.get("can_mask"))
-            and isinstance(item.get("extended", False), bool)
-        ):
-            raise _SessionError(f"bad CAN filter {item!r:.80}")
 
 
 def _is_int(value: object) -> TypeGuard[int]:

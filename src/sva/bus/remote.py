@@ -11,6 +11,10 @@ python-can-remote 0.3.0:
 * ``recv()`` is overridden wholesale, so filters set with ``set_filters()`` are ignored and
   non-message events end a timed wait early: here :meth:`_recv_internal` is implemented and
   python-can's :meth:`~can.BusABC.recv` does the filtering and timeout bookkeeping.
+* Filters reach the server only in the request that opens the session: here
+  ``set_filters()`` also sends them to the hub (``set_filters``, the hub's extension of the
+  protocol, :mod:`sva.bus.wire`), which from then on relays only matching frames. A stock
+  server ignores the message; the client keeps filtering either way.
 * A lost connection surfaces as ``WebsocketClosed`` (not a ``CanError``), sends after the server
   closed are silently dropped, and ``shutdown()`` can loop forever or raise ``OSError`` when the
   server is gone: here these become :class:`can.CanOperationError`, and ``shutdown()`` is
@@ -39,6 +43,8 @@ from can.typechecking import CanFilters
 from can_remote.client import DEFAULT_SSL_CONTEXT, RemoteBus, RemoteClientProtocol
 from can_remote.protocol import RemoteError
 from can_remote.websocket import WebSocket, WebsocketClosed
+
+from .wire import FILTERS_ANSWER, FILTERS_MESSAGE, MAX_FILTERS, BadMessage, parse_filters
 
 logger = logging.getLogger(__name__)
 
@@ -79,7 +85,7 @@ class HubClientBus(RemoteBus):
         if ssl_context is None:
             ssl_context = DEFAULT_SSL_CONTEXT
         if can_filters is not None:
-            config["can_filters"] = [dict(f) for f in can_filters]
+            config["can_filters"] = _hub_filters(can_filters, channel)
         try:
             websocket = WebSocket(url, PROTOCOLS, ssl_context=ssl_context)
         except (OSError, AssertionError, http.client.HTTPException) as exc:
@@ -107,8 +113,26 @@ class HubClientBus(RemoteBus):
         self.url = url
         # One reader at a time: shutdown() drains the socket, maybe while a Notifier reads.
         self._recv_lock = threading.Lock()
+        #: Filters the hub confirmed (``filters_set``) and changes sent: a stock
+        #: python-can-remote server confirms none.
+        self.hub_filters_confirmed = 0
+        self.hub_filter_changes = 0
+        self._opening = True  # BusABC.__init__ applies can_filters: the request carried them
         can.BusABC.__init__(self, channel, can_filters=can_filters)
+        self._opening = False
         logger.debug("connected to %s", self.channel_info)
+
+    def _apply_filters(self, filters: CanFilters | None) -> None:
+        """Send new filters to the hub (python-can keeps and applies them here too)."""
+        if self._opening:
+            return
+        payload = _hub_filters(filters, self.url)
+        self._check_open()
+        try:
+            self.remote_protocol.send(FILTERS_MESSAGE, {"can_filters": payload})
+        except OSError as exc:
+            raise can.CanOperationError(f"cannot send to CAN hub {self.url}: {exc}") from exc
+        self.hub_filter_changes += 1
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         self._check_open()
@@ -125,6 +149,8 @@ class HubClientBus(RemoteBus):
             raise can.CanOperationError(f"bad data from CAN hub {self.url}: {exc}") from exc
         if isinstance(event, can.Message):
             return event, False
+        if isinstance(event, dict) and event.get("type") == FILTERS_ANSWER:
+            self.hub_filters_confirmed += 1
         return None, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -163,6 +189,17 @@ class HubClientBus(RemoteBus):
             raise can.CanOperationError(f"bus to CAN hub {self.url} is shut down")
         if self._websocket.closed:
             raise can.CanOperationError(f"connection to CAN hub {self.url} is closed")
+
+
+def _hub_filters(filters: CanFilters | None, url: str) -> list[dict[str, Any]] | None:
+    """``filters`` as the hub takes them; ``None`` (the hub relays every frame, python-can
+    filters here) for filters a hub would refuse: more than it holds, or fields it does not
+    take. So a refusal can never leave the hub with filters narrower than the client's."""
+    try:
+        return parse_filters([dict(f) for f in filters] if filters else None, MAX_FILTERS)
+    except (BadMessage, TypeError, ValueError) as exc:
+        logger.debug("CAN hub %s: receive filters kept here only: %s", url, exc)
+        return None
 
 
 def _close_quietly(sock: socket.socket | None) -> None:
@@ -206,7 +243,9 @@ class ReconnectingHubBus(can.BusABC):
         if reconnect_timeout is not None and not reconnect_timeout >= 0:
             raise ValueError(f"reconnect_timeout must be >= 0 s, got {reconnect_timeout!r}")
         self.reconnect_timeout = reconnect_timeout
-        self._open = lambda: HubClientBus(channel, can_filters=can_filters, **config)
+        # Each (re)connection opens with the filters in force then (set_filters() changes them).
+        self._open = lambda: HubClientBus(channel, can_filters=self.filters, **config)
+        self._filters = can_filters or None
         self._inner: HubClientBus | None = self._open()
         self.url = self._inner.url
         self.channel_info = self._inner.channel_info
@@ -218,11 +257,25 @@ class ReconnectingHubBus(can.BusABC):
         #: Frames sent while not connected, and reconnections made.
         self.frames_dropped = 0
         self.reconnects = 0
+        self._opening = True  # the first connection opened with can_filters already
         super().__init__(channel, can_filters=can_filters)
+        self._opening = False
         self._thread = threading.Thread(
             target=self._reconnect_loop, name=f"sva-hub reconnect {self.url}", daemon=True
         )
         self._thread.start()
+
+    def _apply_filters(self, filters: CanFilters | None) -> None:
+        """New filters to the live connection (and to every later one: :attr:`filters`)."""
+        if self._opening:
+            return
+        inner = self._current(0.0)
+        if inner is None:
+            return  # the reconnection opens with them
+        try:
+            inner.set_filters(filters)
+        except can.CanOperationError as exc:
+            self._connection_lost(inner, exc)
 
     @property
     def connected(self) -> bool:
@@ -354,6 +407,9 @@ class ReconnectingHubBus(can.BusABC):
                 self.reconnects += 1
                 dropped = self.frames_dropped
                 self._cond.notify_all()
+            if bus.filters != self.filters:  # set_filters() while this one was opening
+                with contextlib.suppress(can.CanOperationError):
+                    bus.set_filters(self.filters)
             logger.warning(
                 "reconnected to CAN hub %s after %.1f s (%d attempts, %d frames dropped so far)",
                 self.url,

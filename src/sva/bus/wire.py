@@ -42,11 +42,14 @@ from can_remote.protocol import (
 from can_remote.websocket import BINARY, CLOSE, PING, PONG, STREAM, TEXT, WebSocket, WebsocketClosed
 
 __all__ = [
+    "FILTERS_MESSAGE",
+    "MAX_FILTERS",
     "BadMessage",
     "HubLimits",
     "LimitedWebSocket",
     "ProtocolViolation",
     "parse_binary_frame",
+    "parse_filters",
     "parse_json_frame",
 ]
 
@@ -76,6 +79,17 @@ _FLAG_FIELDS = (
     "bitrate_switch",
     "error_state_indicator",
 )
+#: The hub's extension of python-can-remote's protocol: a client changes the filters of its
+#: open session (``{"type": "set_filters", "payload": {"can_filters": [...] | null}}``); the
+#: hub answers ``{"type": "filters_set", "payload": {"count": N}}``, or an ``error`` event and
+#: keeps the filters it had. A stock python-can-remote server ignores the message (its reader
+#: has no branch for an unknown type), so a client that sends it keeps filtering itself too.
+FILTERS_MESSAGE = "set_filters"
+FILTERS_ANSWER = "filters_set"
+#: Filters one session may hold (``HubLimits.max_filters``' default; a client with more sends
+#: none and filters itself). A CANopen node subscribes some 10 to 20 CAN-IDs.
+MAX_FILTERS = 64
+_FILTER_FIELDS = frozenset({"can_id", "can_mask", "extended"})
 # RFC 6455 close codes used by the hub.
 CLOSE_PROTOCOL_ERROR = 1002
 CLOSE_INVALID_DATA = 1007
@@ -94,6 +108,7 @@ class HubLimits:
     :ivar max_periodic: periodic tasks (``periodic_start``) one client may run on the hub.
     :ivar min_period: shortest period of such a task, in seconds.
     :ivar max_clients: connections served at once; more are refused (close 1013).
+    :ivar max_filters: receive filters one client may hold (bus request or ``set_filters``).
     :ivar send_buffer: kernel send buffer of each client socket, in bytes (``SO_SNDBUF``; Linux
         doubles it). Bounded so that a client that stops reading fills its queue, and is
         dropped, after this much rather than after the megabytes TCP autotuning allows.
@@ -105,9 +120,11 @@ class HubLimits:
     min_period: float = 0.01
     max_clients: int = 64
     send_buffer: int = 65536
+    max_filters: int = MAX_FILTERS
 
     def __post_init__(self) -> None:
-        for name in ("max_message", "queue_size", "max_periodic", "max_clients", "send_buffer"):
+        for name in ("max_message", "queue_size", "max_periodic", "max_clients", "send_buffer",
+                     "max_filters"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
@@ -314,6 +331,50 @@ def parse_json_frame(payload: object) -> can.Message:
         **flags,
     )
     return check_frame(msg)
+
+
+def parse_filters(value: object, limit: int = MAX_FILTERS) -> list[dict[str, Any]] | None:
+    """A client's receive filters (python-can's ``can_filters``) checked field by field.
+
+    ``None`` (or an empty list, as python-can reads it) means no filter: every frame. Each
+    filter is an object with integer ``can_id`` and ``can_mask`` (0..0x1FFFFFFF) and an
+    optional boolean ``extended``; no other field. At most ``limit`` filters.
+
+    :raises BadMessage: naming the first thing wrong; nothing is applied.
+    """
+    if value is None:
+        return None
+    if not isinstance(value, list):
+        raise BadMessage(f"can_filters must be a list or null, got {type(value).__name__}")
+    if len(value) > limit:
+        raise BadMessage(f"{len(value)} filters: at most {limit} per client")
+    out: list[dict[str, Any]] = []
+    for n, item in enumerate(value):
+        if not isinstance(item, dict):
+            raise BadMessage(f"filter {n} is not an object")
+        unknown = set(item) - _FILTER_FIELDS
+        if unknown:
+            raise BadMessage(f"filter {n}: unknown fields {sorted(map(str, unknown))}")
+        checked: dict[str, Any] = {}
+        for key in ("can_id", "can_mask"):
+            field = item.get(key)
+            if not (_is_int(field) and 0 <= field <= 0x1FFFFFFF):
+                raise BadMessage(f"filter {n}: {key} must be an integer 0..0x1FFFFFFF, "
+                                 f"got {field!r:.40}")
+            checked[key] = field
+        if "extended" in item:
+            if not isinstance(item["extended"], bool):
+                raise BadMessage(f"filter {n}: extended must be true or false")
+            checked["extended"] = item["extended"]
+        out.append(checked)
+    return out or None
+
+
+def parse_filters_message(payload: object, limit: int = MAX_FILTERS) -> list[dict[str, Any]] | None:
+    """The payload of a ``set_filters`` message: ``{"can_filters": [...] | null}``."""
+    if not isinstance(payload, dict) or set(payload) != {"can_filters"}:
+        raise BadMessage("set_filters payload must be an object with 'can_filters' only")
+    return parse_filters(payload["can_filters"], limit)
 
 
 def parse_json_event(text: str) -> dict[str, Any]:
