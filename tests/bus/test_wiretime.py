@@ -20,7 +20,7 @@ import pytest
 import sva
 from sva.bus import Hub, open_bus
 from sva.bus.bitrate import crc15, frame_bits, stuff_count
-from sva.bus.wiretime import Line, cob_class
+from sva.bus.wiretime import Line, arbitration_key, cob_class
 from sva.cli import svahub
 
 RATE = 50_000
@@ -98,14 +98,83 @@ def test_lowest_identifier_wins_when_the_line_goes_idle() -> None:
     assert order == [0x700, 0x000, 0x181, 0x581]
 
 
-def test_a_sender_queue_is_fifo_and_only_its_head_competes() -> None:
+def test_each_identifier_of_a_sender_has_its_own_buffer_and_arbitrates() -> None:
     line = Line(RATE)
-    line.submit("busy", 0x100, 0, None, 0.0)
+    line.submit("busy", 0x100, 0, None, 0.0)  # on the wire at once
     line.submit("a", 0x600, 8, None, 0.0)
-    line.submit("a", 0x080, 8, None, 0.0)  # behind 0x600 in its own queue
+    line.submit("a", 0x080, 8, None, 0.0)  # not behind 0x600: a buffer of its own
     line.submit("b", 0x300, 8, None, 0.0)
-    order = [d.can_id for d in line.advance(1.0)]
-    assert order == [0x100, 0x300, 0x600, 0x080]
+    line.submit("a", 0x600, 7, None, 0.0)  # behind the first 0x600: same COB-ID, in order
+    done = line.advance(1.0)
+    assert [(d.can_id, d.sender) for d in done] == [
+        (0x100, "busy"), (0x080, "a"), (0x300, "b"), (0x600, "a"), (0x600, "a")]
+    assert done[3].end - done[3].start == pytest.approx(_t(0x600, 8))
+    assert done[4].end - done[4].start == pytest.approx(_t(0x600, 7))
+
+
+def test_arbitration_compares_base_identifier_then_ide_then_rtr() -> None:
+    assert arbitration_key(0x100) < arbitration_key(0x100, remote=True)
+    assert arbitration_key(0x100, remote=True) < arbitration_key(0x100 << 18, extended=True)
+    assert arbitration_key(0x0FF << 18 | 0x3FFFF, extended=True) < arbitration_key(0x100)
+    line = Line(RATE)
+    line.submit("busy", 0x000, 0, None, 0.0)
+    line.submit("a", 0x100 << 18, 0, None, 0.0, extended=True)
+    line.submit("b", 0x100, 0, None, 0.0, remote=True)
+    line.submit("c", 0x100, 0, None, 0.0)
+    assert [d.sender for d in line.advance(1.0)] == ["busy", "c", "b", "a"]
+
+
+def test_nodes_behind_one_client_offering_a_burst_lose_nothing() -> None:
+    """Twelve nodes in one process (one hub client, as svanode --node-id 1-12) offer their
+    timer frames in the same loop step, every second (heartbeat, TPDO1..3: 48 frames, some
+    125 ms of a 50 kbit/s line), and TPDO1 every 80 ms while moving (about the 204 frames/s
+    bench_field measured on the modelled line, 12 nodes moving): the line carries it all,
+    in priority order, with the low-priority frames late, and drops nothing."""
+    line = Line(RATE, window=1.0)
+    now, delivered = 0.0, []
+    for step in range(500):  # 5 s of 10 ms steps
+        now = step * 0.01
+        for node in range(1, 13):
+            if step % 100 == 0:
+                for base in (0x700, 0x380, 0x280):
+                    assert line.submit("nodeset", base + node, 8 if base != 0x700 else 1,
+                                       None, now)
+            if step % 8 == 0:  # TPDO1 of each node every 80 ms (a valve moving)
+                assert line.submit("nodeset", 0x180 + node, 8, None, now)
+        delivered += line.advance(now)
+    st = line.stats(now)
+    assert st.dropped == 0
+    assert 0.4 < st.load < 0.7  # a busy line, not an overloaded one
+    first_second = [d for d in delivered if d.queued == 0.0]
+    assert first_second[0].can_id == 0x701  # it found the line idle
+    assert [d.can_id for d in first_second][1:13] == [0x181 + n for n in range(12)]
+    heartbeats = [d.latency for d in delivered if d.can_id >= 0x700]
+    assert max(heartbeats) > 36 * _t(0x181)  # behind the burst's 36 frames of higher priority
+
+
+def test_one_identifier_offered_faster_than_the_line_overflows_alone() -> None:
+    line = Line(RATE, queue_limit=8)
+    now = 0.0
+    for i in range(200):  # 0x181 at 1000 frames/s: about 2.7 times what the line carries
+        now = i * 0.001
+        line.submit("n", 0x181, 8, None, now)
+        if i % 50 == 0:
+            assert line.submit("n", 0x701, 1, None, now)  # the heartbeat still gets a place
+        line.advance(now)
+    st = line.stats(now)
+    assert st.dropped > 100 and st.dropped_by_sender == {"n": st.dropped}
+    done = line.advance(1.0)
+    assert sum(1 for d in done if d.can_id == 0x181) == 9  # on the wire + a full buffer
+    with pytest.raises(ValueError):
+        Line(RATE, queue_limit=8, sender_limit=4)
+
+
+def test_a_sender_is_bounded_over_all_its_identifiers() -> None:
+    line = Line(RATE, queue_limit=4, sender_limit=10)
+    results = [line.submit("spray", 0x100 + i, 0, None, 0.0) for i in range(20)]
+    assert results.count(True) == 11  # one on the wire, ten waiting
+    assert line.submit("other", 0x7FF, 0, None, 0.0)
+    assert line.forget("spray") == 10 and line.queued == 2
 
 
 def test_a_full_transmit_queue_drops_and_counts() -> None:

@@ -981,7 +981,8 @@ class _LineRelay:
         data = None if msg.is_remote_frame else bytes(msg.data)
         with self._cond:
             self.line.submit(bus, msg.arbitration_id, msg.dlc, data, self._clock(),
-                             extended=msg.is_extended_id, frame=frame)
+                             extended=msg.is_extended_id, remote=msg.is_remote_frame,
+                             frame=frame)
             self._cond.notify()
 
     def pump(self, now: float | None = None) -> int:

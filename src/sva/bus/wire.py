@@ -98,7 +98,7 @@ CLOSE_TOO_BIG = 1009
 
 @dataclass(frozen=True)
 class HubLimits:
-    """Bounds the hub enforces per client (``svahub`` options of the same names).
+    """Bounds the hub enforces per client (``svahub`` options of the same names, but one).
 
     :ivar max_message: bytes in one WebSocket message (after reassembly); a frame header
         announcing more ends the connection (close 1009) before anything is allocated. A CAN
@@ -108,7 +108,10 @@ class HubLimits:
     :ivar max_periodic: periodic tasks (``periodic_start``) one client may run on the hub.
     :ivar min_period: shortest period of such a task, in seconds.
     :ivar max_clients: connections served at once; more are refused (close 1013).
-    :ivar max_filters: receive filters one client may hold (bus request or ``set_filters``).
+    :ivar max_filters: receive filters one client may hold (bus request or ``set_filters``);
+        not an ``svahub`` option: :class:`~sva.bus.remote.HubClientBus` sends at most
+        :data:`MAX_FILTERS` (and none, filtering itself, when it has more), so a hub that held
+        fewer would refuse what a client counts on.
     :ivar send_buffer: kernel send buffer of each client socket, in bytes (``SO_SNDBUF``; Linux
         doubles it). Bounded so that a client that stops reading fills its queue, and is
         dropped, after this much rather than after the megabytes TCP autotuning allows.

@@ -5,18 +5,37 @@ thread, no sleep, so a fake clock gives deterministic results.
 
 * Each frame occupies the line for :func:`~sva.bus.bitrate.frame_bits` bits (exact bit
   stuffing, interframe space included) at the line's bit rate.
-* Each sender (a CAN controller) has a FIFO transmit queue of ``queue_limit`` frames; a frame
-  that does not fit is dropped and counted (a real driver refuses it: ENOBUFS on SocketCAN).
-  Only the head of each queue takes part in arbitration, as with a controller that sends its
-  frames in order.
-* When the line goes idle, the lowest identifier among the queued heads wins (bitwise
-  arbitration: a dominant 0 beats a recessive 1); equal identifiers, which only a broken
-  network has, go in the order they were queued. A frame that finds the line idle starts at
-  once.
+* Each sender keeps one FIFO transmit buffer per CAN identifier it sends, of ``queue_limit``
+  frames, and all its buffers' heads take part in arbitration. A CANopen device sends each
+  COB-ID from an object of its own (CANopenNode: one ``CO_CANtx`` buffer per TPDO, heartbeat,
+  SDO server, EMCY), and a sender here may be many devices (a NodeSet, ``svanode --node-id
+  1-12``, is one hub client): a buffer per identifier gives each device its own, whoever
+  hosts it, and keeps the frames of one COB-ID (SDO segments) in order. The frames of one
+  sender are bounded as well (``sender_limit``). A frame that does not fit is dropped and
+  counted; see "Why these buffers" below.
+* When the line goes idle, the highest-priority identifier among the queued heads wins
+  (bitwise arbitration: a dominant 0 beats a recessive 1; a standard frame beats an extended
+  one of the same base identifier, a data frame the remote request of the same identifier);
+  equal identifiers, which only a broken network has, go in the order they were queued. A
+  frame that finds the line idle starts at once.
 * :meth:`Line.stats` reports the bus load and frames/s over the last ``window`` seconds, and
   the latency (from :meth:`Line.submit` to the end of the frame on the wire: queueing plus
   transmission) per COB-ID class: median, 99th percentile and maximum over the last
   ``latency_samples`` frames of the class.
+
+Why these buffers: a real device does not lose a frame because the line is busy for a
+moment. Its controller keeps the frame until it wins arbitration, and the software in front
+of it either waits (a blocking write), keeps the newest value per object (CANopenNode marks
+the buffer full and reports ``CO_CAN_ERRTX_OVERFLOW`` only when a second frame comes for an
+object whose last one has not left) or queues (SocketCAN: ``txqueuelen`` 10 per interface by
+default, ENOBUFS when full). A hub client cannot be made to wait (python-can-remote has no
+flow control), so the buffers stand in for the waiting: with ``queue_limit`` frames per
+identifier, a frame is dropped only when one COB-ID has been offered faster than the line
+gives it for ``queue_limit`` frames in a row, that is when a real device would have reported
+a transmit overflow for a while. One FIFO per client, which this model had first, put the
+twelve nodes of a NodeSet behind one queue: their frames, offered in the same loop step,
+waited behind each other (no arbitration between them) and overflowed a 64-frame queue at
+45 % load, a loss no real line of twelve devices has.
 """
 
 from __future__ import annotations
@@ -30,9 +49,13 @@ from typing import Any
 from sva.bus.bitrate import frame_bits
 from sva.profile import cob
 
-#: Default transmit queue per sender, in frames (SocketCAN's default txqueuelen is 10; a
-#: CANopen stack usually queues more in software).
-DEFAULT_QUEUE_LIMIT = 64
+#: Default transmit buffer per sender and identifier, in frames: a few TPDO periods of
+#: congestion, and an SDO block sub-block of up to 127 segments, which a client sends
+#: back to back (CiA 301 block transfer), fit whole.
+DEFAULT_QUEUE_LIMIT = 128
+#: Default bound on the frames one sender has waiting over all its identifiers (so a client
+#: that spreads frames over many identifiers cannot hold the hub's memory).
+DEFAULT_SENDER_LIMIT = 2048
 
 
 def cob_class(can_id: int) -> str:
@@ -129,29 +152,51 @@ class _Queued:
     bits: int
     queued: float
     seq: int
+    priority: tuple[int, int, int, int]
+
+
+def arbitration_key(can_id: int, extended: bool = False,
+                    remote: bool = False) -> tuple[int, int, int, int]:
+    """What bitwise arbitration compares, smallest first: the 11-bit base identifier, then
+    SRR/IDE (a standard frame's dominant RTR/IDE beat an extended frame's recessive SRR/IDE),
+    the 18 identifier extension bits, then RTR (a data frame beats a remote request)."""
+    if extended:
+        return (can_id >> 18, 1, can_id & 0x3FFFF, int(remote))
+    return (can_id, 0, 0, int(remote))
 
 
 class Line:
     """One CAN line at ``bitrate`` bit/s (see the module docstring).
 
     :param bitrate: bits per second (CiA 301 rates are 10 k .. 1 M; any positive one works).
-    :param queue_limit: frames one sender may have waiting (its transmit queue).
+    :param queue_limit: frames one sender may have waiting for one identifier (the transmit
+        buffer of that COB-ID).
+    :param sender_limit: frames one sender may have waiting over all its identifiers
+        (default: :data:`DEFAULT_SENDER_LIMIT`, or ``queue_limit`` if that is more).
     :param window: seconds over which load and frames/s are measured.
     :param latency_samples: latencies kept per COB-ID class for the percentiles.
     """
 
     def __init__(self, bitrate: int, *, queue_limit: int = DEFAULT_QUEUE_LIMIT,
-                 window: float = 1.0, latency_samples: int = 4096) -> None:
+                 sender_limit: int | None = None, window: float = 1.0,
+                 latency_samples: int = 4096) -> None:
         if isinstance(bitrate, bool) or not isinstance(bitrate, int) or bitrate <= 0:
             raise ValueError(f"bitrate must be a positive integer (bit/s), not {bitrate!r}")
         if queue_limit < 1:
             raise ValueError(f"queue_limit must be >= 1, not {queue_limit}")
+        if sender_limit is None:
+            sender_limit = max(DEFAULT_SENDER_LIMIT, queue_limit)
+        if sender_limit < queue_limit:
+            raise ValueError(f"sender_limit must be >= queue_limit, not {sender_limit}")
         if not window > 0.0:
             raise ValueError(f"window must be > 0 s, not {window}")
         self.bitrate = bitrate
         self.queue_limit = queue_limit
+        self.sender_limit = sender_limit
         self.window = window
-        self._queues: dict[Hashable, deque[_Queued]] = {}
+        # (sender, identifier, extended) -> its transmit buffer; only non-empty ones are kept
+        self._queues: dict[tuple[Hashable, int, bool], deque[_Queued]] = {}
+        self._pending: dict[Hashable, int] = {}  # frames waiting per sender
         self._seq = itertools.count()
         self._current: _Queued | None = None
         self._start = 0.0
@@ -169,8 +214,9 @@ class Line:
 
     # -- the line ----------------------------------------------------------------------
     def submit(self, sender: Hashable, can_id: int, dlc: int, data: bytes | None, now: float,
-               *, extended: bool = False, frame: Any = None) -> bool:
-        """Queue a frame of ``sender`` at ``now``; False if its transmit queue was full (the
+               *, extended: bool = False, remote: bool = False, frame: Any = None) -> bool:
+        """Queue a frame of ``sender`` at ``now`` (``remote``: a remote request); False if
+        the sender's buffer for that identifier, or all its buffers together, were full (the
         frame is dropped and counted). ``frame`` is handed back in the :class:`Delivery`.
 
         :raises ValueError: for a frame that cannot exist (see :func:`frame_bits`), or a
@@ -178,12 +224,18 @@ class Line:
         """
         bits = frame_bits(can_id, dlc, data, extended)
         self._advance(now)
-        q = self._queues.setdefault(sender, deque())
-        if len(q) >= self.queue_limit:
+        key = (sender, can_id, extended)
+        q = self._queues.get(key)
+        pending = self._pending.get(sender, 0)
+        if (q is not None and len(q) >= self.queue_limit) or pending >= self.sender_limit:
             self.dropped += 1
             self._dropped_by[sender] = self._dropped_by.get(sender, 0) + 1
             return False
-        q.append(_Queued(frame, sender, can_id, bits, now, next(self._seq)))
+        if q is None:
+            q = self._queues[key] = deque()
+        self._pending[sender] = pending + 1
+        q.append(_Queued(frame, sender, can_id, bits, now, next(self._seq),
+                         arbitration_key(can_id, extended, remote)))
         if self._current is None:
             self._arbitrate(now)
         return True
@@ -217,11 +269,17 @@ class Line:
             self._arbitrate(end)
 
     def _arbitrate(self, at: float) -> None:
-        heads = [q[0] for q in self._queues.values() if q]
-        if not heads:
+        if not self._queues:
             return
-        winner = min(heads, key=lambda f: (f.can_id, f.seq))
-        self._queues[winner.sender].popleft()
+        key, q = min(self._queues.items(), key=lambda kq: (kq[1][0].priority, kq[1][0].seq))
+        winner = q.popleft()
+        if not q:
+            del self._queues[key]
+        left = self._pending[winner.sender] - 1
+        if left:
+            self._pending[winner.sender] = left
+        else:
+            del self._pending[winner.sender]
         self._current = winner
         self._start = at
         self._busy_until = at + winner.bits / self.bitrate
@@ -262,8 +320,9 @@ class Line:
     def forget(self, sender: Hashable) -> int:
         """A sender left the line: its waiting frames are thrown away (the one on the wire
         completes). Returns how many."""
-        q = self._queues.pop(sender, None)
-        return len(q) if q else 0
+        keys = [k for k in self._queues if k[0] == sender]
+        self._pending.pop(sender, None)
+        return sum(len(self._queues.pop(k)) for k in keys)
 
 
 def _summary(values: list[float], worst: float) -> Latency:

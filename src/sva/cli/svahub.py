@@ -9,8 +9,8 @@ Processes on this machine share one CAN bus through it, without SocketCAN::
 
 With ``--bitrate 50000`` the hub is a CAN line with wire time (sva.bus.wiretime): each frame
 takes its bit-stuffed time on a line of that rate, the lowest identifier wins when the line
-goes idle, each client has a transmit queue of ``--tx-queue`` frames (a frame that does not fit
-is dropped); ``--stats-interval S`` logs the bus load, frames/s, latencies and drops every S
+goes idle, each client has a transmit buffer of ``--tx-queue`` frames per CAN identifier (a
+frame that does not fit is dropped); ``--stats-interval S`` logs the bus load, frames/s, latencies and drops every S
 seconds, and ``GET /stats`` on the hub's port answers them as JSON.
 
 The first line on stdout is the URL clients connect to (useful with ``--port 0``). The hub
@@ -146,7 +146,8 @@ def _add_line_arguments(parser: argparse.ArgumentParser) -> None:
                        help="relay frames at the pace of a CAN line of this bit rate, e.g. "
                        "50000 (default: no wire time, frames are relayed at once)")
     group.add_argument("--tx-queue", type=int, metavar="FRAMES", default=DEFAULT_QUEUE_LIMIT,
-                       help="with --bitrate: frames one client may have waiting for the line; "
+                       help="with --bitrate: frames one client may have waiting for the line "
+                       "per CAN identifier; "
                        f"more are dropped and counted (default {DEFAULT_QUEUE_LIMIT})")
     group.add_argument("--stats-interval", type=float, metavar="SECONDS",
                        help="log the hub's (and the line's) statistics every SECONDS")
