@@ -407,6 +407,11 @@ class Hub:
         for session in slow:
             session.drop_slow()
 
+    def _count_fan_out(self, queued: int, filtered: int) -> None:
+        with self._lock:
+            self._stats.frames_out += queued
+            self._stats.frames_filtered += filtered
+
     def _count(self, name: str, n: int = 1) -> None:
         with self._lock:
             setattr(self._stats, name, getattr(self._stats, name) + n)
@@ -530,6 +535,8 @@ class HubStats:
     #: they do not match (hub-side filtering: the frame costs that client nothing).
     filter_changes: int = 0
     frames_filtered: int = 0
+    #: Frame copies queued for clients (one frame to N receivers counts N).
+    frames_out: int = 0
 
 
 class _HubBus(VirtualBus):
@@ -575,6 +582,7 @@ class _HubBus(VirtualBus):
     def _fan_out(self, msg: can.Message) -> None:
         timestamp = time.time()
         full = []
+        sent = 0
         filtered = 0
         for port in self._hub._ports:
             if port is self and not self.receive_own_messages:
@@ -600,10 +608,10 @@ class _HubBus(VirtualBus):
             )
             try:
                 bus_queue.put_nowait(copy)
+                sent += 1
             except queue.Full:
                 full.append(bus_queue)
-        if filtered:
-            self._hub._count("frames_filtered", filtered)
+        self._hub._count_fan_out(sent, filtered)
         if full:
             self._hub._queues_full(full)
 
