@@ -172,7 +172,13 @@ def fuzz_message(rng: random.Random) -> tuple[str, int, bytes]:
 
 
 def _event(rng: random.Random, frame: dict[str, Any]) -> dict[str, Any]:
-    kind = rng.choice(["periodic_start", "periodic_stop", "bus_request", "error", "nonsense"])
+    kind = rng.choice(["periodic_start", "periodic_stop", "bus_request", "error", "nonsense",
+                       "set_filters"])
+    if kind == "set_filters":  # the hub's extension (sva.bus.wire.parse_filters)
+        good = {"can_id": frame["arbitration_id"], "can_mask": rng.choice([0, 0x7FF, 1 << 29])}
+        filters = rng.choice([None, [], [good], [_mutate_fields(rng, good)],
+                              [good] * rng.choice([1, 64, 65, 1000]), *HOSTILE_VALUES])
+        return {"type": kind, "payload": rng.choice([{"can_filters": filters}, filters])}
     if kind == "periodic_start":
         msg = _mutate_fields(rng, frame) if rng.random() < 0.5 else frame
         period = rng.choice([0, 0.001, 0.01, 0.05, 0.5, -1, "x", None, 1e9, float("nan")])

@@ -17,6 +17,7 @@ from can_remote.server import RemoteServer
 from sva.bus import Hub
 from sva.bus.remote import HubClientBus, ReconnectingHubBus
 from sva.bus.wire import MAX_FILTERS, BadMessage, HubLimits, parse_filters, parse_filters_message
+from sva.bus.wiretime import Line
 from sva.node.app import ActuatorNode
 from sva.node.od import default_eds_path
 from sva.world import World
@@ -283,3 +284,32 @@ def test_node_filters_on_the_hub_follow_cob_id_changes(
     assert relayed_to_node(0x210)
     assert not relayed_to_node(rpdo1)
     assert hub.stats.frames_filtered > filtered
+
+
+def test_filters_apply_to_frames_the_modelled_line_delivers() -> None:
+    """With wire time the fan-out happens when a frame's transmission ends (fake clock): the
+    filters are applied there too, and a filtered frame still took its time on the line."""
+    now = [0.0]
+    hub = Hub(line=Line(50_000), line_clock=lambda: now[0])
+    sender, wants, everything = (hub.open_local_bus() for _ in range(3))
+    try:
+        wants.set_filters([{"can_id": 0x701, "can_mask": 0x7FF}])
+        for can_id in (0x181, 0x701):
+            sender.send(frame(can_id, [1]))
+        now[0] = 1.0
+        assert hub.pump_line() == 2
+        assert [m.arbitration_id for m in _drain(wants)] == [0x701]
+        assert [m.arbitration_id for m in _drain(everything)] == [0x181, 0x701]
+        st = hub.line_stats()
+        assert st is not None and st.frames == 2
+        assert hub.stats.frames_filtered == 1 and hub.stats.frames_out == 3
+    finally:
+        for bus in (sender, wants, everything):
+            bus.shutdown()
+
+
+def _drain(bus: can.BusABC) -> list[can.Message]:
+    out = []
+    while (msg := bus.recv(0)) is not None:
+        out.append(msg)
+    return out

@@ -10,8 +10,8 @@ Processes on this machine share one CAN bus through it, without SocketCAN::
 With ``--bitrate 50000`` the hub is a CAN line with wire time (sva.bus.wiretime): each frame
 takes its bit-stuffed time on a line of that rate, the lowest identifier wins when the line
 goes idle, each client has a transmit buffer of ``--tx-queue`` frames per CAN identifier (a
-frame that does not fit is dropped); ``--stats-interval S`` logs the bus load, frames/s, latencies and drops every S
-seconds, and ``GET /stats`` on the hub's port answers them as JSON.
+frame that does not fit is dropped); ``--stats-interval S`` logs the bus load, frames/s,
+latencies and drops every S seconds, and ``GET /stats`` on the hub's port answers them as JSON.
 
 The first line on stdout is the URL clients connect to (useful with ``--port 0``). The hub
 stops cleanly, with exit status 0, on Ctrl-C (SIGINT) or SIGTERM. POSIX only (it
