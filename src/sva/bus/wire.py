@@ -14,6 +14,8 @@ processes it does not control, so nothing a client sends is trusted:
   :class:`can.Message` only if every field is valid CAN (python-can-remote builds a
   ``Message`` from any field values, and one frame whose identifier does not fit 32 bits then
   kills the sender thread of every binary-protocol receiver).
+* :func:`parse_filters` / :func:`parse_filters_message`: a client's receive filters, in its
+  bus request or in ``set_filters``, the hub's one extension of the protocol (docs/hub.md).
 
 A message that breaks the framing ends that client's connection (:class:`ProtocolViolation`,
 with the RFC 6455 close code); a well-framed message with bad content is refused on its own
