@@ -1,10 +1,12 @@
 """A loopback CAN hub: one shared CAN bus for several processes on a machine without vcan.
 
 Clients connect with python-can-remote's ``remote`` interface (``ws://127.0.0.1:PORT/``, see
-:mod:`sva.bus.spec`); every frame a client sends reaches every other client once, in the order
-it was sent. Each connection gets its own bus on a python-can ``virtual`` channel private to the
-hub, exactly the model of python-can-remote's server (``can_remote.server``), whose queue and
-sender thread per client keep a slow client from holding the others up.
+:mod:`sva.bus.spec`); every frame a client sends reaches every other client whose receive
+filters match it (none: every frame) once, in the order it was sent; a client changes its
+filters with ``set_filters``, the hub's extension of the protocol (docs/hub.md). Each
+connection gets its own bus on a python-can ``virtual`` channel private to the hub, exactly
+the model of python-can-remote's server (``can_remote.server``), whose queue and sender thread
+per client keep a slow client from holding the others up.
 
 Why not ``can_remote.server.RemoteServer`` as it is: with python-can-remote 0.3.0,
 
