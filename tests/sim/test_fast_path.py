@@ -59,5 +59,7 @@ def test_flat_line_probability_matches_scipys_normal(w: float, n: int) -> None:
     def density(x: float) -> float:
         return float(n * norm.pdf(x) * (norm.cdf(x + w) - norm.cdf(x)) ** (n - 1))
 
-    ref = float(integrate.quad(density, -10.0, 10.0, limit=200)[0])
+    # quad's default absolute tolerance (1.5e-8) is too coarse for these probabilities
+    # (4e-8 at w = 3.4, n = 201): the reference needs a relative one
+    ref = float(integrate.quad(density, -10.0, 10.0, limit=500, epsabs=0.0, epsrel=1e-13)[0])
     assert math.isclose(range_below_probability(w, n), ref, rel_tol=1e-12)

@@ -38,11 +38,10 @@ block's start).
 from __future__ import annotations
 
 import functools
+import heapq
 import math
 from collections import deque
-
-from scipy import integrate
-from scipy.stats import chi2
+from collections.abc import Callable
 
 from sva.redundancy.detectors import Observation, Verdict
 
@@ -78,23 +77,89 @@ def cusum_threshold(k: float, arl0: float) -> float:
 _SQRT2 = math.sqrt(2.0)
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
 
+# The 15-point Kronrod rule and the 7-point Gauss rule it extends (QUADPACK's QK15), on
+# [-1, 1]: the nodes from the centre out (0, then +-x), their Kronrod weights, and the Gauss
+# weights of the nodes 0, +-x[2], +-x[4], +-x[6].
+_XK = (0.0, 0.207784955007898467600689403773245, 0.405845151377397166906606412076961,
+       0.586087235467691130294144845693013, 0.741531185599394439863864773280788,
+       0.864864423359769072789712788640926, 0.949107912342758524526189684047851,
+       0.991455371120812639206854697526329)
+_WK = (0.209482141084727828012999174891714, 0.204432940075298892414161999234649,
+       0.190350578064785409913256402421014, 0.169004726639267902826583426598550,
+       0.140653259715525918745189590510238, 0.104790010322250183839876322541518,
+       0.063092092629978553290700663189204, 0.022935322010529224963732008058970)
+_WG = (0.417959183673469387755102040816327, 0.381830050505118944950369775488975,
+       0.279705391489276667901467771423780, 0.129484966168869693270611432679082)
 
-def _norm_cdf(x: float) -> float:
-    return 0.5 * math.erfc(-x / _SQRT2)
+
+def _kronrod15(f: Callable[[float], float], a: float, b: float) -> tuple[float, float]:
+    """(the 15-point Kronrod estimate of the integral of f over [a, b], |Kronrod - Gauss|)."""
+    c, h = 0.5 * (a + b), 0.5 * (b - a)
+    f0 = f(c)
+    k, g = _WK[0] * f0, _WG[0] * f0
+    for i in range(1, 8):
+        pair = f(c - h * _XK[i]) + f(c + h * _XK[i])
+        k += _WK[i] * pair
+        if i % 2 == 0:
+            g += _WG[i // 2] * pair
+    return k * h, abs(k - g) * h
+
+
+def integrate_adaptive(f: Callable[[float], float], a: float, b: float, *, panels: int = 40,
+                       rel_tol: float = 1e-12, max_panels: int = 4000) -> float:
+    """The integral of a smooth ``f`` over [a, b] to a relative accuracy ``rel_tol``: 15-point
+    Kronrod rules on ``panels`` equal panels (none narrower than the integrand's features, so
+    that no peak falls between the nodes), then the panel with the largest error estimate
+    (|Kronrod - Gauss|, pessimistic for a smooth f) halved until their sum is within
+    ``rel_tol`` of the result. Raises ArithmeticError past ``max_panels``.
+
+    Why not scipy's ``quad``: its absolute tolerance (1.5e-8 by default) is far above the
+    probabilities of :func:`range_below_probability` (about 3e-10 per window at 1e-4 false
+    alarms per hour), which it then returned from 2-6 subintervals, off by up to 13 %."""
+    step = (b - a) / panels
+    heap = []
+    for i in range(panels):
+        lo, hi = a + i * step, a + (i + 1) * step
+        value, error = _kronrod15(f, lo, hi)
+        heap.append((-error, lo, hi, value))
+    heapq.heapify(heap)
+    while True:
+        total = math.fsum(item[3] for item in heap)
+        if -math.fsum(item[0] for item in heap) <= rel_tol * abs(total):
+            return total
+        if len(heap) >= max_panels:
+            raise ArithmeticError(f"no convergence to {rel_tol:g} in {max_panels} panels")
+        _, lo, hi, _ = heapq.heappop(heap)
+        mid = 0.5 * (lo + hi)
+        for x0, x1 in ((lo, mid), (mid, hi)):
+            value, error = _kronrod15(f, x0, x1)
+            heapq.heappush(heap, (-error, x0, x1, value))
+
+
+def _norm_between(x: float, w: float) -> float:
+    """P(x < Z < x + w) for Z ~ N(0, 1), w >= 0, from the tails that are small (no
+    cancellation of two numbers close to 1)."""
+    if x > 0.0:
+        return 0.5 * (math.erfc(x / _SQRT2) - math.erfc((x + w) / _SQRT2))
+    return 0.5 * (math.erfc(-(x + w) / _SQRT2) - math.erfc(-x / _SQRT2))
 
 
 def range_below_probability(w: float, n: int) -> float:
     """P(max - min of n i.i.d. N(0, 1) samples < w): the chance a live sensor looks flat.
 
-    The normal density and distribution are written with math.exp and math.erfc: scipy.stats'
-    cost ~1 s per firmware start in the quadrature (every svasim run, every sweep worker);
-    the thresholds :func:`flat_line_threshold` finds are the same to the last bit (checked for
-    windows of 11 to 301 samples at 0.01 to 1 false alarms per hour)."""
-    def density(x: float) -> float:
-        return n * (_INV_SQRT_2PI * math.exp(-0.5 * x * x)) * (
-            _norm_cdf(x + w) - _norm_cdf(x)) ** (n - 1)
+    The integral over the minimum x of n phi(x) (Phi(x + w) - Phi(x))^(n - 1), over
+    [-10, 10] (beyond, phi < 8e-23), by :func:`integrate_adaptive` to 1e-12 (checked against
+    scipy's quad at a tolerance of 1e-13 in tests/redundancy/test_thresholds.py). The
+    integrand is unimodal (log-concave), its peak between -w/2 and 0 and no narrower than
+    about 0.1 for the windows the configuration allows (up to 501 samples): 0.5-wide panels
+    put 15 nodes across it."""
+    if not w > 0.0:
+        return 0.0
 
-    return float(integrate.quad(density, -10.0, 10.0, limit=200)[0])
+    def density(x: float) -> float:
+        return n * (_INV_SQRT_2PI * math.exp(-0.5 * x * x)) * _norm_between(x, w) ** (n - 1)
+
+    return integrate_adaptive(density, -10.0, 10.0)
 
 
 @functools.lru_cache(maxsize=32)
@@ -339,6 +404,59 @@ class TwinRate:
         return verdict
 
 
+def _gamma_q(a: float, x: float) -> float:
+    """Q(a, x) = Gamma(a, x) / Gamma(a), the upper regularised incomplete gamma function:
+    the series of P = 1 - Q below x = a + 1, the continued fraction of Q (modified Lentz)
+    above (Numerical Recipes 6.2), each to the last bits."""
+    if x <= 0.0:
+        return 1.0
+    scale = math.exp(a * math.log(x) - x - math.lgamma(a))
+    if x < a + 1.0:
+        term = total = 1.0 / a
+        ap = a
+        while abs(term) > abs(total) * 1e-17:
+            ap += 1.0
+            term *= x / ap
+            total += term
+        return 1.0 - total * scale
+    tiny = 1e-300
+    b = x + 1.0 - a
+    c, d = 1.0 / tiny, 1.0 / b
+    h = d
+    for i in range(1, 10_000):
+        an = -i * (i - a)
+        b += 2.0
+        d = an * d + b
+        d = 1.0 / (d if abs(d) > tiny else tiny)
+        c = b + an / c
+        c = c if abs(c) > tiny else tiny
+        h *= d * c
+        if abs(d * c - 1.0) < 1e-16:
+            return scale * h
+    raise ArithmeticError(f"no convergence of Q({a!r}, {x!r})")
+
+
+@functools.lru_cache(maxsize=32)
+def chi2_upper_quantile(p: float, nu: float) -> float:
+    """The x with P(X > x) = p for X chi-square with ``nu`` (> 0, not necessarily whole)
+    degrees of freedom (scipy.stats.chi2.isf): bisection on Q(nu / 2, x / 2) down to
+    adjacent floats (checked against scipy in tests/redundancy/test_thresholds.py)."""
+    if not 0.0 < p < 1.0 or not nu > 0.0:
+        raise ValueError(f"chi-square quantile needs 0 < p < 1 and nu > 0 (got {p!r}, {nu!r})")
+    a = 0.5 * nu
+    lo, hi = 0.0, max(2.0 * nu, 2.0)
+    while _gamma_q(a, 0.5 * hi) > p:
+        lo, hi = hi, 2.0 * hi
+    while True:
+        mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            return mid
+        if _gamma_q(a, 0.5 * mid) > p:
+            lo = mid
+        else:
+            hi = mid
+
+
 class RoughnessDetector:
     """More noise than the sensor's own: the variance of the second difference, per block."""
 
@@ -353,7 +471,7 @@ class RoughnessDetector:
         self.sigma = sigma
         self.block = block
         nu = block / _MA2_INFLATION
-        self.threshold = float(chi2.isf(false_alarm_prob, nu)) / nu
+        self.threshold = chi2_upper_quantile(false_alarm_prob, nu) / nu
         self._x: deque[float] = deque(maxlen=3)
         self._sum = 0.0
         self._n = 0
