@@ -38,7 +38,7 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
@@ -51,8 +51,6 @@ from sva.cli.common import (
     parse_u32,
 )
 from sva.cli.lines import open_lines, repeatable_bus
-from sva.config.field import FieldNode, FieldSpec, load_field, node_range
-from sva.config.loader import ConfigError
 from sva.config.schema import ActuatorConfig
 from sva.node.app import ActuatorNode
 from sva.node.errors import NodeError
@@ -61,8 +59,10 @@ from sva.node.lines import NodeLines
 from sva.node.lss import LssStore, default_lss_file, default_serial_parameter_file
 from sva.node.storage import default_parameter_file
 from sva.profile.lss import UNCONFIGURED
-from sva.sim.scenario import load_config
 from sva.world import World
+
+if TYPE_CHECKING:
+    from sva.config.field import FieldNode, FieldSpec
 
 logger = logging.getLogger("sva.svanode")
 #: The EDS's serial number (0x1018 sub 4), svanode's default --serial.
@@ -188,6 +188,16 @@ def _stop_on_signals(stop: threading.Event) -> dict[int, Any]:
         stop.set()
 
     return {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+def _base_config(path: str | None) -> ActuatorConfig:
+    """``--config FILE``, else the defaults. The YAML loader (yaml, sva.config.loader,
+    sva.sim.scenario: about 25 ms of a lone node's start) is imported only for a file."""
+    if not path:
+        return ActuatorConfig()
+    from sva.sim.scenario import load_config
+
+    return load_config(path)
+
+
 def _autostart(args: argparse.Namespace, config: ActuatorConfig) -> bool:
     """``--autostart`` / ``--no-autostart``, else the configuration's ``autostart``."""
     return bool(config.autostart if args.autostart is None else args.autostart)
@@ -213,9 +223,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if _is_node_set(args):
         return run_node_set(args, parser)
     try:
-        config = load_config(args.config) if args.config else ActuatorConfig()
+        config = _base_config(args.config)
         eds = args.eds or default_eds_path()
-    except (ConfigError, FileNotFoundError) as exc:
+    except (ValueError, FileNotFoundError) as exc:  # sva.config.loader.ConfigError is one
         print(f"svanode: error: {exc}", file=sys.stderr)
         return 2
     if args.start_off:
@@ -315,7 +325,9 @@ def _is_node_set(args: argparse.Namespace) -> bool:
 def _field_spec(args: argparse.Namespace, parser: argparse.ArgumentParser) -> FieldSpec:
     if args.field is not None and args.node_id is not None:
         parser.error("give --field or --node-id, not both (the field file names the nodes)")
-    base = load_config(args.config) if args.config else ActuatorConfig()
+    from sva.config.field import load_field, node_range
+
+    base = _base_config(args.config)
     if args.field is not None:
         spec = load_field(args.field, base)
     else:
@@ -369,7 +381,7 @@ def run_node_set(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
     try:
         spec = _field_spec(args, parser)
         eds = str(args.eds or default_eds_path())
-    except (ConfigError, FileNotFoundError, ValueError) as exc:
+    except (FileNotFoundError, ValueError) as exc:  # a ConfigError is a ValueError
         print(f"svanode: error: {exc}", file=sys.stderr)
         return 2
     dirs = (_state_dir(args.params, parser, "--params"),

@@ -144,22 +144,36 @@ def _norm_between(x: float, w: float) -> float:
     return 0.5 * (math.erfc(-(x + w) / _SQRT2) - math.erfc(-x / _SQRT2))
 
 
+#: The grid (sigma) on which :func:`range_below_probability` finds where its integrand lives.
+_GRID = 0.25
+#: Grid points whose integrand is below this fraction of the largest are left out.
+_NEGLIGIBLE = 1e-30
+
+
 def range_below_probability(w: float, n: int) -> float:
     """P(max - min of n i.i.d. N(0, 1) samples < w): the chance a live sensor looks flat.
 
-    The integral over the minimum x of n phi(x) (Phi(x + w) - Phi(x))^(n - 1), over
-    [-10, 10] (beyond, phi < 8e-23), by :func:`integrate_adaptive` to 1e-12 (checked against
-    scipy's quad at a tolerance of 1e-13 in tests/redundancy/test_thresholds.py). The
-    integrand is unimodal (log-concave), its peak between -w/2 and 0 and no narrower than
-    about 0.1 for the windows the configuration allows (up to 501 samples): 0.5-wide panels
-    put 15 nodes across it."""
+    The integral over the minimum x of n phi(x) (Phi(x + w) - Phi(x))^(n - 1) on [-10, 10]
+    (beyond, phi < 8e-23), by :func:`integrate_adaptive` to 1e-12 (checked against scipy's
+    quad at a tolerance of 1e-13 in tests/redundancy/test_thresholds.py), on the cells of a
+    0.25-sigma grid where the integrand is not negligible: it is log-concave, so unimodal,
+    and those cells are contiguous; its peak (standard deviation 0.6 for 2 samples, 0.09
+    for 501) lies next to the grid's largest value, inside them. Only those cells are
+    integrated: a third of the work of the whole interval for the default 31 samples."""
     if not w > 0.0:
         return 0.0
 
     def density(x: float) -> float:
         return n * (_INV_SQRT_2PI * math.exp(-0.5 * x * x)) * _norm_between(x, w) ** (n - 1)
 
-    return integrate_adaptive(density, -10.0, 10.0)
+    cells = round(20.0 / _GRID)
+    grid = [density(-10.0 + _GRID * i) for i in range(cells + 1)]
+    peak = max(grid)
+    if peak == 0.0:
+        return 0.0  # below the smallest float everywhere
+    kept = [i for i, g in enumerate(grid) if g > _NEGLIGIBLE * peak]
+    lo, hi = max(kept[0] - 1, 0), min(kept[-1] + 1, cells)
+    return integrate_adaptive(density, -10.0 + _GRID * lo, -10.0 + _GRID * hi, panels=hi - lo)
 
 
 @functools.lru_cache(maxsize=32)
