@@ -164,19 +164,69 @@ def import_rss_mib(module: str) -> float:
     return int(out) / 1024
 
 
-def measure(kinds: list[Kind], runs: int) -> dict[str, tuple[float, float]]:
-    """Median (boot-up s, RSS MiB) of each kind, the kinds interleaved in every run."""
-    results: dict[str, list[tuple[float, float]]] = {k.name: [] for k in kinds}
+Runs = dict[str, list[tuple[float, float]]]
+
+
+def measure(kinds: list[Kind], runs: int) -> Runs:
+    """(boot-up s, RSS MiB) of each kind in every run, the kinds interleaved in each."""
+    results: Runs = {k.name: [] for k in kinds}
     with tempfile.TemporaryDirectory(prefix="sva-bench-") as state, Hub() as hub:
         env = dict(os.environ, SVA_STATE_DIR=state)  # no file of the user's is read
         for _ in range(runs):
             for kind in kinds:  # interleaved: all see the same load
                 results[kind.name].append(one_run(hub, kind, env))
-    return {k: (statistics.median(b for b, _ in v), statistics.median(r for _, r in v))
-            for k, v in results.items()}
+    return results
 
 
-def report(med: dict[str, tuple[float, float]], n: int, runs: int) -> None:
+def per_node(results: Runs, one: str, many: str, n: int) -> tuple[float, float]:
+    """Median over the runs of (T(n) - T(1)) / (n - 1), boot-up and RSS: each run's two
+    children ran one after the other, so their difference cancels a load that changes
+    slowly (the difference of two medians would not)."""
+    pairs = list(zip(results[one], results[many], strict=True))
+    boot = statistics.median((m[0] - o[0]) / (n - 1) for o, m in pairs)
+    rss = statistics.median((m[1] - o[1]) / (n - 1) for o, m in pairs)
+    return boot, rss
+
+
+def build_per_node_ms(count: int = 24) -> tuple[float, float, float]:
+    """Median ms to build one more node in this process, interleaved: an ActuatorNode of a
+    NodeSet (its world, firmware, device, dictionary from the EDS), a bare LocalNode, and
+    canopen's import_od of the EDS alone (what a LocalNode is). No bus traffic: the
+    marginal cost of a node without the noise of a child process."""
+    import canopen
+    from canopen.objectdictionary import import_od
+
+    from sva.config.schema import ActuatorConfig
+    from sva.node.app import ActuatorNode
+    from sva.node.field import NodeSet
+    from sva.world import World
+
+    bus = can.Bus(interface="virtual", channel="sva-bench-startup")
+    cfg, eds = ActuatorConfig(), str(default_eds_path())
+    field = NodeSet(bus)
+    times: tuple[list[float], list[float], list[float]] = ([], [], [])
+    try:
+        for i in range(count + 1):
+            t0 = time.perf_counter()
+            field.add(ActuatorNode(field.port(), FIRST_ID + i, eds, cfg, io=World(cfg),
+                                   use_notifier=False, serial_number=i + 1))
+            t1 = time.perf_counter()
+            canopen.LocalNode(FIRST_ID + i, eds)
+            t2 = time.perf_counter()
+            import_od(eds)
+            t3 = time.perf_counter()
+            if i:  # the first ones fill caches (the detectors' thresholds)
+                for series, dt in zip(times, (t1 - t0, t2 - t1, t3 - t2), strict=True):
+                    series.append(dt * 1000)
+    finally:
+        bus.shutdown()
+    a, b, c = (statistics.median(x) for x in times)
+    return a, b, c
+
+
+def report(results: Runs, n: int, runs: int) -> None:
+    med = {k: (statistics.median(b for b, _ in v), statistics.median(r for _, r in v))
+           for k, v in results.items()}
     print(f"start-up to the last boot-up frame and peak RSS, medians of {runs} runs, "
           "interleaved, loopback hub:")
     for name in med:
@@ -192,9 +242,9 @@ def report(med: dict[str, tuple[float, float]], n: int, runs: int) -> None:
     per = {}
     for who, one, many in (("svanode", "svanode set x1", f"svanode set x{n}"),
                            ("LocalNode", "LocalNode x1", f"LocalNode x{n}")):
-        per[who] = tuple((med[many][i] - med[one][i]) / (n - 1) for i in (0, 1))
+        per[who] = per_node(results, one, many, n)
         print(f"  per node in a set of {n} ({who}): boot-up {per[who][0] * 1000:6.1f} ms   "
-              f"RSS {per[who][1]:5.1f} MiB   ((T({n}) - T(1)) / {n - 1})")
+              f"RSS {per[who][1]:5.1f} MiB   (median of (T({n}) - T(1)) / {n - 1})")
     print(f"  per node:      svanode / LocalNode   boot-up "
           f"{ratio(per['svanode'][0], per['LocalNode'][0])}   "
           f"RSS {ratio(per['svanode'][1], per['LocalNode'][1])}")
@@ -226,6 +276,10 @@ def main(argv: list[str] | None = None) -> int:
              Kind(f"svanode set x{n}", True, n), Kind("LocalNode x1", False, 1),
              Kind(f"LocalNode x{n}", False, n)]
     report(measure(kinds, args.runs), n, args.runs)
+    actuator, local, od = build_per_node_ms()
+    print(f"building one more node in one process (median of 24, interleaved): ActuatorNode "
+          f"{actuator:.1f} ms, LocalNode {local:.1f} ms ({actuator / local:.2f}x), "
+          f"canopen import_od of the EDS alone {od:.1f} ms")
     report_imports()
     return 0
 
