@@ -2,7 +2,7 @@
 """Benchmarks of many nodes on one bus (not tests): all figures measured in one run.
 
     PYTHONPATH=src .venv/bin/python scripts/bench_field.py [--seconds 4] [--max-n 127]
-        [--processes 2] [--skip-processes]
+        [--processes 2] [--skip-processes] [--src DIR] [--compare OTHER_SRC]
 
 1. **One process**: a :class:`~sva.node.field.NodeSet` of N nodes (N = 1, 2, 4, 8, 12, 16,
    24, 32, 48, 64, 96, 127) on a python-can virtual bus, at 1x, operational (NMT start all,
@@ -19,6 +19,15 @@
    percentiles per COB-ID class and drops, at rest (operational, valves closed) and moving
    (all opening at once).
 
+``--src DIR`` measures the ``sva`` package under DIR (e.g. another checkout's ``src``) instead of
+this one's; ``--compare OTHER_SRC`` runs parts 1 and 2 for both, each point in a child process
+of its own, the two sources alternating point by point, so that "before" and "after" share
+the machine's load of the moment.
+
+The one-process rows also say what the garbage collector cost in the window: how many
+generation-2 collections ran and the longest collection pause (``gc.callbacks``), the usual
+cause of a single 100 ms step in a process holding many nodes' object dictionaries.
+
 Absolute figures are noisy on a shared machine; the ratios between rows of one run are what
 to read. The largest N "under 1 %" is the largest N of the sweep whose worst node overran
 less than 1 % of its steps.
@@ -27,6 +36,8 @@ less than 1 % of its steps.
 from __future__ import annotations
 
 import argparse
+import gc
+import json
 import os
 import subprocess
 import sys
@@ -40,17 +51,30 @@ from typing import Any
 import can
 import canopen
 
-from sva.bus import Hub, open_bus
-from sva.bus.wiretime import Line
-from sva.config.schema import ActuatorConfig
-from sva.node.app import ActuatorNode
-from sva.node.field import NodeSet
-from sva.node.od import default_eds_path
-from sva.profile import Command
-from sva.world import World
+
+def _src_from_argv(argv: list[str]) -> str:
+    """``--src DIR`` (read before ``sva`` is imported: it decides which ``sva`` that is)."""
+    for k, arg in enumerate(argv):
+        if arg == "--src" and k + 1 < len(argv):
+            return str(Path(argv[k + 1]).resolve())
+        if arg.startswith("--src="):
+            return str(Path(arg.split("=", 1)[1]).resolve())
+    return str(Path(__file__).resolve().parents[1] / "src")
+
+
+SRC = _src_from_argv(sys.argv)
+sys.path.insert(0, SRC)
+
+from sva.bus import Hub, open_bus  # noqa: E402  (after the --src path)
+from sva.bus.wiretime import Line  # noqa: E402
+from sva.config.schema import ActuatorConfig  # noqa: E402
+from sva.node.app import ActuatorNode  # noqa: E402
+from sva.node.field import NodeSet  # noqa: E402
+from sva.node.od import default_eds_path  # noqa: E402
+from sva.profile import Command  # noqa: E402
+from sva.world import World  # noqa: E402
 
 EDS = str(default_eds_path())
-SRC = str(Path(__file__).resolve().parents[1] / "src")
 SWEEP = (1, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96, 127)
 FIRST_ID = 1
 OPEN = int(Command.OPEN)
@@ -80,6 +104,30 @@ def _start_and_open(send: Callable[[int, bytes], None], ids: range) -> None:
         send(0x600 + node_id, bytes([0x2F, 0x00, 0x20, 0x00, OPEN, 0, 0, 0]))
 
 
+class GcPauses:
+    """The garbage collector's pauses while installed (``gc.callbacks``), by generation."""
+
+    def __init__(self) -> None:
+        self.count = [0, 0, 0]
+        self.longest = [0.0, 0.0, 0.0]
+        self._t0 = 0.0
+
+    def __call__(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        gen = info["generation"]
+        self.count[gen] += 1
+        self.longest[gen] = max(self.longest[gen], time.perf_counter() - self._t0)
+
+    def __enter__(self) -> GcPauses:
+        gc.callbacks.append(self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        gc.callbacks.remove(self)
+
+
 def one_process(n: int, seconds: float) -> dict[str, Any]:
     channel = f"bench-field-{uuid.uuid4().hex}"
     bus = can.Bus(interface="virtual", channel=channel)
@@ -95,19 +143,26 @@ def one_process(n: int, seconds: float) -> dict[str, Any]:
         _wait(1.0)
         steps0 = [node.stats.steps for node in field]
         over0 = [node.stats.overruns for node in field]
+        max0 = [node.stats.max_step_us for node in field]
+        for node in field:  # the window's own largest step (the settle's start-up aside)
+            node.stats.max_step_us = 0
         cpu0, t0 = time.process_time(), time.monotonic()
-        _wait(seconds)
+        with GcPauses() as pauses:
+            _wait(seconds)
         cpu, wall = time.process_time() - cpu0, time.monotonic() - t0
         steps = [node.stats.steps - s for node, s in zip(field, steps0, strict=True)]
         over = [node.stats.overruns - o for node, o in zip(field, over0, strict=True)]
         max_step = max(node.stats.max_step_us for node in field)
+        for node, m in zip(field, max0, strict=True):
+            node.stats.max_step_us = max(m, node.stats.max_step_us)
     finally:
         field.stop()
         bus.shutdown()
     worst = max(o / max(1, s) for o, s in zip(over, steps, strict=True))
     return {"n": n, "cpu_pct_per_node": 100 * cpu / wall / n, "cpu_pct": 100 * cpu / wall,
             "worst_overrun_pct": 100 * worst, "max_step_ms": max_step / 1000,
-            "steps_per_s": min(steps) / wall}
+            "steps_per_s": min(steps) / wall, "gc2": pauses.count[2],
+            "gc_max_ms": 1000 * max(pauses.longest), "gc2_max_ms": 1000 * pauses.longest[2]}
 
 
 def _proc_cpu(pid: int) -> float:
@@ -231,6 +286,73 @@ def _print_line(name: str, result: tuple[Any, float], n: int) -> None:
           f"           latency ms: {lat}")
 
 
+def _child(src: str, args: list[str]) -> dict[str, Any]:
+    """One point measured by this script in a child process on the sva under ``src``."""
+    out = subprocess.run([sys.executable, __file__, "--src", src, *args], check=True,
+                         capture_output=True, text=True, stdin=subprocess.DEVNULL,
+                         timeout=600).stdout
+    return dict(json.loads(out.strip().splitlines()[-1]))
+
+
+def _print_one(r: dict[str, Any], label: str = "") -> None:
+    print(f"  {label}{r['n']:4d}  {r['cpu_pct_per_node']:9.2f}  {r['cpu_pct']:11.1f}  "
+          f"{r['worst_overrun_pct']:16.2f}  {r['max_step_ms']:11.1f}  "
+          f"{r['steps_per_s']:7.1f}  {r.get('gc2', 0):4d}  {r.get('gc2_max_ms', 0.0):9.1f}",
+          flush=True)
+
+
+def _print_processes(r: dict[str, Any], label: str = "") -> None:
+    print(f"  {label}{r['n']:4d}  {r['cpu_pct_per_node']:9.2f}  {r['worst_overrun_pct']:16.2f}  "
+          f"{r['silent_nodes']:12d}", flush=True)
+
+
+def _sweep_one_process(sweep: list[int], seconds: float,
+                       sources: dict[str, str] | None) -> None:
+    print("\n1. One process (NodeSet, virtual bus):")
+    head = ("     N  CPU/node %  CPU total %  worst overruns %  max step ms  steps/s  gc2  "
+            "gc2 max ms")
+    print(("         " if sources else "") + head)
+    rows: dict[str, list[dict[str, Any]]] = {k: [] for k in (sources or {"": SRC})}
+    for n in sweep:
+        for label in rows:
+            if sources:
+                r = _child(sources[label], ["--one", str(n), "--seconds", str(seconds)])
+            else:
+                r = one_process(n, seconds)
+            rows[label].append(r)
+            _print_one(r, f"{label:7s}" if sources else "")
+        if all(rs[-1]["worst_overrun_pct"] > 10.0 for rs in rows.values()):
+            break
+    for label, rs in rows.items():
+        ok = [r["n"] for r in rs if r["worst_overrun_pct"] < 1.0]
+        base = rs[0]["cpu_pct_per_node"]
+        print(f"  {label + ': ' if label else ''}largest N with worst-node overruns < 1 %: "
+              f"{max(ok) if ok else 'none'}; CPU per node relative to N=1: " + ", ".join(
+                  f"N={r['n']}: {r['cpu_pct_per_node'] / base:.2f}x" for r in rs))
+
+
+def _sweep_processes(sweep: list[int], seconds: float, processes: int,
+                     sources: dict[str, str] | None) -> None:
+    print(f"\n2. Across {processes} svanode processes on a loopback hub:")
+    print(("         " if sources else "") + "     N  CPU/node %  worst overruns %  silent nodes")
+    rows: dict[str, list[dict[str, Any]]] = {k: [] for k in (sources or {"": SRC})}
+    for n in [n for n in sweep if n >= processes]:
+        for label in rows:
+            if sources:
+                r = _child(sources[label], ["--one", str(n), "--seconds", str(seconds),
+                                            "--processes", str(processes), "--across"])
+            else:
+                r = across_processes(n, seconds, processes)
+            rows[label].append(r)
+            _print_processes(r, f"{label:7s}" if sources else "")
+        if not any(rs[-1]["worst_overrun_pct"] <= 10.0 for rs in rows.values()):
+            break
+    for label, rs in rows.items():
+        ok = [r["n"] for r in rs if r["worst_overrun_pct"] < 1.0]
+        print(f"  {label + ': ' if label else ''}largest N with worst-node overruns < 1 %: "
+              f"{max(ok) if ok else 'none'}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -238,46 +360,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-n", type=int, default=127)
     p.add_argument("--processes", type=int, default=2)
     p.add_argument("--skip-processes", action="store_true")
+    p.add_argument("--skip-line", action="store_true", help="no part 3 (the 50 kbit/s line)")
+    p.add_argument("--src", help="the src directory whose sva package to measure")
+    p.add_argument("--compare", metavar="OTHER_SRC",
+                   help="measure parts 1 and 2 for OTHER_SRC ('before') and --src ('after')")
+    p.add_argument("--one", type=int, help=argparse.SUPPRESS)  # a child's single point
+    p.add_argument("--across", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.one is not None:  # a child of --compare: one point, as JSON
+        r = (across_processes(args.one, args.seconds, args.processes) if args.across
+             else one_process(args.one, args.seconds))
+        print(json.dumps(r))
+        return 0
     sweep = [n for n in SWEEP if n <= args.max_n]
+    sources = ({"before": str(Path(args.compare).resolve()), "after": SRC}
+               if args.compare else None)
     print(f"CPU count {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}; "
-          f"{args.seconds:g} s per point, 1x, operational, valves opening")
-
-    print("\n1. One process (NodeSet, virtual bus):")
-    print("     N  CPU/node %  CPU total %  worst overruns %  max step ms  steps/s")
-    rows = []
-    for n in sweep:
-        r = one_process(n, args.seconds)
-        rows.append(r)
-        print(f"  {n:4d}  {r['cpu_pct_per_node']:9.2f}  {r['cpu_pct']:11.1f}  "
-              f"{r['worst_overrun_pct']:16.2f}  {r['max_step_ms']:11.1f}  "
-              f"{r['steps_per_s']:7.1f}", flush=True)
-        if r["worst_overrun_pct"] > 10.0:
-            break
-    ok = [r["n"] for r in rows if r["worst_overrun_pct"] < 1.0]
-    print(f"  largest N with worst-node overruns < 1 %: {max(ok) if ok else 'none'}")
-    base = rows[0]["cpu_pct_per_node"]
-    print("  CPU per node relative to N=1: " + ", ".join(
-        f"N={r['n']}: {r['cpu_pct_per_node'] / base:.2f}x" for r in rows))
-
+          f"{args.seconds:g} s per point, 1x, operational, valves opening; sva from "
+          + (f"{sources['before']} (before) and {SRC} (after)" if sources else SRC))
+    _sweep_one_process(sweep, args.seconds, sources)
     if not args.skip_processes:
-        print(f"\n2. Across {args.processes} svanode processes on a loopback hub:")
-        print("     N  CPU/node %  worst overruns %  silent nodes")
-        prow = []
-        for n in [n for n in sweep if n >= args.processes]:
-            r = across_processes(n, args.seconds, args.processes)
-            prow.append(r)
-            print(f"  {n:4d}  {r['cpu_pct_per_node']:9.2f}  {r['worst_overrun_pct']:16.2f}  "
-                  f"{r['silent_nodes']:12d}", flush=True)
-            if not r["worst_overrun_pct"] <= 10.0:
-                break
-        ok = [r["n"] for r in prow if r["worst_overrun_pct"] < 1.0]
-        print(f"  largest N with worst-node overruns < 1 %: {max(ok) if ok else 'none'}")
-
-    print("\n3. A 12-node line on the modelled 50 kbit/s hub (default PDO configuration):")
-    ll = line_load(args.seconds)
-    _print_line("at rest", ll["rest"], ll["n"])
-    _print_line("moving", ll["moving"], ll["n"])
+        _sweep_processes(sweep, args.seconds, args.processes, sources)
+    if not args.skip_line:
+        print("\n3. A 12-node line on the modelled 50 kbit/s hub (default PDO configuration):")
+        ll = line_load(args.seconds)
+        _print_line("at rest", ll["rest"], ll["n"])
+        _print_line("moving", ll["moving"], ll["n"])
     return 0
 
 

@@ -81,16 +81,28 @@ class DeviceStats:
 def channel_status(value: float, lower: float, upper: float, *, invalid: bool = False,
                    substituted: bool = False) -> ChannelStatus:
     """The CiA 443 channel status byte of ``value`` against its limits."""
-    status = ChannelStatus(0)
+    return ChannelStatus(channel_status_bits(value, lower, upper, invalid=invalid,
+                                             substituted=substituted))
+
+
+_INVALID, _SUBSTITUTED, _ABOVE, _BELOW = (int(f) for f in (
+    ChannelStatus.INVALID, ChannelStatus.SUBSTITUTED, ChannelStatus.ABOVE_UPPER,
+    ChannelStatus.BELOW_LOWER))
+
+
+def channel_status_bits(value: float, lower: float, upper: float, *, invalid: bool = False,
+                        substituted: bool = False) -> int:
+    """:func:`channel_status` as a plain int (served live, on every TPDO comparison)."""
+    bits = 0
     if invalid:
-        status |= ChannelStatus.INVALID
+        bits |= _INVALID
     if substituted:
-        status |= ChannelStatus.SUBSTITUTED
+        bits |= _SUBSTITUTED
     if value > upper:
-        status |= ChannelStatus.ABOVE_UPPER
+        bits |= _ABOVE
     if value < lower:
-        status |= ChannelStatus.BELOW_LOWER
-    return status
+        bits |= _BELOW
+    return bits
 
 
 class CanopenDevice:

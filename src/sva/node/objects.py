@@ -135,10 +135,24 @@ class ObjectStore:
             return entry.encode(reader())
         return self._data[(index, subindex)]
 
+    def payload(self, entries: Iterable[Entry]) -> bytes:
+        """The raw data of ``entries`` one after the other (a TPDO's payload): :meth:`raw` of
+        each, in one pass."""
+        live, data = self._live, self._data
+        parts = []
+        for entry in entries:
+            key = (entry.index, entry.subindex)
+            reader = live.get(key)
+            parts.append(entry.encode(reader()) if reader is not None else data[key])
+        return b"".join(parts)
+
     def value(self, index: int, subindex: int = 0) -> Value:
         """Present value, decoded (a live value goes through its encoding, as if stored)."""
         entry = self.dictionary.entry(index, subindex)
-        return entry.decode(self.raw(index, subindex))
+        reader = self._live.get((index, subindex))
+        if reader is not None:
+            return entry.decode(entry.encode(reader()))
+        return entry.decode(self._data[(index, subindex)])
 
     def upload(self, index: int, subindex: int) -> bytes:
         """Raw data for an SDO upload: checks existence and read access (0x06010001)."""

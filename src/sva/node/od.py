@@ -8,13 +8,16 @@ ARRAY objects in canopen answer any sub-index 1..255 (they are synthesised from 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import re
+import struct
 from collections.abc import Iterator
 from configparser import RawConfigParser
 from dataclasses import dataclass
+from functools import cached_property
 from os import PathLike
 from pathlib import Path
 
@@ -40,8 +43,24 @@ _TOP_SECTION = re.compile(r"^([0-9A-Fa-f]{4})$")
 
 
 @dataclass(frozen=True)
+class _Codec:
+    """The fixed-size encoding of an entry, for the fast path of :meth:`Entry.encode` /
+    :meth:`Entry.decode` (every TPDO payload and live value goes through them)."""
+
+    packer: struct.Struct
+    size: int
+    integer: bool
+    low: Limit | None  # canopen's own min / max: outside them its encoder logs a warning
+    high: Limit | None
+
+
+@dataclass(frozen=True)
 class Entry:
-    """One sub-object (or a plain VAR object, sub-index 0) of the dictionary."""
+    """One sub-object (or a plain VAR object, sub-index 0) of the dictionary.
+
+    The derived properties are cached on first use (an entry's variable does not change its
+    type): they are read on every payload built and every value decoded.
+    """
 
     index: int
     subindex: int
@@ -53,28 +72,36 @@ class Entry:
     def name(self) -> str:
         return self.var.qualname
 
-    @property
+    @cached_property
     def data_type(self) -> int:
         return int(self.var.data_type or 0)
 
-    @property
+    @cached_property
     def is_numeric(self) -> bool:
         return self.data_type in datatypes.NUMBER_TYPES
 
-    @property
+    @cached_property
     def is_float(self) -> bool:
         return self.data_type in datatypes.FLOAT_TYPES
 
-    @property
+    @cached_property
     def size(self) -> int | None:
         """Size in bytes of a fixed-size type, ``None`` for strings and domains."""
         if self.var.fixed_size:
             return len(self.var) // 8
         return None
 
-    @property
+    @cached_property
     def bit_length(self) -> int:
         return len(self.var)
+
+    @cached_property
+    def _codec(self) -> _Codec | None:
+        packer = ODVariable.STRUCT_TYPES.get(self.data_type)
+        if packer is None or self.data_type not in datatypes.NUMBER_TYPES:
+            return None
+        return _Codec(packer, packer.size, self.data_type in datatypes.INTEGER_TYPES,
+                      self.var.min, self.var.max)
 
     @property
     def readable(self) -> bool:
@@ -90,6 +117,10 @@ class Entry:
 
     def decode(self, data: bytes) -> Value:
         """Decode raw object data; raise :class:`SdoAbort` if the length is wrong."""
+        codec = self._codec
+        if codec is not None and len(data) == codec.size:  # a number: what canopen does
+            value: Value = codec.packer.unpack(data)[0]
+            return value
         size = self.size
         if size is not None and len(data) != size:
             code = AbortCode.LENGTH_TOO_HIGH if len(data) > size else AbortCode.LENGTH_TOO_LOW
@@ -104,6 +135,14 @@ class Entry:
 
     def encode(self, value: Value) -> bytes:
         """Encode a value to raw object data; raise :class:`ObjectDictionaryError`."""
+        codec = self._codec
+        if codec is not None:  # a number in range: what canopen's encoder does, without it
+            kind = type(value)
+            if (kind is int or (kind is float and not codec.integer)) and (
+                    (codec.low is None or value >= codec.low)  # type: ignore[operator]
+                    and (codec.high is None or value <= codec.high)):  # type: ignore[operator]
+                with contextlib.suppress(struct.error):  # the full path says why
+                    return codec.packer.pack(value)
         if isinstance(value, bool):
             value = int(value)
         if self.data_type in datatypes.INTEGER_TYPES and isinstance(value, float):

@@ -509,7 +509,7 @@ class PdoService:
         return pdo.last_tx is None or now - pdo.last_tx >= pdo.inhibit - TIME_TOLERANCE
 
     def _payload(self, pdo: _Pdo) -> bytes:
-        return b"".join(self._store.raw(e.index, e.subindex) for e in pdo.mapped)
+        return self._store.payload(pdo.mapped)
 
     def _transmit(self, pdo: _Pdo, payload: bytes, now: float) -> None:
         pdo.last_tx = now

@@ -20,7 +20,7 @@ import logging
 from collections.abc import Callable
 
 from sva.firmware.status import Status
-from sva.node.device import channel_status
+from sva.node.device import channel_status_bits
 from sva.node.od import Value
 from sva.profile import (
     EMCY_OF_SENSOR,
@@ -140,14 +140,17 @@ class StatusWriter:
         value = dict(CHANNEL_VALUES)[ch]
         source = SUBSTITUTED.get(ch)
         sensor = INVALID_WHEN_FAULTY.get(ch)
+        # Read at every TPDO comparison (each period): the limit objects are named once, and
+        # the bits are added as ints (enum flag arithmetic costs more than the rest).
+        lower, upper, get = ch.lower_limit, ch.upper_limit, self._get
+        faulty, twin = int(SensorFlags.FAULTY), Source.TWIN
 
         def status() -> int:
             s = self._status
-            invalid = sensor is not None and bool(self._flags[sensor] & SensorFlags.FAULTY)
-            substituted = source is not None and source(s) == Source.TWIN
-            return int(channel_status(value(s), float(self._get(ch.lower_limit)),
-                                      float(self._get(ch.upper_limit)), invalid=invalid,
-                                      substituted=substituted))
+            invalid = sensor is not None and bool(self._flags[sensor] & faulty)
+            substituted = source is not None and source(s) == twin
+            return channel_status_bits(value(s), float(get(lower)), float(get(upper)),
+                                       invalid=invalid, substituted=substituted)
         return status
 
     def write(self, s: Status, position_flags: int, torque_flags: int,
