@@ -86,6 +86,9 @@ _LOSS_COMMANDS: dict[MasterLossReaction, tuple[Command, ...]] = {
 }
 #: The drive cannot close under control: the spring (ESD) is the way to the fail-safe position.
 _ESCALATE = frozenset({Refusal.NO_POSITION_SOURCE, Refusal.FAULT_ACTIVE})
+#: Seconds between two runs of the device timers (heartbeat, TPDO event timers, EMCY
+#: inhibit, SDO timeout) at most, between the periods of :func:`run_periods`.
+TIMER_INTERVAL = 0.005
 
 
 @dataclass
@@ -511,7 +514,9 @@ def run_periods(nodes: Sequence[_Stepped], clock: Callable[[], float], stop: thr
     """The real-time loop of one node or of a set of nodes sharing one thread.
 
     Every period each node runs one :meth:`ActuatorNode.step`, one after the other, in the
-    order given; between periods every node's device timers run (at least every 5 ms). Each
+    order given (each step runs its device's timers); between periods every node's device
+    timers run :data:`TIMER_INTERVAL` after the steps began, and then every interval, so no
+    timer waits longer than that. Each
     node counts its own overruns (its step ended after the start of the next period), so the
     last nodes of a busy set show it first. Never skips a step: if the set falls more than
     ``max_lag`` behind, it logs, counts a lag reset on every node and carries on from now. A
@@ -526,6 +531,7 @@ def run_periods(nodes: Sequence[_Stepped], clock: Callable[[], float], stop: thr
     active = list(nodes)
     start = clock()
     deadline = start + period
+    timers_due = start  # the device timers run again by then (a step runs them too)
     for node in active:
         node.begin_run(start)
     while active and not stop.is_set():
@@ -533,11 +539,16 @@ def run_periods(nodes: Sequence[_Stepped], clock: Callable[[], float], stop: thr
         if duration is not None and now - start >= duration:
             break
         if now < deadline:
-            for node in active:
-                node.device.process(now)
-            stop.wait(min(deadline - now, 0.005))
+            if now >= timers_due:
+                for node in active:
+                    node.device.process(now)
+                timers_due = now + TIMER_INTERVAL
+            stop.wait(min(deadline, timers_due) - now)
             continue
         deadline += period
+        # Each step runs its node's timers: the next sweep is due an interval after the
+        # first of them (not right after the last step, which would run them twice).
+        timers_due = now + TIMER_INTERVAL
         for node in list(active):
             t0 = clock()
             if not node.step(t0):

@@ -15,7 +15,7 @@ import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
 
@@ -149,6 +149,7 @@ class CanopenDevice:
         self._running = False
         self._notifier: can.Notifier | None = None
         self._dispatcher = FrameDispatcher(self._lock, lambda: self._running)
+        self._batch = _Batch(self)
         self._stats = DeviceStats()
         self._write_listeners: list[WriteListener] = []
         self._reset_hooks: list[Callable[[], None]] = []
@@ -277,16 +278,11 @@ class CanopenDevice:
             self._pdo.process(now)
 
     # -- values --------------------------------------------------------------------------
-    @contextlib.contextmanager
-    def batch(self) -> Iterator[None]:
+    def batch(self) -> contextlib.AbstractContextManager[None]:
         """Hold the device lock and defer change-of-state TPDOs while the application updates
-        several objects: a TPDO then never carries half of an update."""
-        with self._lock:
-            self._pdo.begin_batch()
-            try:
-                yield
-            finally:
-                self._pdo.end_batch(self._clock())
+        several objects: a TPDO then never carries half of an update. (Nestable; one object
+        per device, as the loop enters it every period.)"""
+        return self._batch
 
     def set_value(self, index: int, subindex: int, value: Value) -> None:
         """Publish a value (no access or limit check): TPDOs mapping it see the change."""
@@ -605,3 +601,27 @@ def _collect_stats(device: CanopenDevice) -> DeviceStats:
     stats.emcy_overflows = device._emcy.overflows
     stats.observer_errors = device._store.observer_errors
     return stats
+
+
+class _Batch:
+    """:meth:`CanopenDevice.batch`: a plain context manager (a generator-based one costs a
+    generator and its frame every period, on every node)."""
+
+    def __init__(self, device: CanopenDevice) -> None:
+        self._device = device
+
+    def __enter__(self) -> None:
+        device = self._device
+        device._lock.acquire()
+        try:
+            device._pdo.begin_batch()
+        except BaseException:
+            device._lock.release()
+            raise
+
+    def __exit__(self, *exc: object) -> None:
+        device = self._device
+        try:
+            device._pdo.end_batch(device._clock())
+        finally:
+            device._lock.release()

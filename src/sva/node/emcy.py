@@ -168,6 +168,8 @@ class EmcyProducer:
         self._update_register()
 
     def process(self, now: float) -> None:
+        if not self._withheld and not self._queue:
+            return  # nothing waits (the usual case, every few ms): no state to ask for
         if not self._can_send():
             return  # queued frames wait for a state that allows EMCY, as new ones do
         if self._withheld:

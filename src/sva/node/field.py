@@ -42,6 +42,7 @@ from typing import Any
 
 import can
 
+from sva.node import heap
 from sva.node.app import ActuatorNode, run_periods
 from sva.node.dispatch import FrameDispatcher
 from sva.profile import Cia301
@@ -111,11 +112,16 @@ class NodeSet:
     :param bus: the bus; the set does not shut it down.
     :param clock: the loop's clock (the nodes' own clocks run their device timers).
     :param max_lag: seconds the loop may fall behind before it carries on from now.
+    :param freeze_heap: at :meth:`start`, collect the start-up garbage and freeze the heap
+        while the set runs (:mod:`sva.node.heap`): a full collection on the loop thread
+        would otherwise stall every node of the set for about 10 ms per node.
     """
 
     def __init__(self, bus: can.BusABC, *, clock: Callable[[], float] = time.monotonic,
-                 max_lag: float = 1.0) -> None:
+                 max_lag: float = 1.0, freeze_heap: bool = True) -> None:
         self.bus = bus
+        self.freeze_heap = freeze_heap
+        self._heap_held = False
         self._clock = clock
         self.max_lag = max_lag
         self._nodes: tuple[ActuatorNode, ...] = ()
@@ -210,6 +216,9 @@ class NodeSet:
             self._end_delivery()
             raise
         logger.info("node set: %d node(s) on %s", len(self._nodes), self.bus.channel_info)
+        if self.freeze_heap and not self._heap_held:  # after the boot-ups, before the loop
+            heap.hold()
+            self._heap_held = True
         if thread:
             self._loop = threading.Thread(target=self.run, name="sva-field-loop", daemon=True)
             self._loop.start()
@@ -226,6 +235,9 @@ class NodeSet:
         if notifier is not None:
             notifier.stop(timeout=2.0)
         self._end_delivery()
+        if self._heap_held:
+            self._heap_held = False
+            heap.release()
 
     def __enter__(self) -> NodeSet:
         self.start()

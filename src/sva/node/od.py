@@ -119,8 +119,8 @@ class Entry:
         """Decode raw object data; raise :class:`SdoAbort` if the length is wrong."""
         codec = self._codec
         if codec is not None and len(data) == codec.size:  # a number: what canopen does
-            value: Value = codec.packer.unpack(data)[0]
-            return value
+            number: int | float = codec.packer.unpack(data)[0]
+            return number
         size = self.size
         if size is not None and len(data) != size:
             code = AbortCode.LENGTH_TOO_HIGH if len(data) > size else AbortCode.LENGTH_TOO_LOW

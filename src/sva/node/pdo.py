@@ -190,6 +190,11 @@ class PdoService:
         self._clock = clock
         self._rtr_by_cob: dict[int, _Pdo] = {}
         self._tpdo_by_object: dict[tuple[int, int], list[_Pdo]] = {}
+        #: The active event-driven TPDOs (types 254/255), which the timers and every
+        #: application batch look at: kept with the configuration, not found each time.
+        self._event_tpdos: tuple[_Pdo, ...] = ()
+        #: Every TPDO in order, with whether it is one of those (process() keeps the order).
+        self._timed_tpdos: tuple[tuple[_Pdo, bool], ...] = ()
         #: RPDOs refused by validation (limits, veto, ...).
         self.rpdo_refused = 0
         #: RPDOs with a wrong length.
@@ -292,6 +297,8 @@ class PdoService:
             for entry in pdo.mapped:
                 by_object.setdefault((entry.index, entry.subindex), []).append(pdo)
         self._tpdo_by_object = by_object
+        self._event_tpdos = tuple(p for p in self.tpdos if p.active and p.event_driven)
+        self._timed_tpdos = tuple((p, p in self._event_tpdos) for p in self.tpdos)
 
     @property
     def rpdo_cob_ids(self) -> set[int]:
@@ -397,8 +404,8 @@ class PdoService:
         self._batch_depth -= 1
         if self._batch_depth == 0 and self.operational:
             self._refresh_live()
-            for pdo in self.tpdos:
-                if (pdo.pending or pdo.live) and pdo.active and pdo.event_driven:
+            for pdo in self._event_tpdos:
+                if pdo.pending or pdo.live:
                     pdo.pending = True
                     self._try_event_send(pdo, now)
 
@@ -449,18 +456,19 @@ class PdoService:
     def process(self, now: float) -> None:
         if not self.operational:
             return
-        for pdo in self.tpdos:
+        for pdo, event_driven in self._timed_tpdos:
             if pdo.rtr_pending and pdo.active and self._inhibit_elapsed(pdo, now):
                 self._transmit(pdo, self._payload(pdo), now)
-            if not (pdo.active and pdo.event_driven):
+            if not event_driven:  # (active and event-driven: see _rebuild_indexes)
                 continue
             if pdo.pending:
                 self._try_event_send(pdo, now)
+            last = pdo.last_tx
             if (
                 pdo.event_timer > 0
-                and pdo.last_tx is not None
-                and now - pdo.last_tx >= pdo.event_timer - TIME_TOLERANCE
-                and self._inhibit_elapsed(pdo, now)
+                and last is not None
+                and now - last >= pdo.event_timer - TIME_TOLERANCE
+                and now - last >= pdo.inhibit - TIME_TOLERANCE
             ):
                 self._transmit(pdo, self._payload(pdo), now)
 

@@ -38,6 +38,7 @@ from sva.profile.objects import Channel, Obj
 logger = logging.getLogger(__name__)
 
 Getter = Callable[[Status], float]
+_FAULTY = int(SensorFlags.FAULTY)
 
 #: CiA 443 channels and the status field each carries.
 CHANNEL_VALUES: tuple[tuple[Channel, Getter], ...] = (
@@ -118,6 +119,8 @@ class StatusWriter:
         self._raise = raise_error
         self._clear = clear_error
         self.emcy_active: set[int] = set()
+        #: The EMCY conditions :meth:`_update_emcy` last acted on (None: act on the next).
+        self._conditions: tuple[bool, ...] | None = None
         # The snapshot the live objects are read from (swapped whole, under the device lock).
         self._status = initial
         self._flags = {SensorId.POSITION: 0, SensorId.TORQUE: 0}
@@ -168,6 +171,11 @@ class StatusWriter:
         self._update_emcy(s, position_flags, torque_flags)
 
     def _update_emcy(self, s: Status, position_flags: int, torque_flags: int) -> None:
+        # Every period; an EMCY changes only when one of the four conditions does.
+        conditions = (bool(position_flags & _FAULTY), bool(torque_flags & _FAULTY),
+                      s.state == State.S11_FAULT, s.wear_flags != 0)
+        if conditions == self._conditions:
+            return
         flags = {SensorId.POSITION: position_flags, SensorId.TORQUE: torque_flags}
         wanted: dict[int, tuple[bool, int, bool]] = {
             EMCY_OF_SENSOR[sid]: (bool(f & SensorFlags.FAULTY), f, True)
@@ -188,7 +196,9 @@ class StatusWriter:
                 self._clear(code)
                 self.emcy_active.discard(code)
                 logger.info("t=%.2f EMCY 0x%04X cleared", s.t, code)
+        self._conditions = conditions  # (not before: a raise that failed is tried again)
 
     def forget(self) -> None:
         """After a reset node (the device dropped its active errors itself)."""
         self.emcy_active.clear()
+        self._conditions = None
