@@ -6,6 +6,7 @@ while a node set runs (sva.node.heap), the device-timer sweeps of the shared loo
 from __future__ import annotations
 
 import gc
+import itertools
 import math
 import struct
 from collections.abc import Callable, Iterator
@@ -151,7 +152,7 @@ def test_device_timers_run_within_the_interval_and_once_between_periods(cost: fl
     run_periods(nodes, clock, clock, max_lag=1.0, duration=0.5)  # type: ignore[arg-type]
     for node in nodes:
         runs = node.device.runs
-        gaps = [b - a for a, b in zip(runs, runs[1:])]
+        gaps = [b - a for a, b in itertools.pairwise(runs)]
         assert max(gaps) <= TIMER_INTERVAL + 1e-4 + len(nodes) * cost  # never longer
         # one run in the step and one between two steps: two per period, not three
         assert 2 * node.stats.steps - 2 <= len(runs) <= 2 * node.stats.steps + 2
@@ -164,7 +165,7 @@ def test_a_loop_longer_than_the_interval_runs_the_timers_right_after_the_steps()
     nodes = [_Node(clock, 0.0015) for _ in range(4)]  # 6 ms of steps in a 10 ms period
     run_periods(nodes, clock, clock, max_lag=1.0, duration=0.2)  # type: ignore[arg-type]
     runs = nodes[0].device.runs
-    assert max(b - a for a, b in zip(runs, runs[1:])) <= TIMER_INTERVAL + 0.0015 * 4 + 1e-4
+    assert max(b - a for a, b in itertools.pairwise(runs)) <= TIMER_INTERVAL + 0.0015 * 4 + 1e-4
     assert len(runs) >= 2 * nodes[0].stats.steps - 2
 
 

@@ -101,3 +101,17 @@ def test_the_event_timer_sends_whatever_the_difference(rig: Rig) -> None:
     assert len(rig.log.frames(TPDO1)) == 1
     rig.tick(0.1)
     assert rig.log.wait_count(TPDO1, 2)[1] == f32(0.5, 0.0)
+
+
+def test_a_difference_written_while_operational_counts_from_the_next_comparison(
+        rig: Rig) -> None:
+    """The difference objects' values are kept between comparisons (they are read on every
+    one): a write must reach the next comparison all the same."""
+    _no_timers(rig)
+    _difference(rig, Sva.POSITION.value_difference.key, 1.0)
+    operational(rig)
+    _position(rig, 0.5)  # held back by 1.0
+    assert len(rig.log.frames(TPDO1)) == 1
+    _difference(rig, Sva.POSITION.value_difference.key, 0.1)
+    _position(rig, 0.7)  # 0.7 since the last transmission: more than 0.1
+    assert [round(v, 5) for v in _positions(rig)] == [0.0, 0.7]

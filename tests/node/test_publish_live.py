@@ -16,7 +16,7 @@ from sva.node.errors import NodeError
 from sva.node.objects import Origin
 from sva.node.od import default_eds_path
 from sva.node.publish import CHANNEL_VALUES, PLAIN_VALUES
-from sva.profile import Sva
+from sva.profile import ChannelStatus, Sva
 from sva.world import World
 
 from .conftest import NODE_ID, Rig, make_rig, wait_until
@@ -143,3 +143,25 @@ def test_the_node_filters_its_bus_while_it_runs(node_bus: can.BusABC) -> None:
 
 def test_no_filters_unless_asked(rig: Rig) -> None:
     assert rig.device.bus.filters is None
+
+
+def test_a_channel_status_follows_its_limits_at_once(node_bus: can.BusABC) -> None:
+    """The status bytes keep the channel limits between reads (every TPDO comparison reads
+    them): a new limit, written locally or by SDO, shows in the next read."""
+    clock = FakeClock()
+    node = ActuatorNode(node_bus, 0x20, default_eds_path(), io=World(), clock=clock)
+    node.device.start()
+    try:
+        assert node.step(clock.advance(node.firmware.dt))
+        ch = Sva.TORQUE_TWIN
+        status = ch.status.key
+        before = int(node.device.get_value(*status))
+        assert not before & ChannelStatus.BELOW_LOWER
+        value = float(node.device.get_value(*ch.value.key))
+        node.device.set_value(*ch.lower_limit.key, value + 1.0)
+        assert int(node.device.get_value(*status)) & ChannelStatus.BELOW_LOWER
+        node.device._store.download(*ch.lower_limit.key, struct.pack("<f", value - 1.0),
+                                    Origin.SDO)
+        assert int(node.device.get_value(*status)) == before
+    finally:
+        node.stop()

@@ -166,7 +166,8 @@ class ActuatorNode:
         self._writer = StatusWriter(
             self.status, get_value=self._get, set_value=self._set,
             set_live=lambda obj, reader: dev.set_live_value(obj.index, obj.subindex, reader),
-            raise_error=dev.raise_error, clear_error=dev.clear_error)
+            raise_error=dev.raise_error, clear_error=dev.clear_error,
+            generation=lambda: dev.store_generation)
         self.device.add_batch_write_listener(self._on_rpdo_written)
         self.device.add_reset_hook(self._on_reset_node)
         # Set by the device's master consumer (0x2500) when the master is lost; the next

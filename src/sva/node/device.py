@@ -294,6 +294,12 @@ class CanopenDevice:
         with self._lock:
             self._store.set_live(index, subindex, reader)
 
+    @property
+    def store_generation(self) -> int:
+        """Counts the values stored (:attr:`ObjectStore.generation`): a reader that keeps
+        stored values it reads every period compares it."""
+        return self._store.generation
+
     def get_value(self, index: int, subindex: int = 0) -> Value:
         """The present value of an object."""
         with self._lock:

@@ -72,6 +72,9 @@ class ObjectStore:
         self._batch_observers: list[Callable[[list[tuple[int, int, Value]], Origin], None]] = []
         #: Number of observers that raised (the write itself stood).
         self.observer_errors = 0
+        #: Counts the stores of values (any write or reload): a cache of stored values read
+        #: every period (TPDO difference objects, channel limits) is good while it stands.
+        self.generation = 0
         self.reload(ALL_INDICES)
 
     def add_batch_observer(
@@ -233,6 +236,7 @@ class ObjectStore:
             action(entry, value)
             return
         self._data[(entry.index, entry.subindex)] = entry.encode(value)
+        self.generation += 1
         self._notify(entry.index, entry.subindex, value, origin)
 
     def set(
@@ -246,6 +250,7 @@ class ObjectStore:
         data = entry.encode(value)
         key = (index, subindex)
         self._data[key] = data
+        self.generation += 1
         self._notify(index, subindex, entry.decode(data), origin)
 
     def set_raw(self, index: int, subindex: int, data: bytes) -> None:
@@ -253,10 +258,12 @@ class ObjectStore:
         entry = self.dictionary.entry(index, subindex)
         entry.decode(data)  # length check
         self._data[(index, subindex)] = bytes(data)
+        self.generation += 1
 
     def reload(self, indices: range, saved: Mapping[tuple[int, int], bytes] | None = None) -> None:
         """Set every entry in ``indices`` to its saved value, else to its default."""
         saved = saved or {}
+        self.generation += 1
         for entry in self.dictionary.entries_in(indices):
             key = (entry.index, entry.subindex)
             data = saved.get(key)

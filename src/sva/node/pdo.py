@@ -201,6 +201,10 @@ class PdoService:
         self.rpdo_length_errors = 0
         self.tpdo_sent = 0
         self._live_generation = -1
+        # The difference objects' values, read at every comparison: kept while the store
+        # has stored nothing since (ObjectStore.generation).
+        self._thresholds: dict[tuple[int, int], tuple[float, float, float]] = {}
+        self._thresholds_generation = -1
         store.add_check(self._by_index, self._check_write)
 
     # -- configuration -------------------------------------------------------------------
@@ -501,8 +505,7 @@ class PdoService:
     def _moved_enough(self, entry: Entry, differences: tuple[Entry, Entry, Entry],
                       new: bytes, old: bytes) -> bool:
         change = float(entry.decode(new)) - float(entry.decode(old))
-        value = self._store.value
-        any_way, negative, positive = (float(value(e.index, e.subindex)) for e in differences)
+        any_way, negative, positive = self._thresholds_of(entry, differences)
         if change > 0 and positive > 0:
             threshold = positive
         elif change < 0 and negative > 0:
@@ -511,6 +514,19 @@ class PdoService:
             threshold = any_way
         # NaN (a change from or to an invalid reading) compares false: it is sent
         return not abs(change) <= threshold
+
+    def _thresholds_of(self, entry: Entry, differences: tuple[Entry, Entry, Entry]
+                       ) -> tuple[float, float, float]:
+        store = self._store
+        if self._thresholds_generation != store.generation:
+            self._thresholds = {}
+            self._thresholds_generation = store.generation
+        key = (entry.index, entry.subindex)
+        found = self._thresholds.get(key)
+        if found is None:
+            a, n, p = (float(store.value(e.index, e.subindex)) for e in differences)
+            found = self._thresholds[key] = (a, n, p)
+        return found
 
     @staticmethod
     def _inhibit_elapsed(pdo: _Pdo, now: float) -> bool:

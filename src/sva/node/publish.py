@@ -107,14 +107,22 @@ class StatusWriter:
 
     :param get_value: / ``set_value``: the device's present value of an object, a local write.
     :param set_live: ``(obj, reader)``: serve ``obj`` from ``reader()`` when it is read.
+    :param generation: the device's count of stored values
+        (:attr:`ObjectStore.generation <sva.node.objects.ObjectStore.generation>`): the
+        channel limits, read by every status byte, are kept while it stands. Without it they
+        are read every time.
     """
 
     def __init__(self, initial: Status, *, get_value: Callable[[Obj], Value],
                  set_value: Callable[[Obj, Value], None],
                  set_live: Callable[[Obj, Callable[[], Value]], None],
                  raise_error: Callable[[int, int, bytes], bool],
-                 clear_error: Callable[[int], bool]) -> None:
+                 clear_error: Callable[[int], bool],
+                 generation: Callable[[], int] | None = None) -> None:
         self._get = get_value
+        self._generation = generation
+        self._limits: dict[Channel, tuple[float, float]] = {}
+        self._limits_generation = -1
         self._set = set_value
         self._raise = raise_error
         self._clear = clear_error
@@ -143,18 +151,32 @@ class StatusWriter:
         value = dict(CHANNEL_VALUES)[ch]
         source = SUBSTITUTED.get(ch)
         sensor = INVALID_WHEN_FAULTY.get(ch)
-        # Read at every TPDO comparison (each period): the limit objects are named once, and
-        # the bits are added as ints (enum flag arithmetic costs more than the rest).
-        lower, upper, get = ch.lower_limit, ch.upper_limit, self._get
+        # Read at every TPDO comparison (each period): the bits are added as ints (enum flag
+        # arithmetic costs more than the rest), the limits come from _limits_of.
         faulty, twin = int(SensorFlags.FAULTY), Source.TWIN
 
         def status() -> int:
             s = self._status
             invalid = sensor is not None and bool(self._flags[sensor] & faulty)
             substituted = source is not None and source(s) == twin
-            return channel_status_bits(value(s), float(get(lower)), float(get(upper)),
-                                       invalid=invalid, substituted=substituted)
+            lower, upper = self._limits_of(ch)
+            return channel_status_bits(value(s), lower, upper, invalid=invalid,
+                                       substituted=substituted)
         return status
+
+    def _limits_of(self, ch: Channel) -> tuple[float, float]:
+        """The channel's (lower, upper) limits, kept while the device stored nothing."""
+        if self._generation is None:
+            return float(self._get(ch.lower_limit)), float(self._get(ch.upper_limit))
+        generation = self._generation()
+        if generation != self._limits_generation:
+            self._limits = {}
+            self._limits_generation = generation
+        found = self._limits.get(ch)
+        if found is None:
+            found = self._limits[ch] = (float(self._get(ch.lower_limit)),
+                                        float(self._get(ch.upper_limit)))
+        return found
 
     def write(self, s: Status, position_flags: int, torque_flags: int,
               loop: tuple[int, ...] | None = None) -> None:
