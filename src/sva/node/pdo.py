@@ -154,6 +154,65 @@ def _pdos_in(store: ObjectStore, kind: str, count: int) -> list[_Pdo]:
     return [pdo for pdo in pdos if store.dictionary.has_index(pdo.comm_index)]
 
 
+class _ChangeOfState:
+    """CiA 443 change of state: whether a TPDO's new payload moved enough from the last one
+    sent (see the module doc).
+
+    The difference objects' values are read at every comparison (each period, for TPDOs of
+    live values): they are kept while the store has stored nothing since
+    (:attr:`ObjectStore.generation`).
+    """
+
+    def __init__(self, store: ObjectStore) -> None:
+        self._store = store
+        self._thresholds: dict[tuple[int, int], tuple[float, float, float]] = {}
+        self._generation = -1
+
+    def worth_sending(self, pdo: _Pdo, payload: bytes) -> bool:
+        """Whether ``payload`` differs from the last transmitted one enough to be sent."""
+        last = pdo.last_payload
+        if last is None:
+            return True
+        if payload == last:
+            return False
+        offset = 0
+        for entry, differences in zip(pdo.mapped, pdo.differences, strict=True):
+            end = offset + entry.bit_length // 8
+            new, old = payload[offset:end], last[offset:end]
+            offset = end
+            if new == old:
+                continue
+            if differences is None or self._moved_enough(entry, differences, new, old):
+                return True
+        return False
+
+    def _moved_enough(self, entry: Entry, differences: tuple[Entry, Entry, Entry],
+                      new: bytes, old: bytes) -> bool:
+        change = float(entry.decode(new)) - float(entry.decode(old))
+        any_way, negative, positive = self._thresholds_of(entry, differences)
+        if change > 0 and positive > 0:
+            threshold = positive
+        elif change < 0 and negative > 0:
+            threshold = negative
+        else:
+            threshold = any_way
+        # NaN (a change from or to an invalid reading) compares false: it is sent
+        return not abs(change) <= threshold
+
+    def _thresholds_of(self, entry: Entry, differences: tuple[Entry, Entry, Entry]
+                       ) -> tuple[float, float, float]:
+        store = self._store
+        if self._generation != store.generation:
+            self._thresholds = {}
+            self._generation = store.generation
+        key = (entry.index, entry.subindex)
+        found = self._thresholds.get(key)
+        if found is None:
+            a, n, p = (float(store.value(e.index, e.subindex)) for e in differences)
+            found = self._thresholds[key] = (a, n, p)
+        return found
+
+
 class PdoService:
     """The TPDOs and RPDOs of the device."""
 
@@ -201,10 +260,7 @@ class PdoService:
         self.rpdo_length_errors = 0
         self.tpdo_sent = 0
         self._live_generation = -1
-        # The difference objects' values, read at every comparison: kept while the store
-        # has stored nothing since (ObjectStore.generation).
-        self._thresholds: dict[tuple[int, int], tuple[float, float, float]] = {}
-        self._thresholds_generation = -1
+        self._change = _ChangeOfState(store)
         store.add_check(self._by_index, self._check_write)
 
     # -- configuration -------------------------------------------------------------------
@@ -485,48 +541,7 @@ class PdoService:
             self._transmit(pdo, payload, now)
 
     def _changed(self, pdo: _Pdo, payload: bytes) -> bool:
-        """Whether ``payload`` differs from the last transmitted one enough to be sent."""
-        last = pdo.last_payload
-        if last is None:
-            return True
-        if payload == last:
-            return False
-        offset = 0
-        for entry, differences in zip(pdo.mapped, pdo.differences, strict=True):
-            end = offset + entry.bit_length // 8
-            new, old = payload[offset:end], last[offset:end]
-            offset = end
-            if new == old:
-                continue
-            if differences is None or self._moved_enough(entry, differences, new, old):
-                return True
-        return False
-
-    def _moved_enough(self, entry: Entry, differences: tuple[Entry, Entry, Entry],
-                      new: bytes, old: bytes) -> bool:
-        change = float(entry.decode(new)) - float(entry.decode(old))
-        any_way, negative, positive = self._thresholds_of(entry, differences)
-        if change > 0 and positive > 0:
-            threshold = positive
-        elif change < 0 and negative > 0:
-            threshold = negative
-        else:
-            threshold = any_way
-        # NaN (a change from or to an invalid reading) compares false: it is sent
-        return not abs(change) <= threshold
-
-    def _thresholds_of(self, entry: Entry, differences: tuple[Entry, Entry, Entry]
-                       ) -> tuple[float, float, float]:
-        store = self._store
-        if self._thresholds_generation != store.generation:
-            self._thresholds = {}
-            self._thresholds_generation = store.generation
-        key = (entry.index, entry.subindex)
-        found = self._thresholds.get(key)
-        if found is None:
-            a, n, p = (float(store.value(e.index, e.subindex)) for e in differences)
-            found = self._thresholds[key] = (a, n, p)
-        return found
+        return self._change.worth_sending(pdo, payload)
 
     @staticmethod
     def _inhibit_elapsed(pdo: _Pdo, now: float) -> bool:
