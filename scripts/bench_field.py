@@ -2,7 +2,15 @@
 """Benchmarks of many nodes on one bus (not tests): all figures measured in one run.
 
     PYTHONPATH=src .venv/bin/python scripts/bench_field.py [--seconds 4] [--max-n 127]
-        [--processes 2] [--skip-processes] [--src DIR] [--compare OTHER_SRC]
+        [--processes 2] [--skip-processes] [--skip-line] [--keep-going] [--split PERIODS]
+        [--src DIR] [--compare OTHER_SRC]
+
+0. **By part** (``--split PERIODS``): one node's period on a fake clock (no real time, no
+   waiting) split into the model (I/O exchange + firmware step), the publish (status into the
+   dictionary, TPDO change-of-state comparisons and sends), the device timers (two sweeps a
+   period) and the rest, in thread CPU microseconds, for N = 1, 12, 32, 64; with the count and
+   a digest of every frame the nodes sent (before and after a change that must not change
+   what the bus sees print the same digest).
 
 1. **One process**: a :class:`~sva.node.field.NodeSet` of N nodes (N = 1, 2, 4, 8, 12, 16,
    24, 32, 48, 64, 96, 127) on a python-can virtual bus, at 1x, operational (NMT start all,
@@ -37,6 +45,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import hashlib
 import json
 import os
 import subprocess
@@ -126,6 +135,92 @@ class GcPauses:
 
     def __exit__(self, *exc: object) -> None:
         gc.callbacks.remove(self)
+
+
+class _FakeClock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def _timed(obj: Any, name: str, acc: dict[str, float], key: str) -> None:
+    """Wrap ``obj.name`` so that its thread CPU time adds up in ``acc[key]``."""
+    inner = getattr(obj, name)
+
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        t0 = time.thread_time()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            acc[key] += time.thread_time() - t0
+
+    setattr(obj, name, timed)
+
+
+def work_split(n: int, periods: int) -> dict[str, Any]:
+    """What one node's period costs, by part, on a fake clock (no waiting, no real time):
+    thread CPU time per node and period of the model (I/O exchange + firmware step), of the
+    publish (status into the dictionary, TPDO comparisons and sends), of the device timers
+    (two sweeps per period, as the loop runs them) and the rest (step glue); and a digest
+    of every frame the nodes sent, which before and after must share."""
+    channel = f"bench-split-{uuid.uuid4().hex}"
+    bus, master = (can.Bus(interface="virtual", channel=channel) for _ in range(2))
+    digest, frames, send = hashlib.sha256(), [0], bus.send
+
+    def logged(msg: can.Message, timeout: float | None = None) -> None:
+        digest.update(msg.arbitration_id.to_bytes(2, "little") + bytes(msg.data))
+        frames[0] += 1
+        send(msg, timeout)
+
+    bus.send = logged  # type: ignore[method-assign]
+    clock = _FakeClock()
+    field = NodeSet(bus, clock=clock)
+    for i in range(n):
+        cfg = ActuatorConfig(seed=i + 1)
+        field.add(ActuatorNode(field.port(), FIRST_ID + i, EDS, cfg, io=World(cfg),
+                               use_notifier=False, serial_number=0x1000 + i, clock=clock))
+    field.start(thread=False)
+    try:
+        def master_send(can_id: int, data: bytes) -> None:
+            master.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+        _start_and_open(master_send, range(FIRST_ID, FIRST_ID + n))
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and not all(  # the receive thread delivered them
+                int(node.device.get_value(0x2000, 0)) == OPEN for node in field):
+            _wait(0.05)
+        master.shutdown()
+        for node in field:
+            node.begin_run(clock.now)
+        acc = {"model": 0.0, "publish": 0.0, "timers": 0.0}
+
+        def run(count: int) -> float:
+            t0 = time.thread_time()
+            for _ in range(count):
+                for _sweep in range(2):
+                    clock.now += 0.005
+                    for node in field:
+                        node.device.process(clock.now)
+                field.step(clock.now)
+            return time.thread_time() - t0
+
+        run(100)
+        for node in field:
+            _timed(node.io, "exchange", acc, "model")
+            _timed(node.firmware, "step", acc, "model")
+            _timed(node, "_publish", acc, "publish")
+            _timed(node.device, "process", acc, "timers")
+        total = run(periods)
+    finally:
+        field.stop()
+        bus.shutdown()
+    per = 1e6 / periods / n
+    out = {k: v * per for k, v in acc.items()}
+    out.update(n=n, total=total * per, other=(total - sum(acc.values())) * per,
+               frames=frames[0], digest=digest.hexdigest()[:16])
+    return out
 
 
 def one_process(n: int, seconds: float) -> dict[str, Any]:
@@ -306,8 +401,21 @@ def _print_processes(r: dict[str, Any], label: str = "") -> None:
           f"{r['silent_nodes']:12d}", flush=True)
 
 
+def _split(periods: int, ns: list[int], sources: dict[str, str] | None) -> None:
+    print(f"\n0. One node's period by part, on a fake clock ({periods} periods; thread CPU "
+          "us per node and period):")
+    print(("         " if sources else "") + "     N   total   model  publish  timers  other"
+          "  frames  digest")
+    for n in ns:
+        for label, src in (sources or {"": SRC}).items():
+            r = _child(src, ["--split-one", str(n), "--split", str(periods)])
+            print(f"  {label:7s}{n:4d}  {r['total']:6.1f}  {r['model']:6.1f}"
+                  f"  {r['publish']:7.1f}  {r['timers']:6.1f}  {r['other']:5.1f}  "
+                  f"{r['frames']:6d}  {r['digest']}", flush=True)
+
+
 def _sweep_one_process(sweep: list[int], seconds: float,
-                       sources: dict[str, str] | None) -> None:
+                       sources: dict[str, str] | None, keep_going: bool = False) -> None:
     print("\n1. One process (NodeSet, virtual bus):")
     head = ("     N  CPU/node %  CPU total %  worst overruns %  max step ms  steps/s  gc2  "
             "gc2 max ms")
@@ -321,7 +429,7 @@ def _sweep_one_process(sweep: list[int], seconds: float,
                 r = one_process(n, seconds)
             rows[label].append(r)
             _print_one(r, f"{label:7s}" if sources else "")
-        if all(rs[-1]["worst_overrun_pct"] > 10.0 for rs in rows.values()):
+        if not keep_going and all(rs[-1]["worst_overrun_pct"] > 10.0 for rs in rows.values()):
             break
     for label, rs in rows.items():
         ok = [r["n"] for r in rs if r["worst_overrun_pct"] < 1.0]
@@ -332,7 +440,7 @@ def _sweep_one_process(sweep: list[int], seconds: float,
 
 
 def _sweep_processes(sweep: list[int], seconds: float, processes: int,
-                     sources: dict[str, str] | None) -> None:
+                     sources: dict[str, str] | None, keep_going: bool = False) -> None:
     print(f"\n2. Across {processes} svanode processes on a loopback hub:")
     print(("         " if sources else "") + "     N  CPU/node %  worst overruns %  silent nodes")
     rows: dict[str, list[dict[str, Any]]] = {k: [] for k in (sources or {"": SRC})}
@@ -345,7 +453,8 @@ def _sweep_processes(sweep: list[int], seconds: float, processes: int,
                 r = across_processes(n, seconds, processes)
             rows[label].append(r)
             _print_processes(r, f"{label:7s}" if sources else "")
-        if not any(rs[-1]["worst_overrun_pct"] <= 10.0 for rs in rows.values()):
+        if not keep_going and not any(rs[-1]["worst_overrun_pct"] <= 10.0
+                                      for rs in rows.values()):
             break
     for label, rs in rows.items():
         ok = [r["n"] for r in rs if r["worst_overrun_pct"] < 1.0]
@@ -364,9 +473,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--src", help="the src directory whose sva package to measure")
     p.add_argument("--compare", metavar="OTHER_SRC",
                    help="measure parts 1 and 2 for OTHER_SRC ('before') and --src ('after')")
+    p.add_argument("--split", type=int, default=0, metavar="PERIODS",
+                   help="first, part 0: each node's period by part on a fake clock, over "
+                        "PERIODS periods, for N = 1, 12, 32, 64")
+    p.add_argument("--keep-going", action="store_true",
+                   help="do not end a sweep at the first N past 10 %% overruns")
     p.add_argument("--one", type=int, help=argparse.SUPPRESS)  # a child's single point
+    p.add_argument("--split-one", type=int, help=argparse.SUPPRESS)
     p.add_argument("--across", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if args.split_one is not None:
+        print(json.dumps(work_split(args.split_one, args.split)))
+        return 0
     if args.one is not None:  # a child of --compare: one point, as JSON
         r = (across_processes(args.one, args.seconds, args.processes) if args.across
              else one_process(args.one, args.seconds))
@@ -378,9 +496,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"CPU count {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}; "
           f"{args.seconds:g} s per point, 1x, operational, valves opening; sva from "
           + (f"{sources['before']} (before) and {SRC} (after)" if sources else SRC))
-    _sweep_one_process(sweep, args.seconds, sources)
+    if args.split:
+        _split(args.split, [n for n in (1, 12, 32, 64) if n <= args.max_n], sources)
+    _sweep_one_process(sweep, args.seconds, sources, args.keep_going)
     if not args.skip_processes:
-        _sweep_processes(sweep, args.seconds, args.processes, sources)
+        _sweep_processes(sweep, args.seconds, args.processes, sources, args.keep_going)
     if not args.skip_line:
         print("\n3. A 12-node line on the modelled 50 kbit/s hub (default PDO configuration):")
         ll = line_load(args.seconds)
