@@ -18,6 +18,10 @@ would otherwise have once per node:
   lock, because a node sends with its own lock held: two nodes delivering to each other
   directly could deadlock.
 
+* **the heap**: while the set runs, the start-up heap (every node's object dictionary,
+  firmware and world) is frozen out of the garbage collector's reach (:mod:`sva.node.heap`):
+  a full collection over it would stall the loop, and every node with it.
+
 Usage::
 
     field = NodeSet(bus)
