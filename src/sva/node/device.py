@@ -15,7 +15,7 @@ import contextlib
 import logging
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from os import PathLike
 
@@ -81,16 +81,28 @@ class DeviceStats:
 def channel_status(value: float, lower: float, upper: float, *, invalid: bool = False,
                    substituted: bool = False) -> ChannelStatus:
     """The CiA 443 channel status byte of ``value`` against its limits."""
-    status = ChannelStatus(0)
+    return ChannelStatus(channel_status_bits(value, lower, upper, invalid=invalid,
+                                             substituted=substituted))
+
+
+_INVALID, _SUBSTITUTED, _ABOVE, _BELOW = (int(f) for f in (
+    ChannelStatus.INVALID, ChannelStatus.SUBSTITUTED, ChannelStatus.ABOVE_UPPER,
+    ChannelStatus.BELOW_LOWER))
+
+
+def channel_status_bits(value: float, lower: float, upper: float, *, invalid: bool = False,
+                        substituted: bool = False) -> int:
+    """:func:`channel_status` as a plain int (served live, on every TPDO comparison)."""
+    bits = 0
     if invalid:
-        status |= ChannelStatus.INVALID
+        bits |= _INVALID
     if substituted:
-        status |= ChannelStatus.SUBSTITUTED
+        bits |= _SUBSTITUTED
     if value > upper:
-        status |= ChannelStatus.ABOVE_UPPER
+        bits |= _ABOVE
     if value < lower:
-        status |= ChannelStatus.BELOW_LOWER
-    return status
+        bits |= _BELOW
+    return bits
 
 
 class CanopenDevice:
@@ -137,6 +149,7 @@ class CanopenDevice:
         self._running = False
         self._notifier: can.Notifier | None = None
         self._dispatcher = FrameDispatcher(self._lock, lambda: self._running)
+        self._batch = _Batch(self)
         self._stats = DeviceStats()
         self._write_listeners: list[WriteListener] = []
         self._reset_hooks: list[Callable[[], None]] = []
@@ -265,16 +278,11 @@ class CanopenDevice:
             self._pdo.process(now)
 
     # -- values --------------------------------------------------------------------------
-    @contextlib.contextmanager
-    def batch(self) -> Iterator[None]:
+    def batch(self) -> contextlib.AbstractContextManager[None]:
         """Hold the device lock and defer change-of-state TPDOs while the application updates
-        several objects: a TPDO then never carries half of an update."""
-        with self._lock:
-            self._pdo.begin_batch()
-            try:
-                yield
-            finally:
-                self._pdo.end_batch(self._clock())
+        several objects: a TPDO then never carries half of an update. (Nestable; one object
+        per device, as the loop enters it every period.)"""
+        return self._batch
 
     def set_value(self, index: int, subindex: int, value: Value) -> None:
         """Publish a value (no access or limit check): TPDOs mapping it see the change."""
@@ -285,6 +293,12 @@ class CanopenDevice:
         """Serve a read-only object from ``reader()`` when read (:meth:`ObjectStore.set_live`)."""
         with self._lock:
             self._store.set_live(index, subindex, reader)
+
+    @property
+    def store_generation(self) -> int:
+        """Counts the values stored (:attr:`ObjectStore.generation`): a reader that keeps
+        stored values it reads every period compares it."""
+        return self._store.generation
 
     def get_value(self, index: int, subindex: int = 0) -> Value:
         """The present value of an object."""
@@ -593,3 +607,27 @@ def _collect_stats(device: CanopenDevice) -> DeviceStats:
     stats.emcy_overflows = device._emcy.overflows
     stats.observer_errors = device._store.observer_errors
     return stats
+
+
+class _Batch:
+    """:meth:`CanopenDevice.batch`: a plain context manager (a generator-based one costs a
+    generator and its frame every period, on every node)."""
+
+    def __init__(self, device: CanopenDevice) -> None:
+        self._device = device
+
+    def __enter__(self) -> None:
+        device = self._device
+        device._lock.acquire()
+        try:
+            device._pdo.begin_batch()
+        except BaseException:
+            device._lock.release()
+            raise
+
+    def __exit__(self, *exc: object) -> None:
+        device = self._device
+        try:
+            device._pdo.end_batch(device._clock())
+        finally:
+            device._lock.release()

@@ -72,6 +72,9 @@ class ObjectStore:
         self._batch_observers: list[Callable[[list[tuple[int, int, Value]], Origin], None]] = []
         #: Number of observers that raised (the write itself stood).
         self.observer_errors = 0
+        #: Counts the stores of values (any write or reload): a cache of stored values read
+        #: every period (TPDO difference objects, channel limits) is good while it stands.
+        self.generation = 0
         self.reload(ALL_INDICES)
 
     def add_batch_observer(
@@ -135,10 +138,24 @@ class ObjectStore:
             return entry.encode(reader())
         return self._data[(index, subindex)]
 
+    def payload(self, entries: Iterable[Entry]) -> bytes:
+        """The raw data of ``entries`` one after the other (a TPDO's payload): :meth:`raw` of
+        each, in one pass."""
+        live, data = self._live, self._data
+        parts = []
+        for entry in entries:
+            key = (entry.index, entry.subindex)
+            reader = live.get(key)
+            parts.append(entry.encode(reader()) if reader is not None else data[key])
+        return b"".join(parts)
+
     def value(self, index: int, subindex: int = 0) -> Value:
         """Present value, decoded (a live value goes through its encoding, as if stored)."""
         entry = self.dictionary.entry(index, subindex)
-        return entry.decode(self.raw(index, subindex))
+        reader = self._live.get((index, subindex))
+        if reader is not None:
+            return entry.decode(entry.encode(reader()))
+        return entry.decode(self._data[(index, subindex)])
 
     def upload(self, index: int, subindex: int) -> bytes:
         """Raw data for an SDO upload: checks existence and read access (0x06010001)."""
@@ -219,6 +236,7 @@ class ObjectStore:
             action(entry, value)
             return
         self._data[(entry.index, entry.subindex)] = entry.encode(value)
+        self.generation += 1
         self._notify(entry.index, entry.subindex, value, origin)
 
     def set(
@@ -232,6 +250,7 @@ class ObjectStore:
         data = entry.encode(value)
         key = (index, subindex)
         self._data[key] = data
+        self.generation += 1
         self._notify(index, subindex, entry.decode(data), origin)
 
     def set_raw(self, index: int, subindex: int, data: bytes) -> None:
@@ -239,10 +258,12 @@ class ObjectStore:
         entry = self.dictionary.entry(index, subindex)
         entry.decode(data)  # length check
         self._data[(index, subindex)] = bytes(data)
+        self.generation += 1
 
     def reload(self, indices: range, saved: Mapping[tuple[int, int], bytes] | None = None) -> None:
         """Set every entry in ``indices`` to its saved value, else to its default."""
         saved = saved or {}
+        self.generation += 1
         for entry in self.dictionary.entries_in(indices):
             key = (entry.index, entry.subindex)
             data = saved.get(key)

@@ -154,6 +154,65 @@ def _pdos_in(store: ObjectStore, kind: str, count: int) -> list[_Pdo]:
     return [pdo for pdo in pdos if store.dictionary.has_index(pdo.comm_index)]
 
 
+class _ChangeOfState:
+    """CiA 443 change of state: whether a TPDO's new payload moved enough from the last one
+    sent (see the module doc).
+
+    The difference objects' values are read at every comparison (each period, for TPDOs of
+    live values): they are kept while the store has stored nothing since
+    (:attr:`ObjectStore.generation`).
+    """
+
+    def __init__(self, store: ObjectStore) -> None:
+        self._store = store
+        self._thresholds: dict[tuple[int, int], tuple[float, float, float]] = {}
+        self._generation = -1
+
+    def worth_sending(self, pdo: _Pdo, payload: bytes) -> bool:
+        """Whether ``payload`` differs from the last transmitted one enough to be sent."""
+        last = pdo.last_payload
+        if last is None:
+            return True
+        if payload == last:
+            return False
+        offset = 0
+        for entry, differences in zip(pdo.mapped, pdo.differences, strict=True):
+            end = offset + entry.bit_length // 8
+            new, old = payload[offset:end], last[offset:end]
+            offset = end
+            if new == old:
+                continue
+            if differences is None or self._moved_enough(entry, differences, new, old):
+                return True
+        return False
+
+    def _moved_enough(self, entry: Entry, differences: tuple[Entry, Entry, Entry],
+                      new: bytes, old: bytes) -> bool:
+        change = float(entry.decode(new)) - float(entry.decode(old))
+        any_way, negative, positive = self._thresholds_of(entry, differences)
+        if change > 0 and positive > 0:
+            threshold = positive
+        elif change < 0 and negative > 0:
+            threshold = negative
+        else:
+            threshold = any_way
+        # NaN (a change from or to an invalid reading) compares false: it is sent
+        return not abs(change) <= threshold
+
+    def _thresholds_of(self, entry: Entry, differences: tuple[Entry, Entry, Entry]
+                       ) -> tuple[float, float, float]:
+        store = self._store
+        if self._generation != store.generation:
+            self._thresholds = {}
+            self._generation = store.generation
+        key = (entry.index, entry.subindex)
+        found = self._thresholds.get(key)
+        if found is None:
+            a, n, p = (float(store.value(e.index, e.subindex)) for e in differences)
+            found = self._thresholds[key] = (a, n, p)
+        return found
+
+
 class PdoService:
     """The TPDOs and RPDOs of the device."""
 
@@ -190,12 +249,18 @@ class PdoService:
         self._clock = clock
         self._rtr_by_cob: dict[int, _Pdo] = {}
         self._tpdo_by_object: dict[tuple[int, int], list[_Pdo]] = {}
+        #: The active event-driven TPDOs (types 254/255), which the timers and every
+        #: application batch look at: kept with the configuration, not found each time.
+        self._event_tpdos: tuple[_Pdo, ...] = ()
+        #: Every TPDO in order, with whether it is one of those (process() keeps the order).
+        self._timed_tpdos: tuple[tuple[_Pdo, bool], ...] = ()
         #: RPDOs refused by validation (limits, veto, ...).
         self.rpdo_refused = 0
         #: RPDOs with a wrong length.
         self.rpdo_length_errors = 0
         self.tpdo_sent = 0
         self._live_generation = -1
+        self._change = _ChangeOfState(store)
         store.add_check(self._by_index, self._check_write)
 
     # -- configuration -------------------------------------------------------------------
@@ -292,6 +357,8 @@ class PdoService:
             for entry in pdo.mapped:
                 by_object.setdefault((entry.index, entry.subindex), []).append(pdo)
         self._tpdo_by_object = by_object
+        self._event_tpdos = tuple(p for p in self.tpdos if p.active and p.event_driven)
+        self._timed_tpdos = tuple((p, p in self._event_tpdos) for p in self.tpdos)
 
     @property
     def rpdo_cob_ids(self) -> set[int]:
@@ -397,8 +464,8 @@ class PdoService:
         self._batch_depth -= 1
         if self._batch_depth == 0 and self.operational:
             self._refresh_live()
-            for pdo in self.tpdos:
-                if (pdo.pending or pdo.live) and pdo.active and pdo.event_driven:
+            for pdo in self._event_tpdos:
+                if pdo.pending or pdo.live:
                     pdo.pending = True
                     self._try_event_send(pdo, now)
 
@@ -449,18 +516,19 @@ class PdoService:
     def process(self, now: float) -> None:
         if not self.operational:
             return
-        for pdo in self.tpdos:
+        for pdo, event_driven in self._timed_tpdos:
             if pdo.rtr_pending and pdo.active and self._inhibit_elapsed(pdo, now):
                 self._transmit(pdo, self._payload(pdo), now)
-            if not (pdo.active and pdo.event_driven):
+            if not event_driven:  # (active and event-driven: see _rebuild_indexes)
                 continue
             if pdo.pending:
                 self._try_event_send(pdo, now)
+            last = pdo.last_tx
             if (
                 pdo.event_timer > 0
-                and pdo.last_tx is not None
-                and now - pdo.last_tx >= pdo.event_timer - TIME_TOLERANCE
-                and self._inhibit_elapsed(pdo, now)
+                and last is not None
+                and now - last >= pdo.event_timer - TIME_TOLERANCE
+                and now - last >= pdo.inhibit - TIME_TOLERANCE
             ):
                 self._transmit(pdo, self._payload(pdo), now)
 
@@ -473,43 +541,14 @@ class PdoService:
             self._transmit(pdo, payload, now)
 
     def _changed(self, pdo: _Pdo, payload: bytes) -> bool:
-        """Whether ``payload`` differs from the last transmitted one enough to be sent."""
-        last = pdo.last_payload
-        if last is None:
-            return True
-        if payload == last:
-            return False
-        offset = 0
-        for entry, differences in zip(pdo.mapped, pdo.differences, strict=True):
-            end = offset + entry.bit_length // 8
-            new, old = payload[offset:end], last[offset:end]
-            offset = end
-            if new == old:
-                continue
-            if differences is None or self._moved_enough(entry, differences, new, old):
-                return True
-        return False
-
-    def _moved_enough(self, entry: Entry, differences: tuple[Entry, Entry, Entry],
-                      new: bytes, old: bytes) -> bool:
-        change = float(entry.decode(new)) - float(entry.decode(old))
-        value = self._store.value
-        any_way, negative, positive = (float(value(e.index, e.subindex)) for e in differences)
-        if change > 0 and positive > 0:
-            threshold = positive
-        elif change < 0 and negative > 0:
-            threshold = negative
-        else:
-            threshold = any_way
-        # NaN (a change from or to an invalid reading) compares false: it is sent
-        return not abs(change) <= threshold
+        return self._change.worth_sending(pdo, payload)
 
     @staticmethod
     def _inhibit_elapsed(pdo: _Pdo, now: float) -> bool:
         return pdo.last_tx is None or now - pdo.last_tx >= pdo.inhibit - TIME_TOLERANCE
 
     def _payload(self, pdo: _Pdo) -> bytes:
-        return b"".join(self._store.raw(e.index, e.subindex) for e in pdo.mapped)
+        return self._store.payload(pdo.mapped)
 
     def _transmit(self, pdo: _Pdo, payload: bytes, now: float) -> None:
         pdo.last_tx = now

@@ -20,7 +20,7 @@ import logging
 from collections.abc import Callable
 
 from sva.firmware.status import Status
-from sva.node.device import channel_status
+from sva.node.device import channel_status_bits
 from sva.node.od import Value
 from sva.profile import (
     EMCY_OF_SENSOR,
@@ -38,6 +38,7 @@ from sva.profile.objects import Channel, Obj
 logger = logging.getLogger(__name__)
 
 Getter = Callable[[Status], float]
+_FAULTY = int(SensorFlags.FAULTY)
 
 #: CiA 443 channels and the status field each carries.
 CHANNEL_VALUES: tuple[tuple[Channel, Getter], ...] = (
@@ -106,18 +107,28 @@ class StatusWriter:
 
     :param get_value: / ``set_value``: the device's present value of an object, a local write.
     :param set_live: ``(obj, reader)``: serve ``obj`` from ``reader()`` when it is read.
+    :param generation: the device's count of stored values
+        (:attr:`ObjectStore.generation <sva.node.objects.ObjectStore.generation>`): the
+        channel limits, read by every status byte, are kept while it stands. Without it they
+        are read every time.
     """
 
     def __init__(self, initial: Status, *, get_value: Callable[[Obj], Value],
                  set_value: Callable[[Obj, Value], None],
                  set_live: Callable[[Obj, Callable[[], Value]], None],
                  raise_error: Callable[[int, int, bytes], bool],
-                 clear_error: Callable[[int], bool]) -> None:
+                 clear_error: Callable[[int], bool],
+                 generation: Callable[[], int] | None = None) -> None:
         self._get = get_value
+        self._generation = generation
+        self._limits: dict[Channel, tuple[float, float]] = {}
+        self._limits_generation = -1
         self._set = set_value
         self._raise = raise_error
         self._clear = clear_error
         self.emcy_active: set[int] = set()
+        #: The EMCY conditions :meth:`_update_emcy` last acted on (None: act on the next).
+        self._conditions: tuple[bool, ...] | None = None
         # The snapshot the live objects are read from (swapped whole, under the device lock).
         self._status = initial
         self._flags = {SensorId.POSITION: 0, SensorId.TORQUE: 0}
@@ -140,15 +151,32 @@ class StatusWriter:
         value = dict(CHANNEL_VALUES)[ch]
         source = SUBSTITUTED.get(ch)
         sensor = INVALID_WHEN_FAULTY.get(ch)
+        # Read at every TPDO comparison (each period): the bits are added as ints (enum flag
+        # arithmetic costs more than the rest), the limits come from _limits_of.
+        faulty, twin = int(SensorFlags.FAULTY), Source.TWIN
 
         def status() -> int:
             s = self._status
-            invalid = sensor is not None and bool(self._flags[sensor] & SensorFlags.FAULTY)
-            substituted = source is not None and source(s) == Source.TWIN
-            return int(channel_status(value(s), float(self._get(ch.lower_limit)),
-                                      float(self._get(ch.upper_limit)), invalid=invalid,
-                                      substituted=substituted))
+            invalid = sensor is not None and bool(self._flags[sensor] & faulty)
+            substituted = source is not None and source(s) == twin
+            lower, upper = self._limits_of(ch)
+            return channel_status_bits(value(s), lower, upper, invalid=invalid,
+                                       substituted=substituted)
         return status
+
+    def _limits_of(self, ch: Channel) -> tuple[float, float]:
+        """The channel's (lower, upper) limits, kept while the device stored nothing."""
+        if self._generation is None:
+            return float(self._get(ch.lower_limit)), float(self._get(ch.upper_limit))
+        generation = self._generation()
+        if generation != self._limits_generation:
+            self._limits = {}
+            self._limits_generation = generation
+        found = self._limits.get(ch)
+        if found is None:
+            found = self._limits[ch] = (float(self._get(ch.lower_limit)),
+                                        float(self._get(ch.upper_limit)))
+        return found
 
     def write(self, s: Status, position_flags: int, torque_flags: int,
               loop: tuple[int, ...] | None = None) -> None:
@@ -165,6 +193,11 @@ class StatusWriter:
         self._update_emcy(s, position_flags, torque_flags)
 
     def _update_emcy(self, s: Status, position_flags: int, torque_flags: int) -> None:
+        # Every period; an EMCY changes only when one of the four conditions does.
+        conditions = (bool(position_flags & _FAULTY), bool(torque_flags & _FAULTY),
+                      s.state == State.S11_FAULT, s.wear_flags != 0)
+        if conditions == self._conditions:
+            return
         flags = {SensorId.POSITION: position_flags, SensorId.TORQUE: torque_flags}
         wanted: dict[int, tuple[bool, int, bool]] = {
             EMCY_OF_SENSOR[sid]: (bool(f & SensorFlags.FAULTY), f, True)
@@ -185,7 +218,9 @@ class StatusWriter:
                 self._clear(code)
                 self.emcy_active.discard(code)
                 logger.info("t=%.2f EMCY 0x%04X cleared", s.t, code)
+        self._conditions = conditions  # (not before: a raise that failed is tried again)
 
     def forget(self) -> None:
         """After a reset node (the device dropped its active errors itself)."""
         self.emcy_active.clear()
+        self._conditions = None
