@@ -30,6 +30,7 @@ import math
 from typing import NamedTuple
 
 from sva.config.schema import BAR, RPM, PlantParams
+from sva.plant import friction
 from sva.plant.kinematics import Kinematics
 from sva.plant.load import breakaway_friction, running_friction
 
@@ -119,6 +120,29 @@ class PlantModel:
         self.proc_torque = p.load.process_torque
         self.load_viscous = p.load.viscous
         self.valve_inertia = p.kinematics.valve_inertia
+        self.breakaway_ratio = p.load.breakaway_ratio
+        self.dwell_time_constant = p.load.dwell_time_constant
+        #: exp(-dt / tau) of the motor's speed loop, per step length.
+        self.decays: dict[float, float] = {}
+        self._held: tuple[float, float, float, tuple[float, float, float, float]] | None = None
+
+    def held(self, x: float, m_a: float, m_b: float) -> tuple[float, float, float, float]:
+        """For a piston held still at ``x`` with oil ``m_a``, ``m_b`` in the chambers:
+        |net hydraulic + process force| (N), the angle, the torque arm and the running
+        friction there, computed as :func:`step` computes them. Memoised for the last
+        (x, m_a, m_b): a valve at rest asks for the same values every step."""
+        h = self._held
+        if h is not None and h[0] == x and h[1] == m_a and h[2] == m_b:
+            return h[3]
+        area = self.area
+        pa = self.p_comp + self.beta * (m_a / (self.v0 + area * x) - 1.0)
+        pb = self.p_comp + self.beta * (m_b / (self.v0 + area * (self.stroke - x)) - 1.0)
+        arm = self.kin.arm(x)
+        theta = self.kin.angle(x)
+        out = (abs(area * (pa - pb) + -self.proc_torque / arm), theta, arm,
+               running_friction(theta, self.load))
+        self._held = (x, m_a, m_b, out)
+        return out
 
     # ---- algebraic relations -----------------------------------------------------------
     def volume_a(self, x: float) -> float:
@@ -212,29 +236,54 @@ class PlantModel:
 
 
 def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
-    """Advance the plant by dt (s). Pure: returns a new state, no side effects."""
+    """Advance the plant by dt (s). Pure: returns a new state, no side effects.
+
+    (``m`` memoises what a valve held still keeps computing the same way, see
+    :meth:`PlantModel.held`: a cache of this function's own intermediate values, so the
+    result is the same number for number.)
+    """
     # Motor: exact update of the first-order speed loop.
     wc = 0.0
-    if u.powered:
+    powered = u.powered
+    if powered:
         wc = min(max(u.omega_cmd, -m.omega_max), m.omega_max)
-    decay = math.exp(-dt / m.tau)
-    omega = wc + (s.omega - wc) * decay
-    alpha = (omega - s.omega) / dt
+    decay = m.decays.get(dt)
+    if decay is None:
+        decay = m.decays[dt] = math.exp(-dt / m.tau)
+    omega0 = s.omega
+    omega = wc + (omega0 - wc) * decay
+    alpha = (omega - omega0) / dt
 
     x, v = s.x, s.v
-    va, vb = m.volume_a(x), m.volume_b(x)
+    blocking, preload = u.blocking_open, u.preload
+    if v == 0.0 and not blocking and not preload and powered and u.solenoid_energised:
+        # The valve block holds the cylinder and the piston is still (most of a dwell): no
+        # pump flow and no conductance (the topology is all zeros, the quiescent case below),
+        # so the only question is whether the trapped pressures break the static friction.
+        # Their force is that of the unchanged oil at the unchanged x: memoised.
+        force, theta, arm, running = m.held(x, s.m_a, s.m_b)
+        f_static = friction.breakaway_friction(running, m.breakaway_ratio, s.rest,
+                                               m.dwell_time_constant) / arm
+        if force <= f_static:
+            return _state(s.t + dt, x, 0.0, s.m_a, s.m_b, s.m_s, omega,
+                          _current(m, omega, alpha, 0.0), s.rest + dt, s.m_comp,
+                          s.displaced, s.leaked)
+
+    area = m.area
+    va = m.v0 + area * x
+    vb = m.v0 + area * (m.stroke - x)
     p_comp = m.p_comp
     pa = p_comp + m.beta * (s.m_a / va - 1.0)
     pb = p_comp + m.beta * (s.m_b / vb - 1.0)
     ps = m.spring_pressure(s.m_s)
 
-    feeds_cylinder = u.blocking_open and not u.preload
-    (q_a, q_b, q_s), (g_ab, g_bs, ge_a, ge_s) = _topology(m, u, omega, pb, ps)
+    feeds_cylinder = blocking and not preload
+    q_a, q_b, q_s, g_ab, g_bs, ge_a, ge_s = _topology(m, u, omega, pb, ps)
 
-    arm = m.kin.arm(x)
-    area = m.area
+    kin = m.kin
+    arm = kin.arm(x)
     f_proc = -m.proc_torque / arm  # towards closed
-    theta = m.kin.angle(x)
+    theta = kin.angle(x)
 
     quiescent = (v == 0.0 and q_a == 0.0 and q_s == 0.0 and g_ab == 0.0 and g_bs == 0.0
                  and ge_a == 0.0 and ge_s == 0.0)
@@ -242,15 +291,15 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
         f_static = breakaway_friction(theta, s.rest, m.load) / arm
         if abs(area * (pa - pb) + f_proc) <= f_static:
             # Blocked and stuck: no flow, no motion; pressures are exactly unchanged.
-            return PlantState(s.t + dt, s.x, 0.0, s.m_a, s.m_b, s.m_s, omega,
-                              _current(m, omega, alpha, 0.0), s.rest + dt, s.m_comp,
-                              s.displaced, s.leaked)
+            return _state(s.t + dt, x, 0.0, s.m_a, s.m_b, s.m_s, omega,
+                          _current(m, omega, alpha, 0.0), s.rest + dt, s.m_comp,
+                          s.displaced, s.leaked)
 
     p0a, p1a, p0b, p1b, p0s, p1s = _pressure_chain(
-        m, s, dt, va, vb, (pa, pb, ps), (q_a, q_b, q_s), (g_ab, g_bs, ge_a, ge_s))
+        m, s, dt, va, vb, pa, pb, ps, q_a, q_b, q_s, g_ab, g_bs, ge_a, ge_s)
 
     # Momentum with set-valued Coulomb friction (exact implicit solution).
-    m_eq = m.equivalent_mass(arm)
+    m_eq = m.piston_mass + m.valve_inertia / (arm * arm)  # equivalent_mass(arm)
     c_v = m.seal_viscous + m.load_viscous / (arm * arm)
     m_eff = m_eq + dt * (c_v - area * (p1a - p1b))
     drive = m_eq * v + dt * (area * (p0a - p0b) + f_proc)
@@ -278,16 +327,21 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
 
     m_a, m_b, m_s, m_comp = _relieve(m, x_new, m_a, m_b, m_s, m_comp)
 
-    dp_pump = (pa_n - pb_n) if feeds_cylinder else (ps_n - p_comp) if u.preload else 0.0
+    dp_pump = (pa_n - pb_n) if feeds_cylinder else (ps_n - p_comp) if preload else 0.0
     displaced = s.displaced + (dt * m.disp_pump * omega if feeds_cylinder else 0.0)
     leaked = s.leaked + dt * abs(q_ab)
-    return PlantState(t=s.t + dt, x=x_new, v=v_new, m_a=m_a, m_b=m_b, m_s=m_s, omega=omega,
-                      current=_current(m, omega, alpha, dp_pump), rest=rest, m_comp=m_comp,
-                      displaced=displaced, leaked=leaked)
+    return _state(s.t + dt, x_new, v_new, m_a, m_b, m_s, omega,
+                  _current(m, omega, alpha, dp_pump), rest, m_comp, displaced, leaked)
+
+
+def _state(*fields: float) -> PlantState:
+    """A PlantState from its fields in order: positional, without the keyword
+    constructor's cost (about 0.8 us, twice per control period)."""
+    return tuple.__new__(PlantState, fields)
 
 
 def _topology(m: PlantModel, u: PlantInput, omega: float, pb: float, ps: float
-              ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+              ) -> tuple[float, float, float, float, float, float, float]:
     """The hydraulic topology the valve block sets: pump flows into (A, B, S) and the
     conductances (A-B pump leakage, B-S damping orifice, A vent, S pump leakage)."""
     feeds_cylinder = u.blocking_open and not u.preload
@@ -306,21 +360,19 @@ def _topology(m: PlantModel, u: PlantInput, omega: float, pb: float, ps: float
         dps = ps - pb
         g_bs = m.orifice_k / math.sqrt(abs(dps) + m.orifice_dp_tr)
         ge_a = m.g_vent
-    return (q_a, q_b, q_s), (g_ab, g_bs, ge_a, ge_s)
+    return q_a, q_b, q_s, g_ab, g_bs, ge_a, ge_s
 
 
 def _pressure_chain(m: PlantModel, s: PlantState, dt: float, va: float, vb: float,
-                    p: tuple[float, float, float], q: tuple[float, float, float],
-                    g: tuple[float, float, float, float]
+                    pa: float, pb: float, ps: float, q_a: float, q_b: float, q_s: float,
+                    g_ab: float, g_bs: float, ge_a: float, ge_s: float
                     ) -> tuple[float, float, float, float, float, float]:
     """Solve the implicit A-B-S pressure chain for p' = P0 + P1 * v' (each chamber).
 
-    ``p`` = (p_a, p_b, p_s) now, ``q`` = pump flows into A, B, S, ``g`` = conductances
-    (A-B leakage, B-S orifice, A-vent, S-compensator). Returns (P0a, P1a, P0b, P1b, P0s, P1s).
+    ``pa, pb, ps`` = the pressures now, ``q_*`` = pump flows into A, B, S, ``g_ab, g_bs,
+    ge_a, ge_s`` = conductances (A-B leakage, B-S orifice, A-vent, S-compensator). Returns
+    (P0a, P1a, P0b, P1b, P0s, P1s).
     """
-    pa, pb, ps = p
-    q_a, q_b, q_s = q
-    g_ab, g_bs, ge_a, ge_s = g
     p_comp = m.p_comp
     area = m.area
     # Linearised implicit pressure equations: row i is
