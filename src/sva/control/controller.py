@@ -20,6 +20,11 @@ S = State
 _HOLD = DriveCommand(omega_cmd=0.0, blocking_open=False, solenoid_energised=True)
 _RELEASED = DriveCommand(omega_cmd=0.0, blocking_open=False, solenoid_energised=False)
 _OFF = DriveCommand(omega_cmd=0.0, blocking_open=False, solenoid_energised=False, powered=False)
+# The states as module constants: update() runs every period, and an enum member looked up
+# on its class costs ~75 ns in CPython 3.11.
+_STROKES = (S.S9_CLOSING, S.S10_OPENING)
+_RELEASING = (S.S2_INITIALISING, S.S7_ESD, S.S8_SAFE)
+_PRELOADING, _OFF_STATE = S.S3_PRELOADING, S.S1_OFF
 
 
 class ControlOutput(NamedTuple):
@@ -55,7 +60,7 @@ class PositionController:
     def update(self, state: State, target: float, position: float) -> ControlOutput:
         """One control period: the plant input for ``state`` and whether the stroke ended."""
         p = self.params
-        if state in (S.S9_CLOSING, S.S10_OPENING):
+        if state in _STROKES:
             error = target - position
             reached = abs(error) <= p.eos_tolerance_deg or error * self._start_sign < 0.0
             if reached:
@@ -66,11 +71,11 @@ class PositionController:
             self.command += step
             return ControlOutput(DriveCommand(omega_cmd=self.command, blocking_open=True), False)
         self.command = 0.0
-        if state == S.S3_PRELOADING:
+        if state == _PRELOADING:
             return ControlOutput(DriveCommand(omega_cmd=p.preload_speed_rpm * RPM, preload=True),
                                  False)
-        if state in (S.S2_INITIALISING, S.S7_ESD, S.S8_SAFE):
+        if state in _RELEASING:
             return ControlOutput(_RELEASED, False)
-        if state == S.S1_OFF:
+        if state == _OFF_STATE:
             return ControlOutput(_OFF, False)
         return ControlOutput(_HOLD, False)

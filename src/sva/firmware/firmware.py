@@ -41,6 +41,8 @@ from sva.twin.wear import WearMonitor
 log = logging.getLogger(__name__)
 
 S = State
+# Read every period: module constants (an enum member looked up on its class costs ~75 ns).
+_OPENING, _CLOSING = S.S10_OPENING, S.S9_CLOSING
 
 #: ``(t, state before, transition)`` after every transition.
 TransitionListener = Callable[[float, State, Transition], None]
@@ -313,10 +315,10 @@ class Firmware:
         pos_ok = self.trust.position_usable()
         tq_ok = self.channels["torque"].sample_ok
         twin = self.twin
-        if state == S.S10_OPENING:
+        if state == _OPENING:
             self.est_open.sample(t, self._piston(r.position), r.motor_speed, dt, pos_ok,
                                  twin.absorbed, twin.leak_time)
-        elif state == S.S9_CLOSING:
+        elif state == _CLOSING:
             self.est_close.sample(t, self._piston(r.position), r.motor_speed, dt, pos_ok,
                                   twin.absorbed, twin.leak_time)
         # Frozen = estimation suspended because its sensor is not healthy (0x2200 sub 9).

@@ -204,14 +204,17 @@ class PlantModel:
             omega=0.0, current=0.0, rest=1.0e3, m_comp=0.0, displaced=0.0)
 
     def outputs(self, s: PlantState) -> PlantOutputs:
-        pa = self.chamber_pressure(s.m_a, self.volume_a(s.x))
-        pb = self.chamber_pressure(s.m_b, self.volume_b(s.x))
+        x = s.x
+        pa = self.chamber_pressure(s.m_a, self.volume_a(x))
+        pb = self.chamber_pressure(s.m_b, self.volume_b(x))
         ps = self.spring_pressure(s.m_s)
-        arm = self.kin.arm(s.x)
-        return PlantOutputs(
-            angle=self.kin.angle(s.x), speed=s.v / arm, p_a=pa, p_b=pb, p_s=ps,
-            p_comp=self.p_comp, stem_torque=self.area * (pa - pb) * arm,
-            spring_position=self.spring_position(ps), omega=s.omega, current=s.current)
+        arm = self.kin.arm(x)
+        # Positional, in the field order (angle, speed, p_a, p_b, p_s, p_comp, stem_torque,
+        # spring_position, omega, current): every control period, and the keyword
+        # constructor of a NamedTuple costs several times more.
+        return tuple.__new__(PlantOutputs, (
+            self.kin.angle(x), s.v / arm, pa, pb, ps, self.p_comp, self.area * (pa - pb) * arm,
+            self.spring_position(ps), s.omega, s.current))
 
     def total_oil(self, s: PlantState) -> float:
         """Oil in the actuator minus oil drawn from the compensator: invariant.

@@ -28,6 +28,11 @@ class Verdict(IntEnum):
     IDLE = 3
 
 
+#: The members as module constants: every detector returns one every period, and an enum
+#: member looked up on its class costs ~75 ns in CPython 3.11 (a constant ~6 ns).
+_OK, _UNKNOWN, _FAULT, _IDLE = Verdict.OK, Verdict.UNKNOWN, Verdict.FAULT, Verdict.IDLE
+
+
 class Observation(NamedTuple):
     """One sample of a redundant measurement with what the firmware knows around it."""
 
@@ -80,25 +85,26 @@ class StuckAtDetector:
         while lo and lo[-1][1] >= value:
             lo.pop()
         lo.append(item)
-        horizon = t - self.window - 1e-9
+        window = self.window
+        horizon = t - window - 1e-9
         while buf[0][0] < horizon:
             buf.popleft()
         while hi[0][0] < horizon:
             hi.popleft()
         while lo[0][0] < horizon:
             lo.popleft()
-        if t - buf[0][0] < self.window - 1e-9:
-            return Verdict.UNKNOWN  # window not full yet
-        spread = hi[0][1] - lo[0][1]
-        self.onset = buf[0][0]
-        if spread <= self.flat_threshold:
-            return Verdict.FAULT
+        first = buf[0]  # the window's oldest sample (the newest is this one)
+        if t - first[0] < window - 1e-9:
+            return _UNKNOWN  # window not full yet
+        self.onset = first[0]
+        if hi[0][1] - lo[0][1] <= self.flat_threshold:  # the window's spread
+            return _FAULT
         if self.min_motion > 0.0:
-            ref_motion = abs(buf[-1][2] - buf[0][2])
+            ref_motion = abs(reference - first[2])
             if ref_motion >= self.min_motion:
-                moved = abs(buf[-1][1] - buf[0][1])
-                return Verdict.FAULT if moved < self.follow_ratio * ref_motion else Verdict.OK
-        return Verdict.OK
+                moved = abs(value - first[1])
+                return _FAULT if moved < self.follow_ratio * ref_motion else _OK
+        return _OK
 
 
 class OutOfRangeDetector:
@@ -118,11 +124,11 @@ class OutOfRangeDetector:
     def update(self, obs: Observation) -> Verdict:
         if self.lo <= obs.value <= self.hi:
             self._count = 0
-            return Verdict.OK
+            return _OK
         if self._count == 0:
             self._first = obs.t
         self._count += 1
         if self._count >= self.debounce:
             self.onset = self._first
-            return Verdict.FAULT
-        return Verdict.UNKNOWN
+            return _FAULT
+        return _UNKNOWN

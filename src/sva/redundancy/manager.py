@@ -22,6 +22,7 @@ FLAG_SUBSTITUTED = int(SensorFlags.SUBSTITUTED)
 FLAG_RESIDUAL = int(SensorFlags.RESIDUAL)
 FLAG_NOISY = int(SensorFlags.NOISY)
 _OK, _UNKNOWN, _FAULT = Verdict.OK, Verdict.UNKNOWN, Verdict.FAULT
+_SENSOR, _TWIN = Source.SENSOR, Source.TWIN  # (enum members on their class cost ~75 ns)
 
 
 class Detector(Protocol):
@@ -129,9 +130,12 @@ class SensorChannel:
                                                    tuple(sorted(self.tripped))))
                 self.tripped.clear()
                 self.healthy_for = 0.0
-        self.source = Source.TWIN if self.faulty else Source.SENSOR
-        self.value = obs.twin if self.faulty else obs.value
-        return self.value
+        if self.faulty:
+            self.source, value = _TWIN, obs.twin
+        else:
+            self.source, value = _SENSOR, obs.value
+        self.value = value
+        return value
 
     def vouched_except(self, *names: str) -> bool:
         """Every detector but ``names`` gave OK (or had no opinion) on the latest sample."""

@@ -118,6 +118,10 @@ def samples_per_false_alarm(rate_per_hour: float, dt: float) -> float:
     return 3600.0 / (rate_per_hour * dt)
 
 
+#: Module constants (see sva.redundancy.detectors): returned every period.
+_OK, _UNKNOWN, _FAULT, _IDLE = Verdict.OK, Verdict.UNKNOWN, Verdict.FAULT, Verdict.IDLE
+
+
 class RestCusum:
     """A reading at rest must stay at its own settled level (two-sided CUSUM)."""
 
@@ -164,27 +168,36 @@ class RestCusum:
         if not obs.at_rest:
             if not self._clean:  # in motion every period: reset once
                 self.reset()
-            return Verdict.IDLE
+            return _IDLE
         self._clean = False
-        if self.reference is None:
+        reference = self.reference
+        if reference is None:
             self._sum += obs.value
             self._n += 1
             if self._n >= self.n_ref:
                 self.reference = self._sum / self._n
                 self._hi_zero = self._lo_zero = self.ready_at = obs.t
-            return Verdict.UNKNOWN
-        z = (obs.value - self.reference) / self.sigma
-        cap = 2.0 * self.h  # bounded memory: back to OK within 2h/k samples of a recovery
-        self._hi = min(cap, max(0.0, self._hi + z - self.k))
-        self._lo = min(cap, max(0.0, self._lo - z - self.k))
-        if self._hi == 0.0:
+            return _UNKNOWN
+        z = (obs.value - reference) / self.sigma
+        h, k = self.h, self.k
+        cap = 2.0 * h  # bounded memory: back to OK within 2h/k samples of a recovery
+        # min(cap, max(0.0, s)), written out (the same value, NaN and -0.0 included; two
+        # builtin calls fewer per side, every period at rest)
+        hi = self._hi + z - k
+        hi = hi if hi > 0.0 else 0.0
+        hi = hi if hi < cap else cap
+        lo = self._lo - z - k
+        lo = lo if lo > 0.0 else 0.0
+        lo = lo if lo < cap else cap
+        self._hi, self._lo = hi, lo
+        if hi == 0.0:
             self._hi_zero = obs.t
-        if self._lo == 0.0:
+        if lo == 0.0:
             self._lo_zero = obs.t
-        if self._hi > self.h or self._lo > self.h:
-            self.onset = self._hi_zero if self._hi > self.h else self._lo_zero
-            return Verdict.FAULT
-        return Verdict.OK
+        if hi > h or lo > h:
+            self.onset = self._hi_zero if hi > h else self._lo_zero
+            return _FAULT
+        return _OK
 
 
 class TwinAgreement:
@@ -219,35 +232,41 @@ class TwinAgreement:
         self._last_sigma = math.inf
 
     def update(self, obs: Observation) -> Verdict:
-        if not math.isfinite(obs.twin_sigma):
+        twin_sigma = obs.twin_sigma
+        if not math.isfinite(twin_sigma):
             self.reset()
             self._small_since = obs.t
-            return Verdict.IDLE
-        if obs.twin_sigma < self._last_sigma:
+            return _IDLE
+        if twin_sigma < self._last_sigma:
             # The twin's error only grows between anchorings: a drop is a new anchoring, and
             # residuals from before it belong to the old twin.
             self.reset()
-        self._last_sigma = obs.twin_sigma
+        self._last_sigma = twin_sigma
         r = obs.value - obs.twin
-        if len(self._r) == self.window:
-            self._sum -= self._r[0]
-        self._r.append(r)
-        self._sum += r
-        if len(self._r) < self.window:
-            return Verdict.UNKNOWN
-        mean = self._sum / self.window
-        allowed = math.sqrt(obs.twin_sigma**2 + self.sigma**2 / self.window)
-        self.last_ratio = abs(mean) / allowed
-        if self.last_ratio <= 0.5 * self.n_sigma:
+        buf, window = self._r, self.window
+        total = self._sum
+        n = len(buf)
+        if n == window:
+            total -= buf[0]
+        buf.append(r)
+        total += r
+        self._sum = total
+        if n + 1 < window:
+            return _UNKNOWN
+        mean = total / window
+        allowed = math.sqrt(twin_sigma**2 + self.sigma**2 / window)
+        ratio = self.last_ratio = abs(mean) / allowed
+        n_sigma = self.n_sigma
+        if ratio <= 0.5 * n_sigma:
             # Onset: the last time the residual was under half the threshold. A slow drift
             # began about then (it had half its bias at detection); a jump began right after.
             self._small_since = obs.t
-        if self.last_ratio > self.n_sigma:
+        if ratio > n_sigma:
             self.onset = self._small_since
-            return Verdict.FAULT
-        if self.last_ratio > self.vouch_sigmas or obs.twin_sigma > self.vouch_limit:
-            return Verdict.UNKNOWN  # not proven faulty, not evidence of health either
-        return Verdict.OK
+            return _FAULT
+        if ratio > self.vouch_sigmas or twin_sigma > self.vouch_limit:
+            return _UNKNOWN  # not proven faulty, not evidence of health either
+        return _OK
 
 
 class _Slope:
@@ -274,18 +293,22 @@ class _Slope:
 
     def add(self, r: float) -> float | None:
         """Add a sample; the slope (per second) once the window is full, else None."""
-        self._i += 1
-        if len(self._r) == self.n:
-            old = self._r[0]
-            self._s0 -= old
-            self._s1 -= (self._i - self.n) * old
-        self._r.append(r)
-        self._s0 += r
-        self._s1 += self._i * r
-        if len(self._r) < self.n:
+        i = self._i = self._i + 1
+        buf, n = self._r, self.n
+        s0, s1 = self._s0, self._s1
+        full = len(buf) == n
+        if full:
+            old = buf[0]
+            s0 -= old
+            s1 -= (i - n) * old
+        buf.append(r)
+        s0 += r
+        s1 += i * r
+        self._s0, self._s1 = s0, s1
+        if not full and len(buf) < n:
             return None
-        c = self._i - 0.5 * (self.n - 1)
-        return (self._s1 - c * self._s0) * self._scale
+        c = i - 0.5 * (n - 1)
+        return (s1 - c * s0) * self._scale
 
 
 class TwinRate:
@@ -312,28 +335,29 @@ class TwinRate:
         self._clean = True  # nothing to reset until the next comparable sample
 
     def update(self, obs: Observation) -> Verdict:
-        if not math.isfinite(obs.twin_rate_sigma):
+        rate_sigma = obs.twin_rate_sigma
+        if not math.isfinite(rate_sigma):
             if not self._clean:  # every period at rest: reset once
                 self.reset()
             self._since = obs.t
-            return Verdict.IDLE  # not in steady motion: no opinion
+            return _IDLE  # not in steady motion: no opinion
         self._clean = False
         r = obs.value - obs.twin
-        verdict = Verdict.IDLE  # until a window is full
+        verdict = _IDLE  # until a window is full
         ratio = 0.0
         for s in self._slopes:
             slope = s.add(r)
             if slope is None:
                 continue
-            allowed = math.hypot(obs.twin_rate_sigma, self.sigma * s.noise_gain)
+            allowed = math.hypot(rate_sigma, self.sigma * s.noise_gain)
             z = abs(slope) / allowed
-            if z > self.n_sigma and verdict != Verdict.FAULT:
+            if z > self.n_sigma and verdict != _FAULT:
                 # A drift that the slope sees began at the latest at the window's start
                 # (rolling back from there also undoes what it fed).
                 self.onset = max(self._since, obs.t - s.n * self.dt)
-                verdict = Verdict.FAULT
-            elif verdict == Verdict.IDLE:
-                verdict = Verdict.OK
+                verdict = _FAULT
+            elif verdict == _IDLE:
+                verdict = _OK
             ratio = max(ratio, z)
         self.last_ratio = ratio
         return verdict
@@ -358,7 +382,7 @@ class RoughnessDetector:
         self._sum = 0.0
         self._n = 0
         self._start = 0.0
-        self._verdict = Verdict.UNKNOWN
+        self._verdict = _UNKNOWN
         self.onset = 0.0
         self.last_ratio = 0.0
 
@@ -371,20 +395,21 @@ class RoughnessDetector:
     def update(self, obs: Observation) -> Verdict:
         if not obs.steady:
             self.reset()
-            return Verdict.IDLE
+            return _IDLE
         x = self._x
         x.append(obs.value - obs.twin if self.on_residual else obs.value)
         if len(x) < 3:
             return self._verdict
         d = x[2] - 2.0 * x[1] + x[0]
-        if self._n == 0:
+        n = self._n
+        if n == 0:
             self._start = obs.t
-        self._sum += d * d
-        self._n += 1
-        if self._n >= self.block:
-            self.last_ratio = self._sum / self._n / (6.0 * self.sigma**2)
-            self._verdict = Verdict.FAULT if self.last_ratio > self.threshold else Verdict.OK
-            if self._verdict == Verdict.FAULT:
+        total = self._sum = self._sum + d * d
+        n = self._n = n + 1
+        if n >= self.block:
+            self.last_ratio = total / n / (6.0 * self.sigma**2)
+            self._verdict = _FAULT if self.last_ratio > self.threshold else _OK
+            if self._verdict == _FAULT:
                 self.onset = self._start
             self._sum = 0.0
             self._n = 0

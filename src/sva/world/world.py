@@ -80,6 +80,13 @@ class World:
             "motor_speed": self.speed_sensor}
         self.plant: PlantState = self.model.initial_state(0.0, preloaded=cfg.start_preloaded)
         self._outputs: PlantOutputs = self.model.outputs(self.plant)
+        # Read every period: the configuration's values as plain attributes.
+        self._current_noise = sc.motor_current_noise
+        self._oil_temperature = cfg.plant.environment.oil_temperature
+        # The drive as the plant's input, kept while the firmware sends the same command
+        # object (at rest it sends one constant hold command for seconds on end).
+        self._drive: DriveCommand | None = None
+        self._input = PlantInput()
 
     @property
     def t(self) -> float:
@@ -91,16 +98,19 @@ class World:
         return self._sample(0.0)
 
     def exchange(self, drive: DriveCommand, dt: float) -> Readings:
-        u = PlantInput._make(drive)
+        if drive is not self._drive:
+            self._drive, self._input = drive, PlantInput._make(drive)
+        u = self._input
         m = self.model
         s = self.plant
-        h = dt / self.n_sub
+        n_sub = self.n_sub
+        h = dt / n_sub
         omega_sum = 0.0
-        for _ in range(self.n_sub):
+        for _ in range(n_sub):
             s = step(s, u, m, h)
             omega_sum += s.omega
         self.plant = s
-        return self._sample(self.speed_sensor.read(omega_sum / self.n_sub, s.t))
+        return self._sample(self.speed_sensor.read(omega_sum / n_sub, s.t))
 
     def _sample(self, omega_meas: float) -> Readings:
         s = self.plant
@@ -109,7 +119,7 @@ class World:
         self._outputs = out
         pos_s, tq_s = self._position_sensor, self._torque_sensor
         pa, pb, ps, pc = self.pressure_sensors
-        current_noise = self.config.sensors.motor_current_noise
+        current_noise = self._current_noise
         if pos_s.fault is None and tq_s.fault is None and pa.fault is None \
                 and pb.fault is None and ps.fault is None and pc.fault is None:
             # No fault anywhere (the common case): the seven draws at once, in the order
@@ -122,7 +132,7 @@ class World:
                 pb.adc(out.p_b / BAR + pb.noise_std * z[3]),
                 ps.adc(out.p_s / BAR + ps.noise_std * z[4]),
                 pc.adc(out.p_comp / BAR + pc.noise_std * z[5]), omega_meas,
-                s.current + current_noise * z[6], self.config.plant.environment.oil_temperature)
+                s.current + current_noise * z[6], self._oil_temperature)
         pos = pos_s.read(math.degrees(out.angle), t)
         tq = tq_s.read(out.stem_torque, t)
         # Positional (the field order of Readings): cheaper than keywords, every period. The
@@ -130,8 +140,7 @@ class World:
         return Readings(
             t, pos, tq, pa.read(out.p_a / BAR, t), pb.read(out.p_b / BAR, t),
             ps.read(out.p_s / BAR, t), pc.read(out.p_comp / BAR, t), omega_meas,
-            s.current + current_noise * self._noise.normal(),
-            self.config.plant.environment.oil_temperature)
+            s.current + current_noise * self._noise.normal(), self._oil_temperature)
 
     # ---- the plant changing under the firmware (wear, leaks, a jam: simulation only) -------
     def set_plant(self, params: PlantParams) -> None:
@@ -145,6 +154,7 @@ class World:
         """
         self.model = PlantModel(params)
         self.config = dataclasses.replace(self.config, plant=params)
+        self._oil_temperature = params.environment.oil_temperature
         self._outputs = self.model.outputs(self.plant)
 
     # ---- truth -----------------------------------------------------------------------------
