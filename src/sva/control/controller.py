@@ -69,7 +69,9 @@ class PositionController:
             want = self.profile(error)
             step = max(-self.ramp, min(self.ramp, want - self.command))
             self.command += step
-            return ControlOutput(DriveCommand(omega_cmd=self.command, blocking_open=True), False)
+            # (omega_cmd, blocking_open) positional: every period of a stroke, and a
+            # NamedTuple's keyword constructor costs several times more.
+            return ControlOutput(DriveCommand(self.command, True), False)
         self.command = 0.0
         if state == _PRELOADING:
             return ControlOutput(DriveCommand(omega_cmd=p.preload_speed_rpm * RPM, preload=True),

@@ -18,6 +18,9 @@ from sva.profile import State
 S = State
 STROKE_STATES = (S.S9_CLOSING, S.S10_OPENING)
 REST_STATES = (S.S4_CLOSED, S.S5_OPEN, S.S6_HOLDING, S.S8_SAFE, S.S11_FAULT)
+# rest_events() runs every period at rest: its states as constants (an enum member looked up
+# on its class costs ~75 ns in CPython 3.11).
+_INITIALISING, _PRELOADING, _ESD = S.S2_INITIALISING, S.S3_PRELOADING, S.S7_ESD
 
 
 class Stall(Enum):
@@ -83,16 +86,16 @@ class Supervisor:
         """Events of the states that are not strokes."""
         c = self.config.controller
         closed = feedback <= c.close_target_deg + c.closed_tolerance_deg
-        if state == S.S2_INITIALISING:
+        if state == _INITIALISING:
             if age >= c.init_time and closed and self.settled():
                 return [Event.INIT_OK]
             if age >= c.esd_timeout:
                 return [Event.INIT_FAILED]
-        elif state == S.S3_PRELOADING:
+        elif state == _PRELOADING:
             if r.p_spring * BAR >= self.config.plant.preloaded_pressure:
                 return [Event.PRELOADED]
             if age >= c.preload_timeout:
                 return [Event.PRELOAD_TIMEOUT]
-        elif state == S.S7_ESD and age >= c.esd_min_time and closed and self.settled():
+        elif state == _ESD and age >= c.esd_min_time and closed and self.settled():
             return [Event.CLOSED_BY_SPRING]
         return []

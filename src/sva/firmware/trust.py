@@ -109,6 +109,10 @@ class Trust:
         # The detectors the trust rules talk to, found once (they are consulted every period).
         self._agreements = {name: _find(ch, TwinAgreement) for name, ch in channels.items()}
         self._rest = _find(channels["position"], RestCusum)
+        self._pos_ch, self._tq_ch = channels["position"], channels["torque"]
+        self._pos_agreement = self._agreements["position"]
+        self._tq_agreement = self._agreements["torque"]
+        self._hydraulic_sigma = (math.nan, math.nan, 0.0)  # (arm, model error) -> sigma
         self.est_open, self.est_close, self.est_friction = estimators
         self._push = push_parameters
         self.uncertainty = TwinUncertainty(cfg.detector.twin_model_error)
@@ -146,11 +150,16 @@ class Trust:
         kinematics modules, and its std: what the torque sensor must agree with. It holds
         everywhere, seats, stalls and jams included, because it measures the same physical
         torque (the load model does not know a jam)."""
-        arm = self.twin.kin.arm(self.twin.x)
-        area = self.twin.area
+        twin = self.twin
+        arm = twin.kin.arm(twin.x)
+        area = twin.area
         torque = area * (r.p_a - r.p_b) * BAR * arm
-        sigma = math.hypot(area * arm * BAR * math.sqrt(2.0) * self._sigma_p,
-                           self.config.detector.twin_torque_error_nm)
+        # The std depends on the arm only (constant for a rack and pinion): kept per arm.
+        error = self.config.detector.twin_torque_error_nm
+        last_arm, last_error, sigma = self._hydraulic_sigma
+        if arm != last_arm or error != last_error:
+            sigma = math.hypot(area * arm * BAR * math.sqrt(2.0) * self._sigma_p, error)
+            self._hydraulic_sigma = (arm, error, sigma)
         return torque, sigma
 
     def twin_rate_sigma(self, r: Readings, twin_deg: float, torque_gap: float,
@@ -178,7 +187,7 @@ class Trust:
     def update(self, r: Readings, dt: float, twin_deg: float, twin_torque: float,
                at_rest: bool) -> tuple[float, float]:
         """Both channels' verdicts; returns the position feedback and the reported torque."""
-        pos_ch, tq_ch = self.channels["position"], self.channels["torque"]
+        pos_ch, tq_ch = self._pos_ch, self._tq_ch
         # The stuck detector compares the sensor's motion with the twin's modelled motion, but
         # not while the pressures say the valve is stalled: a jammed valve is not a sensor fault.
         path = self.twin.path_deg
@@ -199,11 +208,15 @@ class Trust:
             self._limit_vouching(pos_ch, event, r.position - twin_deg)
         if tq_ch.new_fault is not None:
             self._limit_vouching(tq_ch, tq_ch.new_fault, r.torque - hydraulic)
-        block = self.config.detector.roughness_block
+        # Healthy: no offset to remember (the common case, first).
+        if not pos_ch.faulty:
+            self._pos_agreement.vouch_limit = math.inf
+        if not tq_ch.faulty:
+            self._tq_agreement.vouch_limit = math.inf
         for ch in (pos_ch, tq_ch):
-            if not ch.faulty:  # healthy: no offset to remember (the common case, first)
-                self._agreements[ch.name].vouch_limit = math.inf
+            if not ch.faulty:
                 continue
+            block = self.config.detector.roughness_block
             since = ch.events[-1].t if ch.events else t
             still_rough = ch.verdicts.get("noise") == Verdict.FAULT and t - since > 1.5 * block
             if ch.tripped & _GROSS or still_rough:

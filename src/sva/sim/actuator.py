@@ -106,7 +106,8 @@ class Actuator:
         every period and takes whole samples at the trace's resolution)."""
         fw = self.firmware
         world = self.world
-        fw.advance(world.exchange(fw.drive, self.dt), self.dt)
+        dt = self.dt
+        fw.advance(world.exchange(fw.drive, dt), dt)
         rec = self._stroke
         if rec is not None:
             position = world.position

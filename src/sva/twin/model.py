@@ -284,10 +284,11 @@ class DigitalTwin:
         return math.degrees(self.kin.angle(self.x))
 
     def outputs(self) -> TwinOutputs:
-        arm = self.kin.arm(self.x)
-        # at rest the stem carries the trapped pressure
-        torque = self.load_torque(self.speed) if self.speed != 0.0 else self.dp * self.area * arm
-        return TwinOutputs(self.angle, self.speed, torque, torque / (self.area * arm), self.flow)
+        x, kin, speed, area = self.x, self.kin, self.speed, self.area
+        arm = kin.arm(x)
+        # at rest the stem carries the trapped pressure (dp * area * arm)
+        torque = self.load_torque(speed) if speed != 0.0 else (self.p_a - self.p_b) * area * arm
+        return TwinOutputs(kin.angle(x), speed, torque, torque / (area * arm), self.flow)
 
     def anchor(self, angle_deg: float) -> None:
         """Align the twin's position with a trusted measurement (valve at rest, sensor healthy)."""
