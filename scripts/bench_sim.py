@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark: how much faster than real time svasim runs, and a sweep's throughput.
 
-    .venv/bin/python scripts/bench_sim.py [--base DIR] [--repeat 3] [--rounds 2]
+    .venv/bin/python scripts/bench_sim.py [--base DIR] [--mypyc] [--repeat 3] [--rounds 2]
                                           [--no-sweep] [paper-1 healthy-1h ...]
 
 Every figure is measured in this one run, side by side:
@@ -13,7 +13,11 @@ Every figure is measured in this one run, side by side:
   actuator's construction in a fresh process (the detector design it computes once);
 * a small sweep (``--sweep-runs`` runs of ``--sweep-duration`` s of paper-1) with
   ``--jobs`` 1 and 2: simulated hours per wall hour, pool start and every run included
-  (the simulation's modules imported before the clock starts).
+  (the simulation's modules imported before the clock starts);
+* with ``--mypyc``, a third tree: a copy of this one in a temporary directory whose per-period
+  modules (:data:`MYPYC_MODULES`, the same source) are compiled to C extensions by mypyc (it
+  comes with mypy; it needs a C compiler). It measures what compiling would give; the project
+  itself runs as pure Python, and nothing compiled is kept.
 
 On a loaded machine the absolute figures are noisy: read the ratios of the same round.
 """
@@ -24,6 +28,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -32,6 +37,18 @@ from pathlib import Path
 from typing import Any
 
 HERE = Path(__file__).resolve().parent.parent
+
+#: What runs every control period (plant, sensors, firmware, twin, detectors, run loop): the
+#: modules ``--mypyc`` compiles. The rest (configuration, estimators' filterpy calls, report
+#: building) stays interpreted.
+MYPYC_MODULES = (
+    "sva/plant/model.py", "sva/plant/kinematics.py", "sva/plant/friction.py",
+    "sva/plant/load.py", "sva/redundancy/detectors.py", "sva/redundancy/manager.py",
+    "sva/redundancy/residual.py", "sva/world/sensors.py", "sva/world/world.py",
+    "sva/twin/model.py", "sva/firmware/firmware.py", "sva/firmware/trust.py",
+    "sva/firmware/supervision.py", "sva/control/controller.py", "sva/control/fsm.py",
+    "sva/sim/actuator.py", "sva/sim/runner.py", "sva/sim/report.py",
+)
 
 #: Run in a child with PYTHONPATH=<tree>/src: the same code measures either tree.
 CHILD = r"""
@@ -89,6 +106,18 @@ def _child(tree: Path, code: str, *args: str) -> dict[str, Any]:
     return dict(json.loads(out.stdout.strip().splitlines()[-1]))
 
 
+def build_mypyc(tmp: Path) -> Path:
+    """A copy of this tree's src/ under ``tmp`` with :data:`MYPYC_MODULES` compiled in place;
+    returns the tree (``tmp``, holding ``src``). Takes a minute or two."""
+    src = tmp / "src"
+    shutil.copytree(HERE / "src", src, ignore=shutil.ignore_patterns("__pycache__"))
+    # The project's mypy settings that matter here (pyproject.toml: untyped scipy, filterpy).
+    (src / "mypy.ini").write_text("[mypy]\nignore_missing_imports = True\n", encoding="utf-8")
+    subprocess.run([sys.executable, "-m", "mypyc", *MYPYC_MODULES], cwd=src, check=True,
+                   capture_output=True, text=True, timeout=1800)
+    return tmp
+
+
 def bench_runs(trees: dict[str, Path], names: list[str], repeat: int, rounds: int
                ) -> list[dict[str, Any]]:
     rows = []
@@ -99,7 +128,8 @@ def bench_runs(trees: dict[str, Path], names: list[str], repeat: int, rounds: in
                 rows.append({"scenario": name, "tree": label, "round": rnd, **r,
                              "rtf_wall": r["duration_s"] / r["wall_s"],
                              "rtf_cpu": r["duration_s"] / r["cpu_s"],
-                             "us_per_step": 1e6 * r["wall_s"] / r["steps"]})
+                             "us_per_step": 1e6 * r["wall_s"] / r["steps"],
+                             "cpu_us_per_step": 1e6 * r["cpu_s"] / r["steps"]})
     return rows
 
 
@@ -115,19 +145,23 @@ def _print(rows: list[dict[str, Any]], sweep: dict[str, Any] | None, repeat: int
     print(f"python {sys.version.split()[0]} on {platform.machine()}, {os.cpu_count()} cores; "
           f"median of {repeat} runs per process")
     print(f"{'scenario':12s} {'tree':6s} {'round':>5s} {'wall s':>7s} {'cpu s':>7s} "
-          f"{'x real time':>11s} {'x (cpu)':>8s} {'us/period':>9s} {'setup s':>8s}")
+          f"{'x real time':>11s} {'x (cpu)':>8s} {'us/period':>9s} {'cpu us':>7s} "
+          f"{'setup s':>8s}")
     for r in rows:
         print(f"{r['scenario']:12s} {r['tree']:6s} {r['round']:5d} {r['wall_s']:7.2f} "
               f"{r['cpu_s']:7.2f} {r['rtf_wall']:11.0f} {r['rtf_cpu']:8.0f} "
-              f"{r['us_per_step']:9.1f} {r['setup_s']:8.2f}")
-    trees = sorted({r["tree"] for r in rows})
-    if "base" in trees:
-        print("speed-up (base cpu / this cpu, same round):")
+              f"{r['us_per_step']:9.1f} {r['cpu_us_per_step']:7.1f} {r['setup_s']:8.2f}")
+    trees = {r["tree"] for r in rows}
+    # (numerator tree, denominator tree): CPU time ratios, same scenario and round
+    for slow, fast in (("base", "this"), ("this", "mypyc")):
+        if slow not in trees or fast not in trees:
+            continue
+        print(f"speed-up ({slow} cpu / {fast} cpu, same round):")
         for name in dict.fromkeys(r["scenario"] for r in rows):
             ratios = []
             for rnd in sorted({r["round"] for r in rows}):
                 by = {r["tree"]: r for r in rows if r["scenario"] == name and r["round"] == rnd}
-                ratios.append(by["base"]["cpu_s"] / by["this"]["cpu_s"])
+                ratios.append(by[slow]["cpu_s"] / by[fast]["cpu_s"])
             print(f"  {name:12s} " + "  ".join(f"{x:.2f}x" for x in ratios)
                   + f"  (median {statistics.median(ratios):.2f}x)")
     if sweep:
@@ -145,6 +179,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--base", type=Path, help="another checkout to measure alongside")
     p.add_argument("--no-sweep", action="store_true")
+    p.add_argument("--mypyc", action="store_true",
+                   help="also measure a copy of this tree with the per-period modules "
+                        "compiled by mypyc (in a temporary directory)")
     p.add_argument("--sweep-runs", type=int, default=8)
     p.add_argument("--sweep-duration", type=float, default=60.0)
     p.add_argument("--json", action="store_true")
@@ -154,7 +191,10 @@ def main(argv: list[str] | None = None) -> int:
         if not (args.base / "src" / "sva").is_dir():
             p.error(f"--base {args.base}: no src/sva there")
         trees = {"base": args.base.resolve(), "this": HERE}
-    rows = bench_runs(trees, args.scenarios, args.repeat, args.rounds)
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.mypyc:
+            trees["mypyc"] = build_mypyc(Path(tmp))
+        rows = bench_runs(trees, args.scenarios, args.repeat, args.rounds)
     sweep = None if args.no_sweep else bench_sweep(args.sweep_runs, args.sweep_duration)
     if args.json:
         print(json.dumps({"python": sys.version.split()[0], "machine": platform.machine(),
