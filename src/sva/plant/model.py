@@ -245,32 +245,13 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
     :meth:`PlantModel.held`: a cache of this function's own intermediate values, so the
     result is the same number for number.)
     """
-    # Motor: exact update of the first-order speed loop.
-    wc = 0.0
-    powered = u.powered
-    if powered:
-        wc = min(max(u.omega_cmd, -m.omega_max), m.omega_max)
-    decay = m.decays.get(dt)
-    if decay is None:
-        decay = m.decays[dt] = math.exp(-dt / m.tau)
-    omega0 = s.omega
-    omega = wc + (omega0 - wc) * decay
-    alpha = (omega - omega0) / dt
-
+    omega, alpha = _motor(s.omega, u, m, dt)
     x, v = s.x, s.v
     blocking, preload = u.blocking_open, u.preload
-    if v == 0.0 and not blocking and not preload and powered and u.solenoid_energised:
-        # The valve block holds the cylinder and the piston is still (most of a dwell): no
-        # pump flow and no conductance (the topology is all zeros, the quiescent case below),
-        # so the only question is whether the trapped pressures break the static friction.
-        # Their force is that of the unchanged oil at the unchanged x: memoised.
-        force, theta, arm, running = m.held(x, s.m_a, s.m_b)
-        f_static = friction.breakaway_friction(running, m.breakaway_ratio, s.rest,
-                                               m.dwell_time_constant) / arm
-        if force <= f_static:
-            return _state(s.t + dt, x, 0.0, s.m_a, s.m_b, s.m_s, omega,
-                          _current(m, omega, alpha, 0.0), s.rest + dt, s.m_comp,
-                          s.displaced, s.leaked)
+    if v == 0.0 and not blocking and not preload and u.powered and u.solenoid_energised:
+        held = _held(s, m, dt, omega, alpha)
+        if held is not None:
+            return held
 
     area = m.area
     va = m.v0 + area * x
@@ -335,6 +316,35 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
     leaked = s.leaked + dt * abs(q_ab)
     return _state(s.t + dt, x_new, v_new, m_a, m_b, m_s, omega,
                   _current(m, omega, alpha, dp_pump), rest, m_comp, displaced, leaked)
+
+
+def _motor(omega0: float, u: PlantInput, m: PlantModel, dt: float) -> tuple[float, float]:
+    """Motor: exact update of the first-order speed loop; (omega, its mean acceleration)."""
+    wc = 0.0
+    if u.powered:
+        wc = min(max(u.omega_cmd, -m.omega_max), m.omega_max)
+    decay = m.decays.get(dt)
+    if decay is None:
+        decay = m.decays[dt] = math.exp(-dt / m.tau)
+    omega = wc + (omega0 - wc) * decay
+    return omega, (omega - omega0) / dt
+
+
+def _held(s: PlantState, m: PlantModel, dt: float, omega: float, alpha: float
+          ) -> PlantState | None:
+    """The step of a piston held still by the valve block (most of a dwell), or None if the
+    trapped pressures break the static friction (then the full step follows).
+
+    Held (blocking closed, no preload, spring held, powered): no pump flow and no
+    conductance, the quiescent case of :func:`step` with a topology of zeros. The force of
+    the unchanged oil at the unchanged x is memoised (:meth:`PlantModel.held`)."""
+    force, _theta, arm, running = m.held(s.x, s.m_a, s.m_b)
+    f_static = friction.breakaway_friction(running, m.breakaway_ratio, s.rest,
+                                           m.dwell_time_constant) / arm
+    if not force <= f_static:  # (not '>': a NaN force takes the full step, as before)
+        return None
+    return _state(s.t + dt, s.x, 0.0, s.m_a, s.m_b, s.m_s, omega,
+                  _current(m, omega, alpha, 0.0), s.rest + dt, s.m_comp, s.displaced, s.leaked)
 
 
 def _state(*fields: float) -> PlantState:
