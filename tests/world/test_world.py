@@ -94,3 +94,18 @@ def test_a_broken_coupling_stops_the_valve_but_not_the_motor() -> None:
         r = w.exchange(OPEN, 0.01)
     assert w.plant.x == x0 and r.motor_speed == pytest.approx(3000 * RPM, rel=0.01)
     assert r.p_a - r.p_comp < 1.0  # bar: no pressure built up
+
+
+def test_a_kept_drive_command_and_a_fresh_equal_one_give_the_same_readings() -> None:
+    """The world keeps the plant input while the firmware sends the same command object;
+    a new command (equal or not) is taken as it comes."""
+    kept, fresh = World(ActuatorConfig(seed=9)), World(ActuatorConfig(seed=9))
+    schedule = [OPEN] * 150 + [IDLE] * 100 + [OPEN] * 50
+    for drive in schedule:
+        assert kept.exchange(drive, 0.01) == fresh.exchange(DriveCommand(*drive), 0.01)
+    assert kept.plant == fresh.plant and kept.position > 5.0
+    # a different command after a kept one is applied at once
+    moved = kept.position
+    for _ in range(20):
+        kept.exchange(DriveCommand(omega_cmd=-3000 * RPM, blocking_open=True), 0.01)
+    assert kept.position < moved
