@@ -41,6 +41,8 @@ waiting (fault S11, ESD); 130 interrupted while waiting.
 from __future__ import annotations
 
 import argparse
+import atexit
+import gc
 import json
 import logging
 import math
@@ -419,6 +421,12 @@ def _run_monitor(master: SvaMaster, args: argparse.Namespace) -> int:
 #: Sub-commands that decode the TPDOs with the EDS's mapping, checked by the frames (no SDO
 #: read of the configuration; see sva.master.pdo.TpdoReceiver.assume_defaults).
 _EDS_MAPPING_COMMANDS = frozenset({"status", "monitor"})
+#: The notifier's receive timeout (s) for the commands that end within seconds: closing the
+#: master waits for the notifier thread's pending receive, which begins just after the last
+#: frame the command waited for (50 ms, a third of ``status``, at canopen's usual cycle).
+#: ``monitor`` runs for minutes and keeps :data:`MONITOR_NOTIFIER_CYCLE`.
+NOTIFIER_CYCLE = 0.005
+MONITOR_NOTIFIER_CYCLE = 0.05
 
 
 def _run_fault(master: SvaMaster, args: argparse.Namespace) -> int:
@@ -922,8 +930,9 @@ def _run(bus: can.BusABC, spec: BusSpec, args: argparse.Namespace) -> int:
         if raw is not None:
             return raw(bus, args)
         mapping = "eds" if args.command in _EDS_MAPPING_COMMANDS else "check"
+        cycle = MONITOR_NOTIFIER_CYCLE if args.command == "monitor" else NOTIFIER_CYCLE
         with SvaMaster(bus, args.node_id, args.eds, sdo_timeout=args.sdo_timeout,
-                       pdo_mapping=mapping) as master:
+                       pdo_mapping=mapping, notifier_cycle=cycle) as master:
             return _RUNNERS[args.command](master, args)
     except CommandRefused as exc:
         return fail(EXIT_REFUSED, f"{args.command} refused by node 0x{args.node_id:02X}: "
@@ -945,8 +954,24 @@ def _run(bus: can.BusABC, spec: BusSpec, args: argparse.Namespace) -> int:
         return fail(EXIT_INTERRUPTED, "interrupted")
 
 
+def _no_collection_at_exit() -> None:
+    """Have the interpreter skip its garbage collection at exit (:func:`gc.freeze` as the
+    last ``atexit`` call: the collector then ignores every object that exists).
+
+    That collection walks all the objects of the ~600 modules a command imports (python-can,
+    canopen, asyncio, ...) and takes 30-40 ms here, a seventh of ``svamaster status`` as a
+    process, to free memory the operating system takes back anyway. Objects are still
+    released by their reference counts as the modules are torn down; only cycles are left to
+    the end of the process. svamaster shuts its bus down itself (see :func:`main`), so no
+    resource waits for a cycle's finaliser. In-process callers (tests) keep their collector
+    until their own exit."""
+    atexit.unregister(gc.freeze)  # once, however often main() runs in one process
+    atexit.register(gc.freeze)
+
+
 @pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
+    _no_collection_at_exit()
     parser = build_parser()
     args = parser.parse_args(argv)
     configure_logging(args)
