@@ -14,8 +14,10 @@ Starts ``svahub --port 0`` and ``svanode --node-id 0x20 --params none`` as proce
 * as a process (``python -m sva.cli.svamaster status``): what a person waits for, with the
   interpreter start, the imports and the exit.
 
-Variants: ``status`` (2 SDO reads + the objects of the TPDOs not seen within 50 ms and not
-answering the remote request that follows within 100 ms),
+Variants: ``status`` (2 SDO reads; TPDO1, 100 ms event timer, waited for up to 100 ms from
+when the master starts listening; TPDO2 and TPDO3, 1 s at rest, asked for at once by a
+remote request; the objects of a TPDO that answered neither within 100 ms are read by SDO),
+``status --pdo-window 0`` (every TPDO asked for at once: 3 remote requests),
 ``status --pdo-window 1.1`` (waits for the 1 s event timers of TPDO2 and TPDO3 instead),
 ``status --estimates`` (the twin's estimates too: 9 reads more) and, with ``--old-src``
 (default ``/work/main/src`` when it exists), ``status`` of that source tree: the code before
@@ -198,6 +200,7 @@ def _process_run(variant: Variant, url: str, env: dict[str, str]) -> float:
 
 def _variants(old_src: str | None) -> list[Variant]:
     variants = [Variant("status", SRC, ["status"]),
+                Variant("status --pdo-window 0", SRC, ["status", "--pdo-window", "0"]),
                 Variant("status --pdo-window 1.1", SRC, ["status", "--pdo-window", "1.1"]),
                 Variant("status --estimates", SRC, ["status", "--estimates"])]
     if old_src:

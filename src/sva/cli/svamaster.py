@@ -95,8 +95,9 @@ EXIT_TIMEOUT = 4
 EXIT_UNEXPECTED = 5
 EXIT_INTERRUPTED = 130
 
-#: How long ``status`` waits for the TPDOs before it reads the objects of the missing ones.
-STATUS_PDO_WINDOW = 0.05
+#: How long (s, from when the master starts listening) ``status`` waits for the TPDOs that
+#: come on their own within it (TPDO1: 100 ms event timer); it asks for the others at once.
+STATUS_PDO_WINDOW = 0.1
 S = State
 _MOVING_FAILURES = frozenset({S.S11_FAULT, S.S7_ESD, S.S8_SAFE})
 #: command word -> (command, states that complete it, states that fail it)
@@ -252,9 +253,11 @@ def _add_status_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]
                    help="check the TPDO mapping entry by entry (17 SDO reads) instead of by "
                         "the frames' lengths")
     p.add_argument("--pdo-window", type=_non_negative_float, default=STATUS_PDO_WINDOW,
-                   metavar="S", help="wait up to S s for every TPDO before reading the objects "
-                   f"of the missing ones by SDO (default {STATUS_PDO_WINDOW:g}; 0.6 waits for "
-                   "TPDO2's 500 ms event timer)")
+                   metavar="S", help="wait up to S s for the TPDOs whose event timer is at most "
+                   "S, ask for the others by remote request at once (and for those not come "
+                   "within S), read the objects of any that did not answer by SDO (default "
+                   f"{STATUS_PDO_WINDOW:g}: TPDO1's 100 ms; 1.1 waits for TPDO2's and "
+                   "TPDO3's 1 s)")
     p = sub.add_parser("monitor", parents=data, help="live process data from the PDOs, one "
                        "row per sample of the device")
     p.add_argument("--duration", type=_positive_float, metavar="S",

@@ -201,6 +201,7 @@ class TpdoReceiver:
         self._assumed = False
         self._mismatch: str | None = None
         self._watched: list[int] = []  # default COB-IDs of the TPDOs the EDS disables
+        self._installed_at = 0.0
 
     # -- configuration state ---------------------------------------------------------------
     @property
@@ -233,6 +234,12 @@ class TpdoReceiver:
         says the device still has it, else the full configuration read by SDO."""
         if self._stale:
             self.read_configuration(quick=True)
+
+    @property
+    def installed_at(self) -> float:
+        """:func:`time.monotonic` when the mapping in use was installed: the frames
+        :meth:`ProcessImage.frames` counts came since (or queued on the bus before)."""
+        return self._installed_at
 
     def layouts(self) -> list[TpdoLayout]:
         return sorted(self._layouts.values(), key=lambda lay: lay.number)
@@ -322,6 +329,7 @@ class TpdoReceiver:
                         ", ".join(key_text(key) for key, _ in fields))
         self._image.keep_only({key for lay in layouts.values() for key in lay.keys})
         self._layouts = layouts
+        self._installed_at = time.monotonic()
         self._stale = False
 
     def detach(self, network: canopen.Network, node: canopen.RemoteNode) -> None:

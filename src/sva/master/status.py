@@ -8,12 +8,14 @@ the device's error history are parameters and always read by SDO (2 reads, plus 
 entry of the history); the twin's parameter estimates (9 objects) only when asked for, and
 then from a TPDO where one carries them.
 
-``svamaster status`` (see :meth:`StatusReader.status` with ``pdo_window``): a TPDO that has
-not come within the window (at rest TPDO2, state and flags, and TPDO3, the twin, come once a
-second) is asked for by a remote request (CiA 301 RTR, one frame each, no SDO transfer) and
-waited for up to :data:`RTR_WINDOW` more; only the objects of those that still did not come
-(a device that does not answer remote requests, a request inside the TPDO's inhibit time
-that ends too late) are read by SDO.
+``svamaster status`` (see :meth:`StatusReader.status` with ``pdo_window``): the TPDOs that
+come on their own within the window (counted from when the master started listening: an
+event timer at most the window, TPDO1's 100 ms) are waited for; the others (at rest TPDO2,
+state and flags, and TPDO3, the twin, come once a second) are asked for at once by a remote
+request (CiA 301 RTR, one frame each, no SDO transfer), and so is one of the first kind that
+has not come by the end of the window; each request is waited for up to :data:`RTR_WINDOW`.
+Only the objects of those that still did not come (a device that does not answer remote
+requests, a request inside the TPDO's inhibit time that ends too late) are read by SDO.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 
-from sva.master.pdo import ProcessImage, TpdoReceiver
+from sva.master.pdo import ProcessImage, TpdoLayout, TpdoReceiver
 from sva.master.records import (
     KEY_POSITION,
     KEY_POSITION_FLAGS,
@@ -46,10 +48,13 @@ from sva.profile import Cia301, Obj, Sva
 
 __all__ = ["RTR_WINDOW", "StatusReader"]
 
-#: How long (s) the status waits for the TPDOs it asked for by remote request: the node
-#: answers at once, or when the TPDO's inhibit time ends (TPDO3's is 200 ms: a TPDO3 sent
-#: less than 100 ms before the request comes too late and its 2 objects are read by SDO).
+#: How long (s) the status waits for a TPDO it asked for by remote request (or to the end of
+#: the PDO window, whichever is later): the node answers at once, or when the TPDO's inhibit
+#: time ends (TPDO3's is 200 ms: a TPDO3 sent less than 100 ms before the request comes too
+#: late and its 2 objects are read by SDO).
 RTR_WINDOW = 0.1
+#: Transmission types whose TPDO the event timer sends (CiA 301: event-driven).
+_EVENT_DRIVEN = frozenset({254, 255})
 
 #: What the status shows, and whether it may be read by SDO when unmapped.
 _STATUS_KEYS: tuple[tuple[ObjectKey, bool], ...] = (
@@ -106,27 +111,42 @@ class StatusReader:
         return (self.estimates() if estimates else None,
                 int(self._sdo.get(Cia301.ERROR_REGISTER)), self.error_history())
 
-    def _wait_for_pdos(self, window: float) -> None:
-        """Wait up to ``window`` s until every enabled TPDO was received once, or until the
+    def _collect_pdos(self, window: float, rtr_window: float) -> None:
+        """Every enabled TPDO once, or what of them comes in time (see the module's
+        docstring): those :func:`_comes_within` the window are waited for until
+        ``window`` s after the mapping was installed, the others are asked for by remote
+        request at once, those of the first kind still missing then are asked for at the
+        end of the window; a request is waited for until ``rtr_window`` s after it was sent
+        or the end of the window, whichever is later. Ends as soon as every TPDO came, or
+        when the frames show that the device does not have the mapping in use."""
+        receiver = self._receiver
+        if receiver.stale:
+            return
+        end = receiver.installed_at + window
+        asked = receiver.remote_request(
+            [lay for lay in self._missing() if not _comes_within(lay, window)])
+        asked_at = time.monotonic()
+        self._wait([lay.cob_id for lay in receiver.layouts()], end - asked_at)
+        late = receiver.remote_request(
+            [lay for lay in self._missing() if lay.cob_id not in asked])
+        if late:
+            asked_at = time.monotonic()
+            asked += late
+        if asked:
+            self._wait(asked, asked_at + rtr_window - time.monotonic())
+
+    def _missing(self) -> list[TpdoLayout]:
+        """The enabled TPDOs not received since the mapping was installed."""
+        return [lay for lay in self._receiver.layouts() if not self._image.frames(lay.cob_id)]
+
+    def _wait(self, cob_ids: list[int], timeout: float) -> None:
+        """Wait up to ``timeout`` s until a frame of each of ``cob_ids`` came, or until the
         frames showed that the device does not have the mapping in use."""
         receiver, image = self._receiver, self._image
-        cob_ids = [lay.cob_id for lay in receiver.layouts()]
         with image.cond:
             image.cond.wait_for(
-                lambda: receiver.stale or all(image.frames(c) for c in cob_ids), window)
-
-    def _ask_for_missing(self, window: float) -> None:
-        """Remote requests for the enabled TPDOs not received yet, then wait up to
-        ``window`` s for them (as :meth:`_wait_for_pdos`)."""
-        receiver, image = self._receiver, self._image
-        if receiver.stale or window <= 0.0:
-            return
-        asked = receiver.remote_request(
-            [lay for lay in receiver.layouts() if not image.frames(lay.cob_id)])
-        if asked:
-            with image.cond:
-                image.cond.wait_for(
-                    lambda: receiver.stale or all(image.frames(c) for c in asked), window)
+                lambda: receiver.stale or all(image.frames(c) for c in cob_ids),
+                max(0.0, timeout))
 
     def _merged(self, *, fill_missing: bool) -> tuple[ProcessData, list[ObjectKey]]:
         """The process image plus the unmapped status objects, read by SDO now; with
@@ -156,31 +176,40 @@ class StatusReader:
         unmapped status objects; ``estimates`` (default: as ``parameters``) adds the twin's
         estimates.
 
-        With ``pdo_window`` (s), the parameters are read first (their SDO transfers take the
-        time the TPDOs need to come), then the status waits what is left of the window for
-        every enabled TPDO, asks for those that did not come by remote request and waits up
-        to ``rtr_window`` (default :data:`RTR_WINDOW`) for them, and reads the objects of
-        those still missing by SDO: a slow TPDO (TPDO2, 1 s at rest) does not set the time
-        of the call, nor cost SDO reads. Should the frames show that
-        the device has another mapping than the one in use (see
+        With ``pdo_window`` (s), the parameters are read first (their SDO transfers take
+        some of the time the TPDOs need to come), then the status collects the TPDOs as the
+        module's docstring says: it waits up to ``pdo_window`` s from when the mapping was
+        installed for those that come on their own within it (an event timer at most the
+        window), asks at once by remote request for the others and at the end of the window
+        for those still missing, waits up to ``rtr_window`` (default :data:`RTR_WINDOW`)
+        for each request, and reads the objects of those still missing by SDO: a slow TPDO
+        (TPDO2, 1 s at rest) does not set the time of the call, nor cost SDO reads. Should
+        the frames show that the device has another mapping than the one in use (see
         :meth:`~sva.master.pdo.TpdoReceiver.assume_defaults`), the configuration is read
         from the device and the window starts again."""
-        start = time.monotonic()
         params = self._parameters(parameters if estimates is None else estimates) \
             if parameters else None
         if pdo_window is not None:
-            self._wait_for_pdos(max(0.0, pdo_window - (time.monotonic() - start)))
             rtr = RTR_WINDOW if rtr_window is None else rtr_window
-            self._ask_for_missing(rtr)
+            self._collect_pdos(pdo_window, rtr)
             if self._receiver.stale:
                 self._receiver.read_configuration()
-                self._wait_for_pdos(pdo_window)
-                self._ask_for_missing(rtr)
+                self._collect_pdos(pdo_window, rtr)
         elif self._receiver.stale:
             self._receiver.read_configuration()
         merged, by_sdo = self._merged(fill_missing=pdo_window is not None)
         nmt = nmt_state if isinstance(nmt_state, str) else nmt_state()  # after the TPDOs came
         return _status(node_id, nmt, emcy, merged, by_sdo, params)
+
+
+def _comes_within(layout: TpdoLayout, window: float) -> bool:
+    """Whether the TPDO comes on its own within ``window`` s: an event-driven one whose event
+    timer is at most the window. Waiting for any other (an event timer of 1 s at rest, a
+    synchronous TPDO, an event-driven one with no timer that only a change sends) would take
+    the whole window, and a remote request would follow nearly always: it is made at once."""
+    timer = layout.event_timer
+    return (layout.trans_type is None or layout.trans_type in _EVENT_DRIVEN) \
+        and timer is not None and 0 < timer <= window * 1000
 
 
 def _status(node_id: int, nmt_state: str, emcy: tuple[EmcyRecord, ...], merged: ProcessData,
