@@ -254,8 +254,8 @@ def _add_status_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]
                         "the frames' lengths")
     p.add_argument("--pdo-window", type=_non_negative_float, default=STATUS_PDO_WINDOW,
                    metavar="S", help="wait up to S s for the TPDOs whose event timer is at most "
-                   "S, ask for the others by remote request at once (and for those not come "
-                   "within S), read the objects of any that did not answer by SDO (default "
+                   "S, ask for the others by remote request at once (and then for those that "
+                   "did not come), read the objects of any that did not answer by SDO (default "
                    f"{STATUS_PDO_WINDOW:g}: TPDO1's 100 ms; 1.1 waits for TPDO2's and "
                    "TPDO3's 1 s)")
     p = sub.add_parser("monitor", parents=data, help="live process data from the PDOs, one "
