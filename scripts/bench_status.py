@@ -12,7 +12,8 @@ Starts ``svahub --port 0`` and ``svanode --node-id 0x20 --params none`` as proce
 * in-process: in one long-lived child interpreter that imports ``sva.cli.svamaster`` once
   and calls ``main()`` per run (the time of the command itself: bus, EDS, SDO, TPDOs);
 * as a process (``python -m sva.cli.svamaster status``): what a person waits for, with the
-  interpreter start, the imports and the exit.
+  interpreter start, the imports and the exit; also its CPU time (user + system, from
+  ``getrusage``), which other jobs on a loaded machine disturb far less than the wall time.
 
 Variants: ``status`` (2 SDO reads; TPDO1, 100 ms event timer, waited for up to 100 ms from
 when the master starts listening; TPDO2 and TPDO3, 1 s at rest, asked for at once by a
@@ -42,6 +43,7 @@ import argparse
 import contextlib
 import io
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -67,6 +69,7 @@ class Variant:
     in_process_sdo: list[int] = field(default_factory=list)
     process: list[float] = field(default_factory=list)
     process_sdo: list[int] = field(default_factory=list)
+    process_cpu: list[float] = field(default_factory=list)  # user + system time of the child
     remote: int = 0  # remote requests over all its runs
     child: subprocess.Popen[str] | None = None
 
@@ -187,12 +190,20 @@ def _in_process_run(variant: Variant) -> float:
     raise SystemExit(f"{variant.label}: in-process run failed: {line!r}")
 
 
+def _cpu_of_children() -> float:
+    """CPU time (user + system) of the children waited for so far: the hub, the node and the
+    in-process children run on to the end, so a difference is the process run between."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def _process_run(variant: Variant, url: str, env: dict[str, str]) -> float:
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), _cpu_of_children()
     proc = subprocess.run([sys.executable, "-m", "sva.cli.svamaster", *variant.args,
                            "--bus", url], env=env, capture_output=True, text=True,
                           timeout=120, stdin=subprocess.DEVNULL)
     elapsed = time.perf_counter() - start
+    variant.process_cpu.append(_cpu_of_children() - cpu)
     if proc.returncode != 0:
         raise SystemExit(f"{variant.label} failed ({proc.returncode}): {proc.stderr}")
     return elapsed
@@ -216,6 +227,7 @@ def _bench(url: str, variants: list[Variant], counter: SdoCounter, runs: int,
             v.child = stack.enter_context(_process(
                 [__file__, "--child", url, "--", *v.args], envs[v.label]))
             _process_run(v, url, envs[v.label])  # warms the bytecode cache; not counted
+            v.process_cpu.clear()
             _in_process_run(v)  # the child's imports; not counted
         _quiet_count(counter)
         counter.take_remote()
@@ -238,15 +250,17 @@ def _p90(values: list[float]) -> float:
 
 def _report(variants: list[Variant], runs: int) -> None:
     print(f"\n{runs} runs each, interleaved; times in ms (median / p90), SDO requests counted "
-          "on the bus (median, min-max)")
-    print(f"{'variant':<44} {'in-process':>16} {'SDO':>10}   {'as a process':>16} {'SDO':>10}")
+          "on the bus (median, min-max); CPU: user + system time of the process (median)")
+    print(f"{'variant':<44} {'in-process':>16} {'SDO':>10}   {'as a process':>16} {'SDO':>10}"
+          f" {'CPU':>5}")
     for v in variants:
         print(f"{v.label:<44} {statistics.median(v.in_process) * 1000:7.0f} / "
               f"{_p90(v.in_process) * 1000:6.0f} {statistics.median(v.in_process_sdo):4g} "
               f"({min(v.in_process_sdo)}-{max(v.in_process_sdo)})   "
               f"{statistics.median(v.process) * 1000:7.0f} / {_p90(v.process) * 1000:6.0f} "
               f"{statistics.median(v.process_sdo):4g} "
-              f"({min(v.process_sdo)}-{max(v.process_sdo)})")
+              f"({min(v.process_sdo)}-{max(v.process_sdo)}) "
+              f"{statistics.median(v.process_cpu) * 1000:5.0f}")
     print("remote requests (RTR) per status, mean: " + ", ".join(
         f"{v.label} {v.remote / (2 * runs):.1f}" for v in variants))
     base = variants[-1]
@@ -255,7 +269,8 @@ def _report(variants: list[Variant], runs: int) -> None:
         for v in variants[:-1]:
             print(f"  {v.label:<42} in-process x{_ratio(v.in_process, base.in_process)}  "
                   f"process x{_ratio(v.process, base.process)}  "
-                  f"SDO x{_ratio(v.process_sdo, base.process_sdo)}")
+                  f"SDO x{_ratio(v.process_sdo, base.process_sdo)}  "
+                  f"CPU x{_ratio(v.process_cpu, base.process_cpu)}")
 
 
 def _ratio(values: list[float] | list[int], base: list[float] | list[int]) -> str:
