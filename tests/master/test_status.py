@@ -11,6 +11,7 @@ import pytest
 
 from sva.master import SvaMaster, TpdoConfig
 from sva.master import status as status_module
+from sva.master.pdo import TpdoLayout
 from sva.master.records import KEY_STATE, KEY_TWIN_POSITION
 from sva.node.app import ActuatorNode
 from sva.profile import Sva, cob
@@ -124,14 +125,13 @@ def test_objects_of_a_missing_tpdo_come_by_sdo_and_say_so(fast: SvaMaster,
     assert st.position is None and st.pdo_age is None  # position is never polled
 
 
-def test_a_status_at_rest_asks_for_the_tpdos_it_did_not_see(
-        buses: BusFactory, master: SvaMaster, driver: NodeDriver, spy: FrameSpy,
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    # At rest TPDO2 and TPDO3 come once a second, after the 50 ms window of svamaster status:
-    # here the node is frozen in simulated time (no TPDO at all but the answers to remote
-    # requests), with no inhibit time, so that it answers each request at once (the inhibit
-    # time's delay is the node's tests' matter), and the RTR window is long enough for a
-    # loaded machine (the status returns as soon as every TPDO came).
+@pytest.fixture
+def frozen(master: SvaMaster, driver: NodeDriver, monkeypatch: pytest.MonkeyPatch
+           ) -> Iterator[NodeDriver]:
+    """The node frozen in simulated time (no TPDO at all but the answers to remote requests),
+    with no inhibit time, so that it answers each request at once (the inhibit time's delay
+    is the node's tests' matter), and an RTR window long enough for a loaded machine (the
+    status returns as soon as every TPDO came)."""
     mapping = master.read_pdo_configuration()
     master.configure_pdos({n: TpdoConfig(mapping[n], inhibit_time=0) for n in (1, 2, 3)})
     master.ensure_operational()
@@ -140,15 +140,63 @@ def test_a_status_at_rest_asks_for_the_tpdos_it_did_not_see(
     monkeypatch.setattr(status_module, "RTR_WINDOW", TIMEOUT)
     try:
         hold.wait_reached()
-        with SvaMaster(buses(), NODE_ID, pdo_mapping="eds") as fast:
-            before = _requests(spy)
-            rtr = len([m for m in spy.frames if m.is_remote_frame])
-            st = fast.status(estimates=False, pdo_window=0.05)
-            assert _requests(spy) - before <= STATUS_READS_AT_REST
-            assert _requests(spy) - before == STATUS_READS  # every TPDO answered
-            assert st.read_by_sdo == () and st.twin_via == "tpdo"
-            assert st.state == node_state(driver.node)
-            asked = sorted(m.arbitration_id for m in spy.frames[rtr:] if m.is_remote_frame)
-            assert asked == [0x180 + NODE_ID, 0x280 + NODE_ID, 0x380 + NODE_ID]
+        yield driver
     finally:
         hold.release()
+
+
+def _remote_requests(spy: FrameSpy, since: int = 0) -> list[int]:
+    spy.sync()
+    return [m.arbitration_id for m in spy.frames[since:] if m.is_remote_frame]
+
+
+def test_a_status_at_rest_asks_for_the_tpdos_it_did_not_see(
+        buses: BusFactory, frozen: NodeDriver, spy: FrameSpy) -> None:
+    # a window shorter than every event timer (TPDO1's 100 ms): all asked for at once
+    with SvaMaster(buses(), NODE_ID, pdo_mapping="eds") as fast:
+        before, frames = _requests(spy), len(spy.frames)
+        st = fast.status(estimates=False, pdo_window=0.05)
+        assert _requests(spy) - before <= STATUS_READS_AT_REST
+        assert _requests(spy) - before == STATUS_READS  # every TPDO answered
+        assert st.read_by_sdo == () and st.twin_via == "tpdo"
+        assert st.state == node_state(frozen.node)
+        asked = sorted(_remote_requests(spy, frames))
+        assert asked == [0x180 + NODE_ID, 0x280 + NODE_ID, 0x380 + NODE_ID]
+
+
+def test_the_slow_tpdos_are_asked_for_first(buses: BusFactory, frozen: NodeDriver,
+                                            spy: FrameSpy) -> None:
+    # TPDO2 and TPDO3 (1 s event timers) at once; TPDO1 (100 ms, within the window) is
+    # waited for, and asked for when the window ended without it (the node is frozen)
+    with SvaMaster(buses(), NODE_ID, pdo_mapping="eds") as fast:
+        before, frames = _requests(spy), len(spy.frames)
+        st = fast.status(estimates=False, pdo_window=0.3)
+        asked = _remote_requests(spy, frames)
+        assert sorted(asked[:2]) == [0x280 + NODE_ID, 0x380 + NODE_ID]
+        assert asked[2:] == [0x180 + NODE_ID]
+        assert _requests(spy) - before == STATUS_READS and st.read_by_sdo == ()
+        assert st.position is not None and st.twin_via == "tpdo"
+
+
+def test_a_status_asks_for_no_tpdo_that_came(fast: SvaMaster, spy: FrameSpy) -> None:
+    fast.nmt("start")  # entering OPERATIONAL, the node sends every TPDO
+    fast.status(estimates=False, pdo_window=TIMEOUT)  # and they are in
+    frames = len(spy.frames)
+    st = fast.status(estimates=False, pdo_window=TIMEOUT)
+    assert _remote_requests(spy, frames) == [] and st.read_by_sdo == ()
+
+
+@pytest.mark.parametrize(("trans_type", "event_timer", "window", "waited"), [
+    (255, 100, 0.1, True),    # TPDO1 at svamaster status's default window
+    (255, 1000, 0.1, False),  # TPDO2, TPDO3 at rest
+    (255, 1000, 1.1, True),   # --pdo-window 1.1
+    (254, 100, 0.05, False),  # a window shorter than the timer
+    (255, 0, 1.0, False),     # no event timer: only a change sends it
+    (1, 100, 1.0, False),     # synchronous: the timer does not send it
+    (None, 100, 0.1, True),   # type unknown: by the timer
+])
+def test_which_tpdos_are_waited_for(trans_type: int | None, event_timer: int, window: float,
+                                    waited: bool) -> None:
+    layout = TpdoLayout(1, 0x180 + NODE_ID, None, (), trans_type,  # type: ignore[arg-type]
+                        event_timer)
+    assert status_module._comes_within(layout, window) is waited

@@ -377,7 +377,8 @@ class SvaMaster:
         """A status snapshot (see :class:`~sva.master.records.Status`); with
         ``parameters=False`` nothing is read by SDO except unmapped status objects;
         ``estimates`` (default: as ``parameters``) adds the twin's estimates (9 SDO reads);
-        with ``pdo_window`` the objects of a TPDO not received within that many seconds are
+        with ``pdo_window`` (s) the TPDOs that come within it are waited for, the others asked
+        for by remote request, and the objects of those that neither came nor answered are
         read by SDO (see :meth:`sva.master.status.StatusReader.status`)."""
         if not self._receiver.assumed:
             self._receiver.refresh()  # a boot-up re-reads the mapping
