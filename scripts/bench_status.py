@@ -11,9 +11,10 @@ Starts ``svahub --port 0`` and ``svanode --node-id 0x20 --params none`` as proce
 
 * in-process: in one long-lived child interpreter that imports ``sva.cli.svamaster`` once
   and calls ``main()`` per run (the time of the command itself: bus, EDS, SDO, TPDOs);
-* as a process (``python -m sva.cli.svamaster status``): what a person waits for, with the
-  interpreter start, the imports and the exit; also its CPU time (user + system, from
-  ``getrusage``), which other jobs on a loaded machine disturb far less than the wall time.
+* as a process (what the installed ``svamaster status`` script does: import
+  ``sva.cli.svamaster``, ``main()``, exit): what a person waits for, with the interpreter
+  start, the imports and the exit, each phase timed too; also its CPU time (user + system,
+  from ``getrusage``), which other jobs on a loaded machine disturb less than the wall time.
 
 Variants: ``status`` (2 SDO reads; TPDO1, 100 ms event timer, waited for up to 100 ms from
 when the master starts listening; TPDO2 and TPDO3, 1 s at rest, asked for at once by a
@@ -70,6 +71,7 @@ class Variant:
     process: list[float] = field(default_factory=list)
     process_sdo: list[int] = field(default_factory=list)
     process_cpu: list[float] = field(default_factory=list)  # user + system time of the child
+    phases: list[tuple[float, ...]] = field(default_factory=list)  # see _PHASES
     remote: int = 0  # remote requests over all its runs
     child: subprocess.Popen[str] | None = None
 
@@ -197,16 +199,33 @@ def _cpu_of_children() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+#: The process run: what the installed ``svamaster`` script does (import, ``main()``, exit
+#: with its status), with the time (``time.perf_counter``: CLOCK_MONOTONIC, one clock for
+#: every process here) after the interpreter started, after the imports and after main().
+_PHASES = ("import sys, time\n"
+           "t0 = time.perf_counter()\n"
+           "from sva.cli.svamaster import main\n"
+           "t1 = time.perf_counter()\n"
+           "code = main(sys.argv[1:])\n"
+           "print(f'phases {t0} {t1} {time.perf_counter()}', file=sys.stderr)\n"
+           "sys.exit(code)\n")
+PHASE_NAMES = ("start", "imports", "command", "exit")
+
+
 def _process_run(variant: Variant, url: str, env: dict[str, str]) -> float:
     start, cpu = time.perf_counter(), _cpu_of_children()
-    proc = subprocess.run([sys.executable, "-m", "sva.cli.svamaster", *variant.args,
-                           "--bus", url], env=env, capture_output=True, text=True,
-                          timeout=120, stdin=subprocess.DEVNULL)
-    elapsed = time.perf_counter() - start
+    proc = subprocess.run([sys.executable, "-c", _PHASES, *variant.args, "--bus", url],
+                          env=env, capture_output=True, text=True, timeout=120,
+                          stdin=subprocess.DEVNULL)
+    end = time.perf_counter()
     variant.process_cpu.append(_cpu_of_children() - cpu)
     if proc.returncode != 0:
         raise SystemExit(f"{variant.label} failed ({proc.returncode}): {proc.stderr}")
-    return elapsed
+    marks = [line.split()[1:] for line in proc.stderr.splitlines()
+             if line.startswith("phases ")][-1]
+    t0, t1, t2 = (float(mark) for mark in marks)
+    variant.phases.append((t0 - start, t1 - t0, t2 - t1, end - t2))
+    return end - start
 
 
 def _variants(old_src: str | None) -> list[Variant]:
@@ -228,6 +247,7 @@ def _bench(url: str, variants: list[Variant], counter: SdoCounter, runs: int,
                 [__file__, "--child", url, "--", *v.args], envs[v.label]))
             _process_run(v, url, envs[v.label])  # warms the bytecode cache; not counted
             v.process_cpu.clear()
+            v.phases.clear()
             _in_process_run(v)  # the child's imports; not counted
         _quiet_count(counter)
         counter.take_remote()
@@ -263,6 +283,12 @@ def _report(variants: list[Variant], runs: int) -> None:
               f"{statistics.median(v.process_cpu) * 1000:5.0f}")
     print("remote requests (RTR) per status, mean: " + ", ".join(
         f"{v.label} {v.remote / (2 * runs):.1f}" for v in variants))
+    print("\nas a process, where the time goes (median ms): interpreter start, imports, "
+          "main(), exit")
+    for v in variants:
+        print(f"  {v.label:<42} " + "  ".join(
+            f"{name} {statistics.median(p[i] for p in v.phases) * 1000:5.0f}"
+            for i, name in enumerate(PHASE_NAMES)))
     base = variants[-1]
     if base.label.startswith("old"):
         print(f"\nratios to {base.label} (medians):")
