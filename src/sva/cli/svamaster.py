@@ -961,7 +961,7 @@ def _no_collection_at_exit() -> None:
     """Have the interpreter skip its garbage collection at exit (:func:`gc.freeze` as the
     last ``atexit`` call: the collector then ignores every object that exists).
 
-    That collection walks all the objects of the ~600 modules a command imports (python-can,
+    That collection walks all the objects of the ~320 modules a command imports (python-can,
     canopen, asyncio, ...) and takes 30-40 ms here, a seventh of ``svamaster status`` as a
     process, to free memory the operating system takes back anyway. Objects are still
     released by their reference counts as the modules are torn down; only cycles are left to
