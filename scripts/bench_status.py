@@ -34,7 +34,8 @@ The node has no SDO counter of its own (sva.node.DeviceStats counts none), so th
 requests are counted on the bus: a listener on the hub counts the frames to the node's SDO
 server (COB-ID 0x600 + node-ID) during each run; an expedited upload is one request.
 The children get a bytecode cache (PYTHONPYCACHEPREFIX in a temporary directory, warmed by
-one untimed run) as an installed package has; ``--no-bytecode-cache`` keeps the
+one untimed run) as an installed package has; each run starts at a random point of TPDO1's
+100 ms period (seeded; see :func:`_random_phase`); ``--no-bytecode-cache`` keeps the
 environment's setting (PYTHONDONTWRITEBYTECODE=1 here: every run compiles the sources).
 """
 
@@ -44,6 +45,7 @@ import argparse
 import contextlib
 import io
 import os
+import random
 import resource
 import statistics
 import subprocess
@@ -238,6 +240,14 @@ def _variants(old_src: str | None) -> list[Variant]:
     return variants
 
 
+def _random_phase(rng: random.Random) -> None:
+    """Start the next run at a random point of TPDO1's 100 ms period, as a person does: a run
+    ends just after the last TPDO it waited for and the count after it waits for 0.3 s of
+    quiet, so runs back to back would start in step with the node's event timers, and the
+    wait for TPDO1 would be the same in every run (all short or all long)."""
+    time.sleep(rng.uniform(0.0, 0.1))  # a benchmark's pacing, not a synchronisation
+
+
 def _bench(url: str, variants: list[Variant], counter: SdoCounter, runs: int,
            cache: str | None) -> None:
     envs = {v.label: _env(v.src, cache) for v in variants}
@@ -251,10 +261,13 @@ def _bench(url: str, variants: list[Variant], counter: SdoCounter, runs: int,
             _in_process_run(v)  # the child's imports; not counted
         _quiet_count(counter)
         counter.take_remote()
+        rng = random.Random(8)
         for i in range(runs):
             for v in variants:
+                _random_phase(rng)
                 v.in_process.append(_in_process_run(v))
                 v.in_process_sdo.append(_quiet_count(counter))
+                _random_phase(rng)
                 v.process.append(_process_run(v, url, envs[v.label]))
                 v.process_sdo.append(_quiet_count(counter))
                 v.remote += counter.take_remote()
