@@ -11,7 +11,7 @@ import pytest
 
 from sva.master import SvaMaster, TpdoConfig
 from sva.master import status as status_module
-from sva.master.pdo import TpdoLayout
+from sva.master.pdo import ProcessImage, TpdoLayout
 from sva.master.records import KEY_STATE, KEY_TWIN_POSITION
 from sva.node.app import ActuatorNode
 from sva.profile import Sva, cob
@@ -200,3 +200,13 @@ def test_which_tpdos_are_waited_for(trans_type: int | None, event_timer: int, wi
     layout = TpdoLayout(1, 0x180 + NODE_ID, None, (), trans_type,  # type: ignore[arg-type]
                         event_timer)
     assert status_module._comes_within(layout, window) is waited
+
+
+def test_no_remote_request_with_an_rtr_window_of_0(fast: SvaMaster, spy: FrameSpy) -> None:
+    # an image that receives nothing: every TPDO missing, none asked for, all read by SDO
+    reader = status_module.StatusReader(fast._sdo, fast._receiver, ProcessImage())
+    frames = len(spy.frames)
+    st = reader.status(NODE_ID, "OPERATIONAL", (), parameters=False, pdo_window=0.0,
+                       rtr_window=0.0)
+    assert _remote_requests(spy, frames) == []
+    assert KEY_STATE in st.read_by_sdo and KEY_TWIN_POSITION in st.read_by_sdo

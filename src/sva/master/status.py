@@ -117,18 +117,18 @@ class StatusReader:
         ``window`` s after the mapping was installed, the others are asked for by remote
         request at once, those of the first kind still missing then are asked for at the
         end of the window; a request is waited for until ``rtr_window`` s after it was sent
-        or the end of the window, whichever is later. Ends as soon as every TPDO came, or
-        when the frames show that the device does not have the mapping in use."""
+        or the end of the window, whichever is later (``rtr_window`` 0: no remote request).
+        Ends as soon as every TPDO came, or when the frames show that the device does not
+        have the mapping in use."""
         receiver = self._receiver
         if receiver.stale:
             return
+        ask = receiver.remote_request if rtr_window > 0.0 else (lambda layouts: [])
         end = receiver.installed_at + window
-        asked = receiver.remote_request(
-            [lay for lay in self._missing() if not _comes_within(lay, window)])
+        asked = ask([lay for lay in self._missing() if not _comes_within(lay, window)])
         asked_at = time.monotonic()
         self._wait([lay.cob_id for lay in receiver.layouts()], end - asked_at)
-        late = receiver.remote_request(
-            [lay for lay in self._missing() if lay.cob_id not in asked])
+        late = ask([lay for lay in self._missing() if lay.cob_id not in asked])
         if late:
             asked_at = time.monotonic()
             asked += late
