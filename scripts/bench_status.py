@@ -11,11 +11,15 @@ Starts ``svahub --port 0`` and ``svanode --node-id 0x20 --params none`` as proce
 
 * in-process: in one long-lived child interpreter that imports ``sva.cli.svamaster`` once
   and calls ``main()`` per run (the time of the command itself: bus, EDS, SDO, TPDOs);
-* as a process (``python -m sva.cli.svamaster status``): what a person waits for, with the
-  interpreter start, the imports and the exit.
+* as a process (what the installed ``svamaster status`` script does: import
+  ``sva.cli.svamaster``, ``main()``, exit): what a person waits for, with the interpreter
+  start, the imports and the exit, each phase timed too; also its CPU time (user + system,
+  from ``getrusage``), which other jobs on a loaded machine disturb less than the wall time.
 
-Variants: ``status`` (2 SDO reads + the objects of the TPDOs not seen within 50 ms and not
-answering the remote request that follows within 100 ms),
+Variants: ``status`` (2 SDO reads; TPDO1, 100 ms event timer, waited for up to 100 ms from
+when the master starts listening; TPDO2 and TPDO3, 1 s at rest, asked for at once by a
+remote request; the objects of a TPDO that answered neither within 100 ms are read by SDO),
+``status --pdo-window 0`` (every TPDO asked for at once: 3 remote requests),
 ``status --pdo-window 1.1`` (waits for the 1 s event timers of TPDO2 and TPDO3 instead),
 ``status --estimates`` (the twin's estimates too: 9 reads more) and, with ``--old-src``
 (default ``/work/main/src`` when it exists), ``status`` of that source tree: the code before
@@ -30,7 +34,8 @@ The node has no SDO counter of its own (sva.node.DeviceStats counts none), so th
 requests are counted on the bus: a listener on the hub counts the frames to the node's SDO
 server (COB-ID 0x600 + node-ID) during each run; an expedited upload is one request.
 The children get a bytecode cache (PYTHONPYCACHEPREFIX in a temporary directory, warmed by
-one untimed run) as an installed package has; ``--no-bytecode-cache`` keeps the
+one untimed run) as an installed package has; each run starts at a random point of TPDO1's
+100 ms period (seeded; see :func:`_random_phase`); ``--no-bytecode-cache`` keeps the
 environment's setting (PYTHONDONTWRITEBYTECODE=1 here: every run compiles the sources).
 """
 
@@ -40,6 +45,8 @@ import argparse
 import contextlib
 import io
 import os
+import random
+import resource
 import statistics
 import subprocess
 import sys
@@ -65,6 +72,8 @@ class Variant:
     in_process_sdo: list[int] = field(default_factory=list)
     process: list[float] = field(default_factory=list)
     process_sdo: list[int] = field(default_factory=list)
+    process_cpu: list[float] = field(default_factory=list)  # user + system time of the child
+    phases: list[tuple[float, ...]] = field(default_factory=list)  # see _PHASES
     remote: int = 0  # remote requests over all its runs
     child: subprocess.Popen[str] | None = None
 
@@ -185,24 +194,58 @@ def _in_process_run(variant: Variant) -> float:
     raise SystemExit(f"{variant.label}: in-process run failed: {line!r}")
 
 
+def _cpu_of_children() -> float:
+    """CPU time (user + system) of the children waited for so far: the hub, the node and the
+    in-process children run on to the end, so a difference is the process run between."""
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+#: The process run: what the installed ``svamaster`` script does (import, ``main()``, exit
+#: with its status), with the time (``time.perf_counter``: CLOCK_MONOTONIC, one clock for
+#: every process here) after the interpreter started, after the imports and after main().
+_PHASES = ("import sys, time\n"
+           "t0 = time.perf_counter()\n"
+           "from sva.cli.svamaster import main\n"
+           "t1 = time.perf_counter()\n"
+           "code = main(sys.argv[1:])\n"
+           "print(f'phases {t0} {t1} {time.perf_counter()}', file=sys.stderr)\n"
+           "sys.exit(code)\n")
+PHASE_NAMES = ("start", "imports", "command", "exit")
+
+
 def _process_run(variant: Variant, url: str, env: dict[str, str]) -> float:
-    start = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "sva.cli.svamaster", *variant.args,
-                           "--bus", url], env=env, capture_output=True, text=True,
-                          timeout=120, stdin=subprocess.DEVNULL)
-    elapsed = time.perf_counter() - start
+    start, cpu = time.perf_counter(), _cpu_of_children()
+    proc = subprocess.run([sys.executable, "-c", _PHASES, *variant.args, "--bus", url],
+                          env=env, capture_output=True, text=True, timeout=120,
+                          stdin=subprocess.DEVNULL)
+    end = time.perf_counter()
+    variant.process_cpu.append(_cpu_of_children() - cpu)
     if proc.returncode != 0:
         raise SystemExit(f"{variant.label} failed ({proc.returncode}): {proc.stderr}")
-    return elapsed
+    marks = [line.split()[1:] for line in proc.stderr.splitlines()
+             if line.startswith("phases ")][-1]
+    t0, t1, t2 = (float(mark) for mark in marks)
+    variant.phases.append((t0 - start, t1 - t0, t2 - t1, end - t2))
+    return end - start
 
 
 def _variants(old_src: str | None) -> list[Variant]:
     variants = [Variant("status", SRC, ["status"]),
+                Variant("status --pdo-window 0", SRC, ["status", "--pdo-window", "0"]),
                 Variant("status --pdo-window 1.1", SRC, ["status", "--pdo-window", "1.1"]),
                 Variant("status --estimates", SRC, ["status", "--estimates"])]
     if old_src:
         variants.append(Variant(f"old status ({old_src})", old_src, ["status"]))
     return variants
+
+
+def _random_phase(rng: random.Random) -> None:
+    """Start the next run at a random point of TPDO1's 100 ms period, as a person does: a run
+    ends just after the last TPDO it waited for and the count after it waits for 0.3 s of
+    quiet, so runs back to back would start in step with the node's event timers, and the
+    wait for TPDO1 would be the same in every run (all short or all long)."""
+    time.sleep(rng.uniform(0.0, 0.1))  # a benchmark's pacing, not a synchronisation
 
 
 def _bench(url: str, variants: list[Variant], counter: SdoCounter, runs: int,
@@ -213,13 +256,18 @@ def _bench(url: str, variants: list[Variant], counter: SdoCounter, runs: int,
             v.child = stack.enter_context(_process(
                 [__file__, "--child", url, "--", *v.args], envs[v.label]))
             _process_run(v, url, envs[v.label])  # warms the bytecode cache; not counted
+            v.process_cpu.clear()
+            v.phases.clear()
             _in_process_run(v)  # the child's imports; not counted
         _quiet_count(counter)
         counter.take_remote()
+        rng = random.Random(8)
         for i in range(runs):
             for v in variants:
+                _random_phase(rng)
                 v.in_process.append(_in_process_run(v))
                 v.in_process_sdo.append(_quiet_count(counter))
+                _random_phase(rng)
                 v.process.append(_process_run(v, url, envs[v.label]))
                 v.process_sdo.append(_quiet_count(counter))
                 v.remote += counter.take_remote()
@@ -235,24 +283,33 @@ def _p90(values: list[float]) -> float:
 
 def _report(variants: list[Variant], runs: int) -> None:
     print(f"\n{runs} runs each, interleaved; times in ms (median / p90), SDO requests counted "
-          "on the bus (median, min-max)")
-    print(f"{'variant':<44} {'in-process':>16} {'SDO':>10}   {'as a process':>16} {'SDO':>10}")
+          "on the bus (median, min-max); CPU: user + system time of the process (median)")
+    print(f"{'variant':<44} {'in-process':>16} {'SDO':>10}   {'as a process':>16} {'SDO':>10}"
+          f" {'CPU':>5}")
     for v in variants:
         print(f"{v.label:<44} {statistics.median(v.in_process) * 1000:7.0f} / "
               f"{_p90(v.in_process) * 1000:6.0f} {statistics.median(v.in_process_sdo):4g} "
               f"({min(v.in_process_sdo)}-{max(v.in_process_sdo)})   "
               f"{statistics.median(v.process) * 1000:7.0f} / {_p90(v.process) * 1000:6.0f} "
               f"{statistics.median(v.process_sdo):4g} "
-              f"({min(v.process_sdo)}-{max(v.process_sdo)})")
+              f"({min(v.process_sdo)}-{max(v.process_sdo)}) "
+              f"{statistics.median(v.process_cpu) * 1000:5.0f}")
     print("remote requests (RTR) per status, mean: " + ", ".join(
         f"{v.label} {v.remote / (2 * runs):.1f}" for v in variants))
+    print("\nas a process, where the time goes (median ms): interpreter start, imports, "
+          "main(), exit")
+    for v in variants:
+        print(f"  {v.label:<42} " + "  ".join(
+            f"{name} {statistics.median(p[i] for p in v.phases) * 1000:5.0f}"
+            for i, name in enumerate(PHASE_NAMES)))
     base = variants[-1]
     if base.label.startswith("old"):
         print(f"\nratios to {base.label} (medians):")
         for v in variants[:-1]:
             print(f"  {v.label:<42} in-process x{_ratio(v.in_process, base.in_process)}  "
                   f"process x{_ratio(v.process, base.process)}  "
-                  f"SDO x{_ratio(v.process_sdo, base.process_sdo)}")
+                  f"SDO x{_ratio(v.process_sdo, base.process_sdo)}  "
+                  f"CPU x{_ratio(v.process_cpu, base.process_cpu)}")
 
 
 def _ratio(values: list[float] | list[int], base: list[float] | list[int]) -> str:

@@ -41,6 +41,8 @@ waiting (fault S11, ESD); 130 interrupted while waiting.
 from __future__ import annotations
 
 import argparse
+import atexit
+import gc
 import json
 import logging
 import math
@@ -93,8 +95,9 @@ EXIT_TIMEOUT = 4
 EXIT_UNEXPECTED = 5
 EXIT_INTERRUPTED = 130
 
-#: How long ``status`` waits for the TPDOs before it reads the objects of the missing ones.
-STATUS_PDO_WINDOW = 0.05
+#: How long (s, from when the master starts listening) ``status`` waits for the TPDOs that
+#: come on their own within it (TPDO1: 100 ms event timer); it asks for the others at once.
+STATUS_PDO_WINDOW = 0.1
 S = State
 _MOVING_FAILURES = frozenset({S.S11_FAULT, S.S7_ESD, S.S8_SAFE})
 #: command word -> (command, states that complete it, states that fail it)
@@ -250,9 +253,11 @@ def _add_status_parsers(sub: argparse._SubParsersAction[argparse.ArgumentParser]
                    help="check the TPDO mapping entry by entry (17 SDO reads) instead of by "
                         "the frames' lengths")
     p.add_argument("--pdo-window", type=_non_negative_float, default=STATUS_PDO_WINDOW,
-                   metavar="S", help="wait up to S s for every TPDO before reading the objects "
-                   f"of the missing ones by SDO (default {STATUS_PDO_WINDOW:g}; 0.6 waits for "
-                   "TPDO2's 500 ms event timer)")
+                   metavar="S", help="wait up to S s for the TPDOs whose event timer is at most "
+                   "S, ask for the others by remote request at once (and then for those that "
+                   "did not come), read the objects of any that did not answer by SDO (default "
+                   f"{STATUS_PDO_WINDOW:g}: TPDO1's 100 ms; 1.1 waits for TPDO2's and "
+                   "TPDO3's 1 s)")
     p = sub.add_parser("monitor", parents=data, help="live process data from the PDOs, one "
                        "row per sample of the device")
     p.add_argument("--duration", type=_positive_float, metavar="S",
@@ -419,6 +424,12 @@ def _run_monitor(master: SvaMaster, args: argparse.Namespace) -> int:
 #: Sub-commands that decode the TPDOs with the EDS's mapping, checked by the frames (no SDO
 #: read of the configuration; see sva.master.pdo.TpdoReceiver.assume_defaults).
 _EDS_MAPPING_COMMANDS = frozenset({"status", "monitor"})
+#: The notifier's receive timeout (s) for the commands that end within seconds: closing the
+#: master waits for the notifier thread's pending receive, which begins just after the last
+#: frame the command waited for (50 ms, a third of ``status``, at canopen's usual cycle).
+#: ``monitor`` runs for minutes and keeps :data:`MONITOR_NOTIFIER_CYCLE`.
+NOTIFIER_CYCLE = 0.005
+MONITOR_NOTIFIER_CYCLE = 0.05
 
 
 def _run_fault(master: SvaMaster, args: argparse.Namespace) -> int:
@@ -922,8 +933,9 @@ def _run(bus: can.BusABC, spec: BusSpec, args: argparse.Namespace) -> int:
         if raw is not None:
             return raw(bus, args)
         mapping = "eds" if args.command in _EDS_MAPPING_COMMANDS else "check"
+        cycle = MONITOR_NOTIFIER_CYCLE if args.command == "monitor" else NOTIFIER_CYCLE
         with SvaMaster(bus, args.node_id, args.eds, sdo_timeout=args.sdo_timeout,
-                       pdo_mapping=mapping) as master:
+                       pdo_mapping=mapping, notifier_cycle=cycle) as master:
             return _RUNNERS[args.command](master, args)
     except CommandRefused as exc:
         return fail(EXIT_REFUSED, f"{args.command} refused by node 0x{args.node_id:02X}: "
@@ -945,8 +957,24 @@ def _run(bus: can.BusABC, spec: BusSpec, args: argparse.Namespace) -> int:
         return fail(EXIT_INTERRUPTED, "interrupted")
 
 
+def _no_collection_at_exit() -> None:
+    """Have the interpreter skip its garbage collection at exit (:func:`gc.freeze` as the
+    last ``atexit`` call: the collector then ignores every object that exists).
+
+    That collection walks all the objects of the ~320 modules a command imports (python-can,
+    canopen, asyncio, ...) and takes 30-40 ms here, a seventh of ``svamaster status`` as a
+    process, to free memory the operating system takes back anyway. Objects are still
+    released by their reference counts as the modules are torn down; only cycles are left to
+    the end of the process. svamaster shuts its bus down itself (see :func:`main`), so no
+    resource waits for a cycle's finaliser. In-process callers (tests) keep their collector
+    until their own exit."""
+    atexit.unregister(gc.freeze)  # once, however often main() runs in one process
+    atexit.register(gc.freeze)
+
+
 @pipe_safe
 def main(argv: Sequence[str] | None = None) -> int:
+    _no_collection_at_exit()
     parser = build_parser()
     args = parser.parse_args(argv)
     configure_logging(args)
