@@ -138,9 +138,9 @@ NODE = "node"
 SVAMASTER = Run(where=NODE)
 #: Every command of the README, by its text.
 COMMANDS: dict[str, Run | Bounded | Skip] = {
-    "scripts/demo.sh": Skip("the whole demo: bootstrap.sh installs the project into .venv with "
-                            "pip (network, 1-2 min the first time), then 80-90 s of svasim, "
-                            "svahub, svanode and svamaster steps, each the tools run here too"),
+    "scripts/demo.sh": Skip("the whole demo (bootstrap.sh, then about a minute of svasim, "
+                            "svahub, svanode and svamaster steps): .ci/run runs it as written "
+                            "after this suite"),
     "scripts/test.sh": Skip("this test suite itself"),
     "svasim run paper-1 --report report.json --plot out.png": Run(
         check=("scenario paper-1: 250 s simulated",)),

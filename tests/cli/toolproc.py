@@ -41,13 +41,17 @@ def run_tool(tool: str, *args: str, env: dict[str, str], timeout: float = TIMEOU
                           timeout=timeout, cwd=cwd)
 
 
-def wait_for_text(log: Path, text: str, proc: subprocess.Popen[Any],
+def wait_for_text(log: Path, text: str, proc: subprocess.Popen[Any] | None,
                   timeout: float = TIMEOUT) -> bool:
-    """Poll the node's log for ``text`` until it appears or the process ends (bounded)."""
+    """Poll the node's log for ``text`` until it appears or the process ends (bounded);
+    ``proc`` None: a process someone else watches (a fixture's)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if text in log.read_text():
             return True
+        if proc is None:
+            time.sleep(0.1)  # a bounded poll interval, not a synchronisation
+            continue
         if proc.poll() is not None:
             return False
         with contextlib.suppress(subprocess.TimeoutExpired):
