@@ -63,8 +63,13 @@ def heartbeat(master: can.BusABC, node: ActuatorNode, clock: FakeClock) -> None:
     consumer = node.device.heartbeat_consumer
     # Received means handed over: its receive time is the fake clock's now less the frame's
     # (real, small) age, no longer exactly now.
+    # Handled means the consumer's callbacks ran too: the receive thread sets the producer's
+    # state before it publishes "master alive" and clears the heartbeat EMCY, so the state
+    # alone (already 0x05 from an earlier heartbeat) let a test read a half-handled frame.
     wait_until(lambda: node.device.stats.frames_received > before
-               and consumer.remote_state(MASTER) == 0x05)
+               and consumer.remote_state(MASTER) == 0x05
+               and value(node, Sva.MASTER_STATE) == MasterState.ALIVE
+               and EmcyCode.HEARTBEAT not in node.device.active_errors)
     heard = consumer.last_heard(MASTER)
     assert heard is not None and 0.0 <= clock() - heard < 1.0
 
