@@ -3,7 +3,7 @@
 
     PYTHONPATH=src .venv/bin/python scripts/bench_field.py [--seconds 4] [--max-n 127]
         [--processes 2] [--skip-processes] [--skip-line] [--keep-going] [--split PERIODS]
-        [--src DIR] [--compare OTHER_SRC]
+        [--src DIR] [--compare OTHER_SRC] [--python PYTHON]
 
 0. **By part** (``--split PERIODS``): one node's period on a fake clock (no real time, no
    waiting) split into the model (I/O exchange + firmware step), the publish (status into the
@@ -30,7 +30,8 @@
 ``--src DIR`` measures the ``sva`` package under DIR (e.g. another checkout's ``src``) instead of
 this one's; ``--compare OTHER_SRC`` runs parts 1 and 2 for both, each point in a child process
 of its own, the two sources alternating point by point, so that "before" and "after" share
-the machine's load of the moment.
+the machine's load of the moment. ``--python PYTHON`` makes "after" the ``sva`` installed for
+PYTHON (e.g. the compiled build, ``.venv-fast/bin/python``: ``--src installed`` in its child).
 
 The one-process rows also say what the garbage collector cost in the window: how many
 generation-2 collections ran and the longest collection pause (``gc.callbacks``), the usual
@@ -64,6 +65,8 @@ import canopen
 def _src_from_argv(argv: list[str]) -> str:
     """``--src DIR`` (read before ``sva`` is imported: it decides which ``sva`` that is)."""
     for k, arg in enumerate(argv):
+        if arg == "--src" and k + 1 < len(argv) and argv[k + 1] == "installed":
+            return argv[k + 1]
         if arg == "--src" and k + 1 < len(argv):
             return str(Path(argv[k + 1]).resolve())
         if arg.startswith("--src="):
@@ -71,8 +74,11 @@ def _src_from_argv(argv: list[str]) -> str:
     return str(Path(__file__).resolve().parents[1] / "src")
 
 
+#: ``--src installed``: the sva installed for this interpreter, no path added.
+INSTALLED = "installed"
 SRC = _src_from_argv(sys.argv)
-sys.path.insert(0, SRC)
+if SRC != INSTALLED:
+    sys.path.insert(0, SRC)
 
 from sva.bus import Hub, open_bus  # noqa: E402  (after the --src path)
 from sva.bus.wiretime import Line  # noqa: E402
@@ -288,7 +294,7 @@ def across_processes(n: int, seconds: float, processes: int) -> dict[str, Any]:
     per = [n // processes + (1 if k < n % processes else 0) for k in range(processes)]
     per = [p for p in per if p]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        p for p in (SRC, os.environ.get("PYTHONPATH")) if p))
+        p for p in (SRC, os.environ.get("PYTHONPATH")) if p and p != INSTALLED))
     od = canopen.import_od(EDS, FIRST_ID)
     ids = range(FIRST_ID, FIRST_ID + n)
     with Hub(port=0) as hub:
@@ -381,9 +387,14 @@ def _print_line(name: str, result: tuple[Any, float], n: int) -> None:
           f"           latency ms: {lat}")
 
 
+#: ``--python``: the interpreter of the ``--src installed`` children.
+PYTHON = {INSTALLED: sys.executable}
+
+
 def _child(src: str, args: list[str]) -> dict[str, Any]:
     """One point measured by this script in a child process on the sva under ``src``."""
-    out = subprocess.run([sys.executable, __file__, "--src", src, *args], check=True,
+    python = PYTHON[INSTALLED] if src == INSTALLED else sys.executable
+    out = subprocess.run([python, __file__, "--src", src, *args], check=True,
                          capture_output=True, text=True, stdin=subprocess.DEVNULL,
                          timeout=600).stdout
     return dict(json.loads(out.strip().splitlines()[-1]))
@@ -473,6 +484,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--src", help="the src directory whose sva package to measure")
     p.add_argument("--compare", metavar="OTHER_SRC",
                    help="measure parts 1 and 2 for OTHER_SRC ('before') and --src ('after')")
+    p.add_argument("--python", help="with --compare: 'after' is the sva installed for PYTHON")
     p.add_argument("--split", type=int, default=0, metavar="PERIODS",
                    help="first, part 0: each node's period by part on a fake clock, over "
                         "PERIODS periods, for N = 1, 12, 32, 64")
@@ -491,11 +503,16 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(r))
         return 0
     sweep = [n for n in SWEEP if n <= args.max_n]
-    sources = ({"before": str(Path(args.compare).resolve()), "after": SRC}
-               if args.compare else None)
+    if args.python and not args.compare:
+        p.error("--python needs --compare OTHER_SRC (the 'before')")
+    if args.python:
+        PYTHON[INSTALLED] = os.path.abspath(args.python)  # not resolved: a venv's symlink
+    after = INSTALLED + f" ({args.python})" if args.python else SRC
+    sources = ({"before": str(Path(args.compare).resolve()),
+                "after": INSTALLED if args.python else SRC} if args.compare else None)
     print(f"CPU count {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}; "
           f"{args.seconds:g} s per point, 1x, operational, valves opening; sva from "
-          + (f"{sources['before']} (before) and {SRC} (after)" if sources else SRC))
+          + (f"{sources['before']} (before) and {after} (after)" if sources else SRC))
     if args.split:
         _split(args.split, [n for n in (1, 12, 32, 64) if n <= args.max_n], sources)
     _sweep_one_process(sweep, args.seconds, sources, args.keep_going)

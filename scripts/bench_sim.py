@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Benchmark: how much faster than real time svasim runs, and a sweep's throughput.
 
-    .venv/bin/python scripts/bench_sim.py [--base DIR] [--mypyc] [--repeat 3] [--rounds 2]
-                                          [--no-sweep] [paper-1 healthy-1h ...]
+    .venv/bin/python scripts/bench_sim.py [--base DIR] [--mypyc] [--installed PYTHON]
+                                          [--repeat 3] [--rounds 2] [--no-sweep]
+                                          [paper-1 healthy-1h ...]
 
 Every figure is measured in this one run, side by side:
 
@@ -16,8 +17,11 @@ Every figure is measured in this one run, side by side:
   (the simulation's modules imported before the clock starts);
 * with ``--mypyc``, a third tree: a copy of this one in a temporary directory whose per-period
   modules (:data:`MYPYC_MODULES`, the same source) are compiled to C extensions by mypyc (it
-  comes with mypy; it needs a C compiler). It measures what compiling would give; the project
-  itself runs as pure Python, and nothing compiled is kept.
+  comes with mypy; it needs a C compiler), removed at the end;
+* with ``--installed PYTHON``, the ``sva`` installed in PYTHON's environment (e.g. the compiled
+  build of ``scripts/build_fast.sh``, ``.venv-fast/bin/python``), run from an empty directory.
+  Its sources must be this tree's (checked first: a build of older sources is refused, its
+  figures would be another code's).
 
 On a loaded machine the absolute figures are noisy: read the ratios of the same round.
 """
@@ -36,19 +40,28 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import tomllib
+
 HERE = Path(__file__).resolve().parent.parent
 
 #: What runs every control period (plant, sensors, firmware, twin, detectors, run loop): the
-#: modules ``--mypyc`` compiles. The rest (configuration, estimators' filterpy calls, report
-#: building) stays interpreted.
-MYPYC_MODULES = (
-    "sva/plant/model.py", "sva/plant/kinematics.py", "sva/plant/friction.py",
-    "sva/plant/load.py", "sva/redundancy/detectors.py", "sva/redundancy/manager.py",
-    "sva/redundancy/residual.py", "sva/world/sensors.py", "sva/world/world.py",
-    "sva/twin/model.py", "sva/firmware/firmware.py", "sva/firmware/trust.py",
-    "sva/firmware/supervision.py", "sva/control/controller.py", "sva/control/fsm.py",
-    "sva/sim/actuator.py", "sva/sim/runner.py", "sva/sim/report.py",
-)
+#: modules ``--mypyc`` compiles, the compiled build's (pyproject.toml ``[tool.sva]``, the one
+#: list). The rest (configuration, estimators' filterpy calls, report building) stays
+#: interpreted.
+MYPYC_MODULES = tuple(tomllib.loads((HERE / "pyproject.toml").read_text(encoding="utf-8"))
+                      ["tool"]["sva"]["mypyc-modules"])
+
+#: Run by an installed environment's python: where its ``sva`` package is, and whether the
+#: per-period modules are compiled (an extension module's file is not a .py).
+WHERE = r"""
+import importlib, json, sys
+from pathlib import Path
+import sva
+mods = [m[:-3].replace("/", ".") for m in sys.argv[1:]]
+print(json.dumps({"package": str(Path(sva.__file__).parent),
+                  "compiled": [m for m in mods
+                               if not importlib.import_module(m).__file__.endswith(".py")]}))
+"""
 
 #: Run in a child with PYTHONPATH=<tree>/src: the same code measures either tree.
 CHILD = r"""
@@ -99,11 +112,44 @@ print(json.dumps(out))
 """
 
 
-def _child(tree: Path, code: str, *args: str) -> dict[str, Any]:
-    env = {**os.environ, "PYTHONPATH": str(tree / "src")}
-    out = subprocess.run([sys.executable, "-c", code, *args], env=env, check=True,
+#: A tree (its src/ on PYTHONPATH, this interpreter) or an installed environment's python.
+Tree = Path | tuple[str, str]
+
+
+def _child(tree: Tree, code: str, *args: str) -> dict[str, Any]:
+    env = dict(os.environ)
+    if isinstance(tree, Path):
+        python, cwd = sys.executable, None
+        env["PYTHONPATH"] = str(tree / "src")
+    else:  # an installed package, run from an empty directory: nothing found by walking up
+        python, cwd = tree
+        env.pop("PYTHONPATH", None)
+    out = subprocess.run([python, "-c", code, *args], env=env, check=True, cwd=cwd,
                          capture_output=True, text=True, timeout=3600)
     return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def stale_files(package: Path, src: Path = HERE / "src" / "sva") -> list[str]:
+    """The files of the ``sva`` package ``src`` that an installed copy at ``package`` lacks or
+    holds in another version (an installed build of older sources: rebuild it)."""
+    return sorted(str(f.relative_to(src)) for f in src.rglob("*")
+                  if f.is_file() and "__pycache__" not in f.parts
+                  and (not (package / f.relative_to(src)).is_file()
+                       or (package / f.relative_to(src)).read_bytes() != f.read_bytes()))
+
+
+def installed(python: str, cwd: str) -> tuple[str, str]:
+    """``python``'s installed ``sva``, checked: the same sources as this tree's, and compiled
+    (the per-period modules are extensions); exits with the reason otherwise."""
+    python = os.path.abspath(python)  # not resolved: a venv's python is a symlink
+    where = _child((python, cwd), WHERE, *MYPYC_MODULES)
+    if stale := stale_files(Path(where["package"])):
+        sys.exit(f"bench_sim: {python}'s sva ({where['package']}) is not this tree's sources "
+                 f"({len(stale)} files differ, e.g. {stale[0]}): rebuild it with "
+                 "scripts/build_fast.sh")
+    print(f"installed: {where['package']}, {len(where['compiled'])} of {len(MYPYC_MODULES)} "
+          "per-period modules compiled", file=sys.stderr)
+    return python, cwd
 
 
 def build_mypyc(tmp: Path) -> Path:
@@ -118,7 +164,7 @@ def build_mypyc(tmp: Path) -> Path:
     return tmp
 
 
-def bench_runs(trees: dict[str, Path], names: list[str], repeat: int, rounds: int
+def bench_runs(trees: dict[str, Tree], names: list[str], repeat: int, rounds: int
                ) -> list[dict[str, Any]]:
     rows = []
     for name in names:
@@ -153,7 +199,7 @@ def _print(rows: list[dict[str, Any]], sweep: dict[str, Any] | None, repeat: int
               f"{r['us_per_step']:9.1f} {r['cpu_us_per_step']:7.1f} {r['setup_s']:8.2f}")
     trees = {r["tree"] for r in rows}
     # (numerator tree, denominator tree): CPU time ratios, same scenario and round
-    for slow, fast in (("base", "this"), ("this", "mypyc")):
+    for slow, fast in (("base", "this"), ("this", "mypyc"), ("this", "venv")):
         if slow not in trees or fast not in trees:
             continue
         print(f"speed-up ({slow} cpu / {fast} cpu, same round):")
@@ -182,18 +228,24 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--mypyc", action="store_true",
                    help="also measure a copy of this tree with the per-period modules "
                         "compiled by mypyc (in a temporary directory)")
+    p.add_argument("--installed", metavar="PYTHON",
+                   help="also measure the sva installed for PYTHON (e.g. the compiled build's "
+                        ".venv-fast/bin/python), if it is this tree's sources")
     p.add_argument("--sweep-runs", type=int, default=8)
     p.add_argument("--sweep-duration", type=float, default=60.0)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
-    trees = {"this": HERE}
+    trees: dict[str, Tree] = {"this": HERE}
     if args.base is not None:
         if not (args.base / "src" / "sva").is_dir():
             p.error(f"--base {args.base}: no src/sva there")
         trees = {"base": args.base.resolve(), "this": HERE}
     with tempfile.TemporaryDirectory() as tmp:
         if args.mypyc:
-            trees["mypyc"] = build_mypyc(Path(tmp))
+            trees["mypyc"] = build_mypyc(Path(tmp) / "mypyc")
+        if args.installed:
+            (Path(tmp) / "run").mkdir()
+            trees["venv"] = installed(args.installed, str(Path(tmp) / "run"))
         rows = bench_runs(trees, args.scenarios, args.repeat, args.rounds)
     sweep = None if args.no_sweep else bench_sweep(args.sweep_runs, args.sweep_duration)
     if args.json:
