@@ -87,7 +87,7 @@ def test_eds_path_from_a_zip_is_extracted_for_the_process_lifetime(tmp_path: Pat
 
 def _copy_tree(dest: Path) -> Path:
     """The source tree without build output (a stale build/ would leak into the wheel)."""
-    ignore = shutil.ignore_patterns(".git", ".venv", "build", "dist", "*.egg-info",
+    ignore = shutil.ignore_patterns(".git", ".venv*", "build", "dist", "*.egg-info",
                                     "__pycache__", ".*_cache", "vm-out", "out", "tests", "docs")
     return Path(shutil.copytree(ROOT, dest, symlinks=True, ignore=ignore))
 
