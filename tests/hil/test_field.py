@@ -17,6 +17,7 @@ from __future__ import annotations
 import itertools
 import math
 import os
+import struct
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -186,3 +187,76 @@ def test_twelve_nodes_in_three_processes_on_a_hub(hub: Hub) -> None:
         assert rc == 0, (rc, out, err[-2000:])
         assert "svanode: 4 nodes 0x" in out, out
         assert "svanode: stopped 4 nodes after" in out, out
+
+
+SET_A, SET_B = (0x20, 0x21, 0x22), (0x30, 0x31, 0x32)
+
+
+def _small_set(bus: can.BusABC, ids: tuple[int, ...], serial: int, *,
+               receive_filters: bool) -> NodeSet:
+    field = NodeSet(bus, receive_filters=receive_filters)
+    for n, node_id in enumerate(ids):
+        cfg = ActuatorConfig(seed=serial + n)
+        field.add(ActuatorNode(field.port(), node_id, EDS, cfg, io=World(cfg), speed=SPEED,
+                               use_notifier=False, serial_number=serial + n))
+    return field
+
+
+def test_a_node_sets_hub_session_gets_its_nodes_frames_only(hub: Hub) -> None:
+    """Set A filters its hub session to the union of its nodes' CAN-IDs; set B (another
+    session, as another svanode process's) does not filter, so the hub's filtered frames are
+    A's. A's nodes still get their SDO, NMT, SYNC, RPDO and a heartbeat they consume, the
+    consumer configured by SDO while A runs (its filters follow); B's TPDOs never reach A."""
+    a_bus, b_bus, m_bus = open_bus(hub.url), open_bus(hub.url), open_bus(hub.url)
+    a = _small_set(a_bus, SET_A, 0x200, receive_filters=True)
+    b = _small_set(b_bus, SET_B, 0x300, receive_filters=False)
+    master: Master | None = None
+    try:
+        master = _master(m_bus, SET_A + SET_B)
+        b.start()
+        a.start()
+        assert a.bus_filters, "set A filters its bus"
+        poll_until(lambda: getattr(a_bus, "hub_filters_confirmed", 0) >= 1, START_TIMEOUT,
+                   "the hub confirms set A's filters")
+        for node_id in SET_A + SET_B:
+            master.log.wait_count(0x700 + node_id, 1)
+        filtered_before = hub.stats.frames_filtered
+        mark = master.log.mark()
+        master.network.send_message(0x000, bytes([0x01, 0x00]))  # NMT: every node starts
+        poll_until(lambda: all(n.device.nmt_state == 0x05 for n in a), START_TIMEOUT,
+                   "set A OPERATIONAL (NMT received)")
+        b_tpdo1 = 0x180 + SET_B[0]
+        master.log.wait_count(b_tpdo1, 20, since=mark)  # B's TPDOs are on the line
+        assert hub.stats.frames_filtered - filtered_before >= 10  # not relayed to A
+        remote = master.remotes[SET_A[1]]
+        assert remote.sdo[0x1018][4].raw == 0x201  # SDO to a node of A: answered
+        # A heartbeat consumer on A's first node for B's first node, set by SDO: a CAN-ID
+        # A's filters did not have, so they must follow the write.
+        changes = a.filter_changes
+        master.remotes[SET_B[0]].sdo[0x1017].raw = 50  # B's node produces heartbeats
+        master.remotes[SET_A[0]].sdo[0x1016][1].raw = (SET_B[0] << 16) | 2000
+        assert a.filter_changes > changes
+        consumer = a.node(SET_A[0]).device.heartbeat_consumer
+        poll_until(lambda: consumer.remote_state(SET_B[0]) == 0x05, START_TIMEOUT,
+                   "A's node hears B's node's heartbeat")
+        # RPDO1 (command, target) to A's last node: the target object takes it.
+        target = SET_A[2]
+        master.network.send_message(0x200 + target, bytes([int(Command.GOTO)])
+                                    + struct.pack("<f", 33.0))
+        poll_until(lambda: abs(float(master.remotes[target].sdo[0x2001].raw) - 33.0) < 1e-6,
+                   START_TIMEOUT, "the RPDO's target written")
+        sync = a.node(SET_A[1]).device._sync
+        before = sync.received
+        master.network.send_message(0x080, b"")  # SYNC
+        poll_until(lambda: sync.received > before, START_TIMEOUT, "SYNC received")
+        assert a.unrouted_frames == 0  # nothing reached A that no node of A wanted
+        assert b.unrouted_frames > 0  # (B, unfiltered, hears A's TPDOs and SDO traffic)
+        assert not any(n.failed.is_set() for n in (*a, *b))
+    finally:
+        a.stop()
+        b.stop()
+        if master is not None:
+            master.network.disconnect()
+        for bus in (a_bus, b_bus, m_bus):
+            bus.shutdown()
+    assert a.bus_filters is None  # the bus's own filters back after the stop

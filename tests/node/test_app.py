@@ -349,3 +349,33 @@ def test_saved_settings_the_firmware_refuses_are_ignored_as_a_whole(
     c = node.firmware.config.controller
     assert c.max_speed_rpm == 1500.0 and c.stroke_timeout == 90.0
     assert node.device.is_saved(*Sva.STROKE_TIMEOUT_S.key)
+
+
+def test_the_firmware_is_built_once_unless_a_replay_touched_it(
+    bus: can.BusABC, tmp_path, monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """No saved parameters: the firmware built before the device is the one the node runs.
+    A replay of saved settings went through the veto into that firmware: a fresh one then."""
+    import json
+    import struct
+
+    import sva.node.app as app
+    from sva.firmware import Firmware
+
+    built: list[Firmware] = []
+
+    class Counted(Firmware):
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            built.append(self)
+
+    monkeypatch.setattr(app, "Firmware", Counted)
+    node = make(bus)
+    assert built == [node.firmware]
+    built.clear()
+    params = tmp_path / "parameters.json"
+    params.write_text(json.dumps({"format": "sva-node-parameters", "version": 1, "parameters": {
+        "2300:01": struct.pack("<H", 1500).hex()}}, indent=1))
+    node = make(bus, parameter_file=params)
+    assert len(built) == 2 and built[1] is node.firmware
+    assert node.firmware.config.controller.max_speed_rpm == 1500.0

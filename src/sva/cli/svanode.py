@@ -52,6 +52,7 @@ from sva.cli.common import (
 )
 from sva.cli.lines import open_lines, repeatable_bus
 from sva.config.schema import ActuatorConfig
+from sva.node import heap
 from sva.node.app import ActuatorNode
 from sva.node.errors import NodeError
 from sva.node.field import NodeSet
@@ -245,6 +246,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     old = _stop_on_signals(stop)
     node: ActuatorNode | None = None
     status = 0
+    held = False
     try:
         # The simulated world is the node's I/O: it outlives firmware resets (NMT reset node).
         world = World(config)
@@ -257,6 +259,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                             autostart=_autostart(args, config),
                             receive_filters=True)  # the bus is the node's own
         node.start()
+        # As a NodeSet does (sva.node.heap): the start-up garbage collected now, the heap of
+        # about 90 000 objects frozen, so no full collection stalls the loop (~25 ms each).
+        heap.hold()
+        held = True
         name = "unconfigured (LSS)" if node_id == UNCONFIGURED else f"0x{node_id:02X}"
         print(f"svanode: node {name} on {bus.channel_info}, {_mode(node)}serial "
               f"0x{args.serial:08X}, loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}, "
@@ -287,6 +293,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if node is not None:
             node.stop()
+        if held:
+            heap.release()
         bus.shutdown()
         for s, h in old.items():
             signal.signal(s, h)
@@ -393,7 +401,7 @@ def run_node_set(args: argparse.Namespace, parser: argparse.ArgumentParser) -> i
         print(f"svanode: error: cannot open the bus: {exc}", file=sys.stderr)
         return 1
     old = _stop_on_signals(stop)
-    field = NodeSet(bus)
+    field = NodeSet(bus, receive_filters=True)  # the bus is the set's own
     status = 0
     try:
         for i, fn in enumerate(spec.nodes):

@@ -143,9 +143,11 @@ class ActuatorNode:
         self._generation = 0  # bumped by every remote write that changes the firmware
         # The device replays the saved parameters through the veto, which applies the saved
         # settings to this firmware one by one, as a master's SDO writes would. A refused
-        # file is ignored as a whole, so the firmware the node runs starts afresh below and
-        # _initialise_objects gives it the saved set that was accepted.
+        # file is ignored as a whole, so after a replay the firmware the node runs starts
+        # afresh below and _initialise_objects gives it the saved set that was accepted.
+        # Without one (no file, nothing saved: the veto never ran) this one is as fresh.
         self.firmware = Firmware(self.config)
+        self._vetoed = 0  # writes the veto judged: during the constructor, the replay's
         self.device = CanopenDevice(bus, node_id, eds_path, clock=clock,
                                     parameter_file=parameter_file, write_veto=self._veto,
                                     serial_number=serial_number, lss_store=lss_store,
@@ -154,7 +156,8 @@ class ActuatorNode:
         listener = self.device.listener
         self._filters = (ReceiveFilters(bus, listener) if receive_filters
                          and isinstance(listener, FrameDispatcher) else None)
-        self.firmware = Firmware(self.config)
+        if self._vetoed:
+            self.firmware = Firmware(self.config)
         # The node keeps the stroke history (0x2600) and the last stroke's torque against
         # angle (0x2601); the firmware only reports.
         self.strokes, self.signature = StrokeLog(), SignatureRecorder()
@@ -346,6 +349,7 @@ class ActuatorNode:
     # ---- remote writes -------------------------------------------------------------------------
     def _veto(self, index: int, subindex: int, value: Value) -> int | None:
         """Check and apply application writes atomically; an abort code refuses the write."""
+        self._vetoed += 1
         key = (index, subindex)
         if key == Sva.COMMAND.key:
             pending = self.device.pending_values()

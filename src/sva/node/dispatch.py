@@ -11,7 +11,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from typing import Any, cast
 
 import can
 from can.typechecking import CanFilters
@@ -173,19 +174,92 @@ class FrameDispatcher(can.Listener):
             time.sleep(BUS_ERROR_BACKOFF)  # throttling the Notifier thread, not synchronising
 
 
+#: Filters at most in one set of receive filters: what the loopback hub holds per client
+#: (:data:`sva.bus.wire.MAX_FILTERS`). Past it the hub would refuse the set, and relay every
+#: frame; :func:`covering_filters` merges instead.
+FILTER_LIMIT = 64
+#: Aggregated blocks past which :func:`covering_filters` gives up merging (and filters
+#: nothing): a guard on the cost of the greedy merge for identifiers with no structure.
+_MERGE_BOUND = 512
+_ID_BITS = CAN_ID_MASK.bit_length()
+
+
+def covering_filters(can_ids: Iterable[int],
+                     limit: int = FILTER_LIMIT) -> list[dict[str, Any]] | None:
+    """At most ``limit`` python-can filters (11-bit ``can_id`` / ``can_mask``) matching every
+    one of ``can_ids``, and as few other identifiers as a greedy merge finds.
+
+    Each filter is an aligned block of identifiers (a mask of contiguous high bits). The IDs
+    are first aggregated exactly (two sibling blocks are one block twice the size: the SDO
+    requests 0x620..0x62F of 16 nodes are one filter); while more than ``limit`` blocks are
+    left, the two neighbours whose smallest common block adds the fewest identifiers merge.
+    A filter may so let through frames no service asked for, never drop one a service needs.
+    ``[]`` for no IDs (python-can: every frame), ``None`` (every frame) when the IDs are too
+    scattered to merge cheaply.
+    """
+    blocks = [(can_id, 0) for can_id in sorted(set(can_ids))]  # (base, log2 of size)
+    for bits in range(_ID_BITS):  # exact aggregation, one level at a time
+        merged: list[tuple[int, int]] = []
+        j = 0
+        while j < len(blocks):
+            base, k = blocks[j]
+            if (k == bits and base & ((2 << bits) - 1) == 0 and j + 1 < len(blocks)
+                    and blocks[j + 1] == (base + (1 << bits), bits)):
+                merged.append((base, bits + 1))
+                j += 2
+            else:
+                merged.append((base, k))
+                j += 1
+        blocks = merged
+    if len(blocks) > _MERGE_BOUND:
+        return None
+    while len(blocks) > limit:
+        best, best_cost = 0, 1 << (_ID_BITS + 1)
+        for i in range(len(blocks) - 1):
+            cost = _merge_cost(blocks[i], blocks[i + 1])
+            if cost < best_cost:
+                best, best_cost = i, cost
+        blocks = _merge(blocks, best)
+    return [{"can_id": base, "can_mask": CAN_ID_MASK & ~((1 << k) - 1), "extended": False}
+            for base, k in blocks]
+
+
+def _enclosing(lo: tuple[int, int], hi: tuple[int, int]) -> tuple[int, int]:
+    """The smallest aligned block holding blocks ``lo`` and ``hi`` (``lo`` first)."""
+    last = hi[0] + (1 << hi[1]) - 1
+    k = (lo[0] ^ last).bit_length()
+    return lo[0] >> k << k, k
+
+
+def _merge_cost(lo: tuple[int, int], hi: tuple[int, int]) -> int:
+    # Identifiers the common block adds (an upper bound: it may hold other blocks too).
+    return (1 << _enclosing(lo, hi)[1]) - (1 << lo[1]) - (1 << hi[1])
+
+
+def _merge(blocks: list[tuple[int, int]], i: int) -> list[tuple[int, int]]:
+    """``blocks`` with ``blocks[i]`` and ``blocks[i + 1]`` replaced by their common block,
+    which swallows every block inside it (blocks are disjoint and sorted, so a run of them)."""
+    base, k = _enclosing(blocks[i], blocks[i + 1])
+    end = base + (1 << k)
+    inside = [j for j, (b, _k) in enumerate(blocks) if base <= b < end]
+    return [*blocks[:inside[0]], (base, k), *blocks[inside[-1] + 1:]]
+
+
 class ReceiveFilters:
-    """Keeps a bus's receive filters (:meth:`can.BusABC.set_filters`) to exactly the CAN-IDs
-    a dispatcher's services subscribe (NMT, SYNC, SDO, RPDOs, LSS, consumed heartbeats, and the
+    """Keeps a bus's receive filters (:meth:`can.BusABC.set_filters`) to the CAN-IDs a
+    dispatcher's services subscribe (NMT, SYNC, SDO, RPDOs, LSS, consumed heartbeats, and the
     valid TPDOs that allow remote requests: a filter matches remote frames too), in
     step with every change of its table (a COB-ID written by SDO, a new node-ID by LSS).
 
     For a bus the device has to itself: :meth:`attach` before the device starts,
     :meth:`detach` (the bus's own filters back) after it stopped. Frames filtered out are
     not counted in the device's statistics. On SocketCAN the kernel filters; on python-can's
-    virtual interface and on a hub session python-can does, in :meth:`~can.BusABC.recv`:
-    python-can-remote sends a session's ``can_filters`` to the hub only in the request that
-    opens the session, and has no message to change them, so the hub still relays every frame
-    to the node's process, and the filter saves the node's receive path only.
+    virtual interface python-can does, in :meth:`~can.BusABC.recv`; on a session of the
+    loopback hub (:class:`sva.bus.remote.HubClientBus`) ``set_filters`` sends them to the
+    hub too, which then relays the node only the frames they match. More IDs than
+    :data:`FILTER_LIMIT` are merged into fewer, wider filters (:func:`covering_filters`).
+    A :class:`~sva.node.field.NodeSet` keeps its bus to the union of its nodes' IDs the same
+    way.
     """
 
     def __init__(self, bus: can.BusABC, dispatcher: FrameDispatcher) -> None:
@@ -204,8 +278,7 @@ class ReceiveFilters:
 
     def _follow(self, can_ids: frozenset[int]) -> None:
         # (no IDs: python-can's empty filter list receives everything, as before a start)
-        self._set([{"can_id": can_id, "can_mask": CAN_ID_MASK, "extended": False}
-                   for can_id in sorted(can_ids)])
+        self._set(cast("CanFilters | None", covering_filters(can_ids)))
 
     def _set(self, filters: CanFilters | None) -> None:
         try:

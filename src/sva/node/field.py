@@ -18,6 +18,12 @@ would otherwise have once per node:
   lock, because a node sends with its own lock held: two nodes delivering to each other
   directly could deadlock.
 
+* **one set of receive filters**: with ``receive_filters``, the set's bus is filtered to the
+  union of its nodes' CAN-IDs (:func:`~sva.node.dispatch.covering_filters`: at most
+  :data:`~sva.node.dispatch.FILTER_LIMIT` filters, merged wider rather than ever narrower
+  than a node needs), kept in step with every node's table (a COB-ID written by SDO, a
+  node-ID set by LSS). On a hub session the hub then relays the set only those frames;
+
 * **the heap**: while the set runs, the start-up heap (every node's object dictionary,
   firmware and world) is frozen out of the garbage collector's reach (:mod:`sva.node.heap`):
   a full collection over it would stall the loop, and every node with it.
@@ -48,7 +54,7 @@ import can
 
 from sva.node import heap
 from sva.node.app import ActuatorNode, run_periods
-from sva.node.dispatch import FrameDispatcher
+from sva.node.dispatch import FrameDispatcher, covering_filters
 from sva.profile import Cia301
 from sva.profile.lss import UNCONFIGURED
 
@@ -119,11 +125,21 @@ class NodeSet:
     :param freeze_heap: at :meth:`start`, collect the start-up garbage and freeze the heap
         while the set runs (:mod:`sva.node.heap`): a full collection on the loop thread
         would otherwise stall every node of the set for about 10 ms per node.
+    :param receive_filters: while the set runs, filter its bus to the union of its nodes'
+        CAN-IDs (see the module docstring); for a bus the set has to itself.
     """
 
     def __init__(self, bus: can.BusABC, *, clock: Callable[[], float] = time.monotonic,
-                 max_lag: float = 1.0, freeze_heap: bool = True) -> None:
+                 max_lag: float = 1.0, freeze_heap: bool = True,
+                 receive_filters: bool = False) -> None:
         self.bus = bus
+        self.receive_filters = receive_filters
+        self._filter_lock = threading.Lock()
+        self._filters_saved: Any = None
+        self._filtering = False
+        self._filters_set: list[dict[str, Any]] | None = None
+        #: Receive filter sets applied to the bus (for tests and logs).
+        self.filter_changes = 0
         self.freeze_heap = freeze_heap
         self._heap_held = False
         self._clock = clock
@@ -213,10 +229,13 @@ class NodeSet:
             for node in self._nodes:
                 node.start(thread=False)
                 started.append(node)
+            if self.receive_filters:  # before the set receives: nothing it needs is missed
+                self._attach_filters()
             self._notifier = can.Notifier(self.bus, [self._router], timeout=0.02)
         except BaseException:
             for node in started:
                 node.stop()
+            self._detach_filters()
             self._end_delivery()
             raise
         logger.info("node set: %d node(s) on %s", len(self._nodes), self.bus.channel_info)
@@ -239,6 +258,7 @@ class NodeSet:
         if notifier is not None:
             notifier.stop(timeout=2.0)
         self._end_delivery()
+        self._detach_filters()
         if self._heap_held:
             self._heap_held = False
             heap.release()
@@ -283,6 +303,63 @@ class NodeSet:
         worst = max(rows, key=lambda r: r["overruns"] / max(1, r["steps"]), default=None)
         return {"nodes": len(rows), "per_node": rows, "worst": worst,
                 "local_frames": self.local_frames, "unrouted_frames": self.unrouted_frames}
+
+    # -- receive filters ---------------------------------------------------------------
+    @property
+    def bus_filters(self) -> list[dict[str, Any]] | None:
+        """The filters the set put on its bus (``None``: none, every frame)."""
+        return self._filters_set
+
+    def _attach_filters(self) -> None:
+        with self._filter_lock:
+            self._filters_saved = self.bus.filters
+            self._filtering = True
+        for node in self._nodes:
+            listener = node.device.listener
+            if isinstance(listener, FrameDispatcher):
+                # (after node.start: replaces a node's own ReceiveFilters, which would
+                # filter its port, not the bus)
+                listener.on_change = self._follow
+        self._follow(frozenset())
+
+    def _detach_filters(self) -> None:
+        with self._filter_lock:
+            if not self._filtering:
+                return
+            self._filtering = False
+            for node in self._nodes:
+                listener = node.device.listener
+                if isinstance(listener, FrameDispatcher) and listener.on_change == self._follow:
+                    listener.on_change = None
+            self._apply(self._filters_saved)
+            self._filters_set = None
+
+    def _follow(self, _changed: frozenset[int]) -> None:
+        """A node's table changed (or the set starts): the bus gets the union of them all.
+        Called under that node's subscription lock; reads the others' tables without theirs
+        (each is replaced whole on a change), so two nodes changing at once cannot deadlock."""
+        with self._filter_lock:
+            if not self._filtering:
+                return
+            wanted: set[int] = set()
+            for node in self._nodes:
+                listener = node.device.listener
+                if not isinstance(listener, FrameDispatcher):
+                    self._filters_set = None  # a device the set cannot see into: every frame
+                    self._apply(None)
+                    return
+                wanted |= listener.can_ids
+            filters = covering_filters(wanted)
+            if filters != self._filters_set:
+                self._filters_set = filters
+                self._apply(filters)
+
+    def _apply(self, filters: Any) -> None:
+        try:
+            self.bus.set_filters(filters)
+            self.filter_changes += 1
+        except Exception as exc:  # a bus that cannot filter still works, unfiltered
+            logger.warning("node set: cannot set receive filters on %s: %s", self.bus, exc)
 
     # -- between the nodes ---------------------------------------------------------------
     def _loop_back(self, sender: ActuatorNode | None, msg: can.Message) -> None:

@@ -9,6 +9,7 @@ ARRAY objects in canopen answer any sub-index 1..255 (they are synthesised from 
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import os
@@ -20,6 +21,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from os import PathLike
 from pathlib import Path
+from typing import Any, TypeVar
 
 import canopen
 from canopen.objectdictionary import (
@@ -28,6 +30,7 @@ from canopen.objectdictionary import (
     ODVariable,
     datatypes,
 )
+from canopen.objectdictionary.eds import _convert_variable  # the import's own conversion
 
 from sva.node.errors import AbortCode, ObjectDictionaryError, SdoAbort
 
@@ -38,6 +41,9 @@ Value = int | float | str | bytes
 #: A numeric limit (LowLimit / HighLimit).
 Limit = int | float
 
+_T = TypeVar("_T")
+
+_COMMISSIONING = re.compile(r"^\s*\[DeviceComissioning\]", re.MULTILINE)
 _SUB_SECTION = re.compile(r"^([0-9A-Fa-f]{4})[Ss]ub([0-9A-Fa-f]+)$")
 _TOP_SECTION = re.compile(r"^([0-9A-Fa-f]{4})$")
 
@@ -254,12 +260,26 @@ def _parse_limit(text: str, data_type: int) -> Limit | None:
     return number
 
 
-def _read_limits(path: Path) -> dict[tuple[int, int], tuple[Limit | None, Limit | None]]:
+_Limits = dict[tuple[int, int], tuple[Limit | None, Limit | None]]
+
+
+def _read_limits(path: Path) -> _Limits:
+    """The EDS's Low/HighLimit, read once per file version and process: a second
+    configparser pass of the whole EDS per node would cost as much as canopen's import
+    (a node set builds many dictionaries from one EDS). Keyed by the file's modification
+    time and size, so an EDS edited between two loads is read again. The table is shared:
+    :class:`DeviceDictionary` only reads it."""
+    stat = path.stat()
+    return _read_limits_of(str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _read_limits_of(path: str, _mtime_ns: int, _size: int) -> _Limits:
     eds = RawConfigParser(inline_comment_prefixes=(";",))
     eds.optionxform = str  # type: ignore[assignment,method-assign]
-    with path.open(encoding="ascii", errors="replace") as fp:
+    with open(path, encoding="ascii", errors="replace") as fp:
         eds.read_file(fp)
-    limits: dict[tuple[int, int], tuple[Limit | None, Limit | None]] = {}
+    limits: _Limits = {}
     for section in eds.sections():
         match = _SUB_SECTION.match(section)
         if match:
@@ -280,17 +300,106 @@ def _read_limits(path: Path) -> dict[tuple[int, int], tuple[Limit | None, Limit 
 def load_object_dictionary(
     eds_path: str | PathLike[str], node_id: int | None = None
 ) -> DeviceDictionary:
-    """Load an EDS with :func:`canopen.import_od`, resolving ``$NODEID`` with ``node_id``."""
+    """Load an EDS with :func:`canopen.import_od`, resolving ``$NODEID`` with ``node_id``.
+
+    canopen parses the file once per file version and process (:func:`_template_of`); each
+    call gets a dictionary of its own, copied from that parse (:func:`_copy_od`), with its
+    node-ID-relative values (``$NODEID`` in a DefaultValue or ParameterValue) resolved for
+    ``node_id`` by canopen's own conversion: the same dictionary a fresh ``import_od`` of
+    the file gives, for about a tenth of its time.
+    """
     path = Path(eds_path)
     if not path.is_file():
         raise ObjectDictionaryError(f"EDS not found: {path}")
     try:
-        od = canopen.import_od(str(path), node_id)
+        stat = path.stat()
+        template, relative, commissioning = _template_of(
+            str(path.resolve()), stat.st_mtime_ns, stat.st_size)
     except Exception as exc:
         raise ObjectDictionaryError(f"cannot import {path}: {exc}") from exc
+    od = _copy_od(template, relative, node_id, commissioning)
     dictionary = DeviceDictionary(od, _read_limits(path))
     logger.debug("Loaded %s: %d objects, %d entries", path, len(od), len(dictionary))
     return dictionary
+
+
+@functools.lru_cache(maxsize=8)
+def _template_of(path: str, _mtime_ns: int,
+                 _size: int) -> tuple[canopen.ObjectDictionary, frozenset[int], bool]:
+    """The EDS as canopen imports it without a node-ID (so its own DeviceComissioning NodeID,
+    if any), and the ``id()`` of its variables whose values name ``$NODEID``. Never handed
+    out: :func:`_copy_od` copies it. Keyed by modification time and size, so an EDS edited
+    between two loads is parsed again."""
+    od = canopen.import_od(path, None)
+    relative = frozenset(id(var) for var in _iter_od_variables(od)
+                         if any(_names_node_id(raw) for raw in _raw_values(var)))
+    with open(path, encoding="ascii", errors="replace") as fp:
+        commissioning = _COMMISSIONING.search(fp.read()) is not None
+    return od, relative, commissioning
+
+
+def _raw_values(var: ODVariable) -> tuple[str | None, str | None]:
+    return var.__dict__.get("default_raw"), var.__dict__.get("value_raw")
+
+
+def _names_node_id(raw: str | None) -> bool:
+    # canopen's test, on the text as _convert_variable sees it (spaces out, upper case)
+    return raw is not None and "$NODEID" in raw.replace(" ", "").upper()
+
+
+def _clone(obj: _T) -> _T:
+    """A copy of ``obj`` with copies of its dict / set / list attributes (value descriptions,
+    bit definitions, ...): nothing mutable is shared between two nodes' dictionaries."""
+    new = object.__new__(type(obj))
+    attrs = dict(obj.__dict__)
+    for key, value in attrs.items():
+        if type(value) in (dict, set, list):
+            attrs[key] = type(value)(value)
+    new.__dict__ = attrs
+    return new
+
+
+def _copy_od(template: canopen.ObjectDictionary, relative: frozenset[int],
+             node_id: int | None, commissioning: bool) -> canopen.ObjectDictionary:
+    """A dictionary of its own from ``template``: every object and variable copied, the
+    parent links pointing into the copy, the ``$NODEID`` values resolved for ``node_id``
+    (and, with a DeviceComissioning section, ``od.node_id`` set to it, as canopen does)."""
+    od = _clone(template)
+    od.device_information = _clone(template.device_information)
+    copies: dict[int, Any] = {}
+    for obj in template.indices.values():
+        new = _clone(obj)
+        new.parent = od
+        copies[id(obj)] = new
+        if isinstance(obj, ODVariable):
+            continue
+        for var in obj.subindices.values():
+            member = _clone(var)
+            member.parent = new
+            copies[id(var)] = member
+        new.subindices = {sub: copies[id(var)] for sub, var in obj.subindices.items()}
+        new.names = {name: copies[id(var)] for name, var in obj.names.items()}
+    od.indices = {index: copies[id(obj)] for index, obj in template.indices.items()}
+    od.names = {name: copies[id(obj)] for name, obj in template.names.items()}
+    if node_id is not None:
+        if commissioning:
+            od.node_id = node_id
+        for key in relative:
+            _resolve_node_id(copies[key], node_id)
+    return od
+
+
+def _resolve_node_id(var: ODVariable, node_id: int) -> None:
+    """``var``'s DefaultValue / ParameterValue as canopen's import with ``node_id`` sets them
+    (a value it cannot convert stays unset, as there)."""
+    default_raw, value_raw = _raw_values(var)
+    for attr, raw in (("default", default_raw), ("value", value_raw)):
+        if raw is None:
+            continue
+        try:
+            setattr(var, attr, _convert_variable(node_id, var.data_type, raw))
+        except ValueError:
+            setattr(var, attr, None)
 
 
 def default_eds_path() -> Path:
