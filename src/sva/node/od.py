@@ -4,6 +4,10 @@ canopen 2.4.1 parses ``LowLimit``/``HighLimit`` with ``int()``, so REAL32 limits
 ``0.05`` are silently dropped; :func:`load_object_dictionary` re-reads them from the EDS.
 ARRAY objects in canopen answer any sub-index 1..255 (they are synthesised from sub 1);
 :meth:`DeviceDictionary.entry` only accepts the sub-indices the EDS defines.
+
+A process holding many nodes (:mod:`sva.node.field`) builds a dictionary per node from one
+EDS: the file is parsed once per process (and again when it changes), and each node gets a
+copy of that parse with its node-ID-relative values resolved, as a fresh import would give.
 """
 
 from __future__ import annotations
