@@ -199,6 +199,16 @@ def _base_config(path: str | None) -> ActuatorConfig:
     return load_config(path)
 
 
+def _lone_config(args: argparse.Namespace) -> ActuatorConfig:
+    """The lone node's configuration: the file's, with ``--start-off`` applied."""
+    config = _base_config(args.config)
+    if args.start_off:
+        import dataclasses
+
+        config = dataclasses.replace(config, start_preloaded=False)
+    return config
+
+
 def _autostart(args: argparse.Namespace, config: ActuatorConfig) -> bool:
     """``--autostart`` / ``--no-autostart``, else the configuration's ``autostart``."""
     return bool(config.autostart if args.autostart is None else args.autostart)
@@ -206,6 +216,16 @@ def _autostart(args: argparse.Namespace, config: ActuatorConfig) -> bool:
 
 def _mode(node: ActuatorNode) -> str:
     return "" if node.device.program.started else "bootloader mode (start: 0x1F51), "
+
+
+def _print_started(node: ActuatorNode, bus: can.BusABC, args: argparse.Namespace,
+                   params: Path | None) -> None:
+    node_id = node.node_id
+    name = "unconfigured (LSS)" if node_id == UNCONFIGURED else f"0x{node_id:02X}"
+    print(f"svanode: node {name} on {bus.channel_info}, {_mode(node)}serial "
+          f"0x{args.serial:08X}, loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}, "
+          f"parameters {params if params is not None else 'not saved (--params none)'}",
+          flush=True)
 
 
 def _bus_gave_up(bus: can.BusABC) -> bool:
@@ -224,15 +244,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if _is_node_set(args):
         return run_node_set(args, parser)
     try:
-        config = _base_config(args.config)
+        config = _lone_config(args)
         eds = args.eds or default_eds_path()
     except (ValueError, FileNotFoundError) as exc:  # sva.config.loader.ConfigError is one
         print(f"svanode: error: {exc}", file=sys.stderr)
         return 2
-    if args.start_off:
-        import dataclasses
-
-        config = dataclasses.replace(config, start_preloaded=False)
     stop = threading.Event()
 
     try:
@@ -263,11 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         # about 90 000 objects frozen, so no full collection stalls the loop (~25 ms each).
         heap.hold()
         held = True
-        name = "unconfigured (LSS)" if node_id == UNCONFIGURED else f"0x{node_id:02X}"
-        print(f"svanode: node {name} on {bus.channel_info}, {_mode(node)}serial "
-              f"0x{args.serial:08X}, loop {1 / node.firmware.dt:.0f} Hz x{args.speed:g}, "
-              f"parameters {params if params is not None else 'not saved (--params none)'}",
-              flush=True)
+        _print_started(node, bus, args, params)
         failed = node.failed
 
         def _watch() -> None:  # a dead loop ends svanode (non-zero), as a signal would
