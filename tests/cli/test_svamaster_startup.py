@@ -14,8 +14,9 @@ from toolproc import TIMEOUT, tool_env
 
 import sva.bus
 
-#: The hub's server side, which a client of the hub does not use.
-SERVER_MODULES = ("sva.bus.hub", "sva.bus.wiretime", "sva.bus.wire")
+#: The hub's server side, which a client of the hub does not use. (``sva.bus.wire``, the
+#: protocol's messages, is both sides': the client checks its ``set_filters`` with it.)
+SERVER_MODULES = ("sva.bus.hub", "sva.bus.wiretime")
 
 
 def _python(code: str, home: Path) -> str:
