@@ -11,6 +11,9 @@
 # build holds a copy of them (bench_sim --installed and that test refuse a stale one).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# A PYTHONPATH naming src/ (as the bench commands use) shows pip the tree's egg-info: it would
+# take sva-twin as installed already and install nothing.
+unset PYTHONPATH
 venv=$(realpath -m "${1:-.venv-fast}")
 if [[ $venv == "$PWD/.venv" ]]; then
   echo "build_fast: not into the dev venv $venv (its editable install runs the sources)" >&2
