@@ -53,3 +53,27 @@ def test_frame_time_at_50_kbit() -> None:
     assert frame_time(0x181, 8, bitrate=50_000) == pytest.approx(135 / 50_000)
     with pytest.raises(ValueError):
         frame_time(0x181, 8, bitrate=0)
+
+
+def test_a_remote_frame_has_no_data_field() -> None:
+    # 19 header bits (SOF, 11-bit ID, RTR, IDE, r0, DLC) + CRC 15 = 34 stuffed, + 13 unstuffed
+    for can_id in (0x000, 0x181, 0x2AA, 0x7FF):
+        remote = frame_bits(can_id, 8, remote=True)
+        assert 47 <= remote <= 47 + (34 - 1) // 4
+        # the DLC it asks for costs no data bits: 8 bytes of data cost at least 64 more
+        assert frame_bits(can_id, 8, bytes(8)) >= remote + 64 - 4
+    # 39 header bits of an extended frame + CRC 15 = 54 stuffed
+    assert 67 <= frame_bits(0x1ABCDEF, 4, extended=True, remote=True) <= 67 + (54 - 1) // 4
+
+
+def test_a_remote_frame_differs_from_the_data_frame_only_in_its_rtr_bit() -> None:
+    # DLC 0: the same bits but RTR recessive; the stuffing may differ by a bit or two
+    for can_id in (0x181, 0x2AA, 0x701):
+        assert abs(frame_bits(can_id, 0, remote=True) - frame_bits(can_id, 0, b"")) <= 2
+
+
+def test_a_remote_frame_with_data_is_refused() -> None:
+    with pytest.raises(ValueError, match="remote frame carries no data"):
+        frame_bits(0x181, 1, b"\x00", remote=True)
+    assert frame_time(0x181, 8, bitrate=50_000, remote=True) == frame_bits(
+        0x181, 8, remote=True) / 50_000

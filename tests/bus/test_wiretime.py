@@ -88,6 +88,15 @@ def test_a_frame_takes_its_wire_time_and_arrives_at_its_end() -> None:
     assert line.next_event() is None
 
 
+def test_a_remote_request_takes_the_time_of_a_frame_without_data() -> None:
+    # a TPDO's RTR asks for 8 bytes but carries none: about 47-55 bits, not a data frame's 135
+    line = Line(RATE)
+    assert line.submit("m", 0x281, 8, None, 0.0, remote=True)
+    end = line.next_event()
+    assert end == pytest.approx(frame_bits(0x281, 8, remote=True) / RATE)
+    assert end < frame_bits(0x281, 8, bytes(8)) / RATE / 2
+
+
 def test_lowest_identifier_wins_when_the_line_goes_idle() -> None:
     line = Line(RATE)
     line.submit("a", 0x700, 1, None, 0.0)  # takes the idle line at once

@@ -18,17 +18,19 @@ _CRC15_POLY = 0b100_0101_1001_1001
 _CRC15_MASK = (1 << 15) - 1
 
 
-def _header_bits(arbitration_id: int, dlc: int, extended: bool) -> list[int]:
-    """SOF, arbitration and control fields of a data frame, most significant bit first."""
+def _header_bits(arbitration_id: int, dlc: int, extended: bool, remote: bool = False
+                 ) -> list[int]:
+    """SOF, arbitration and control fields, most significant bit first."""
+    rtr = 1 if remote else 0  # recessive in a remote frame: why a data frame wins arbitration
     bits = [0]  # SOF, dominant
     if extended:
         bits += _msb(arbitration_id >> 18, 11)
         bits += [1, 1]  # SRR, IDE (recessive)
         bits += _msb(arbitration_id & 0x3FFFF, 18)
-        bits += [0, 0, 0]  # RTR (data frame), r1, r0
+        bits += [rtr, 0, 0]  # RTR, r1, r0
     else:
         bits += _msb(arbitration_id, 11)
-        bits += [0, 0, 0]  # RTR (data frame), IDE (standard), r0
+        bits += [rtr, 0, 0]  # RTR, IDE (standard), r0
     return bits + _msb(dlc, 4)
 
 
@@ -64,15 +66,18 @@ def stuff_count(bits: list[int]) -> int:
 
 
 def frame_bits(arbitration_id: int, dlc: int, data: bytes | None = None,
-               extended: bool = False) -> int:
-    """Bits a classical CAN data frame occupies on the line, with 3 bits of interframe space.
+               extended: bool = False, *, remote: bool = False) -> int:
+    """Bits a classical CAN frame occupies on the line, with 3 bits of interframe space.
 
     With ``data`` the stuff bits are counted exactly (the CRC is computed); without it the
     worst case is assumed (a stuff bit after every 4 bits of the stuffed region after the
     first), so the result is an upper bound for any payload of ``dlc`` bytes.
 
-    :raises ValueError: for an identifier out of its 11 (29) bits, a DLC out of 0..8, or data
-        whose length is not the DLC.
+    A ``remote`` frame (a remote transmission request) has no data field: its DLC is the
+    length it asks for, and its stuff bits are always counted exactly (nothing is unknown).
+
+    :raises ValueError: for an identifier out of its 11 (29) bits, a DLC out of 0..8, data
+        whose length is not the DLC, or data in a remote frame.
     """
     limit = 1 << (29 if extended else 11)
     if isinstance(arbitration_id, bool) or not 0 <= arbitration_id < limit:
@@ -80,6 +85,12 @@ def frame_bits(arbitration_id: int, dlc: int, data: bytes | None = None,
                          f"{'29' if extended else '11'}-bit identifier")
     if isinstance(dlc, bool) or not 0 <= dlc <= 8:
         raise ValueError(f"DLC must be 0..8 for a classical CAN frame, not {dlc}")
+    if remote:
+        if data:
+            raise ValueError(f"a remote frame carries no data, not {len(data)} bytes")
+        header = _header_bits(arbitration_id, dlc, extended, remote=True)
+        bits = header + _msb(crc15(header), 15)
+        return len(bits) + stuff_count(bits) + _TAIL_BITS + INTERFRAME_BITS
     if data is not None and len(data) != dlc:
         raise ValueError(f"{len(data)} data bytes for a DLC of {dlc}")
     header = _header_bits(arbitration_id, dlc, extended)
@@ -94,8 +105,8 @@ def frame_bits(arbitration_id: int, dlc: int, data: bytes | None = None,
 
 
 def frame_time(arbitration_id: int, dlc: int, data: bytes | None = None,
-               extended: bool = False, *, bitrate: int) -> float:
+               extended: bool = False, *, bitrate: int, remote: bool = False) -> float:
     """Seconds the frame holds a line at ``bitrate`` bit/s (:func:`frame_bits` / bitrate)."""
     if bitrate <= 0:
         raise ValueError(f"bit rate must be > 0, not {bitrate}")
-    return frame_bits(arbitration_id, dlc, data, extended) / bitrate
+    return frame_bits(arbitration_id, dlc, data, extended, remote=remote) / bitrate

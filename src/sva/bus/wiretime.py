@@ -222,7 +222,7 @@ class Line:
         :raises ValueError: for a frame that cannot exist (see :func:`frame_bits`), or a
             clock that went back.
         """
-        bits = frame_bits(can_id, dlc, data, extended)
+        bits = frame_bits(can_id, dlc, data, extended, remote=remote)
         self._advance(now)
         key = (sender, can_id, extended)
         q = self._queues.get(key)
