@@ -112,3 +112,19 @@ def test_readme_status_and_monitor_lines(line: Line) -> None:
     rows = run_tool("svamaster", "monitor", "--json", "--count", "5", env=env)
     assert rows.returncode == 0, rows.stderr
     assert len([json.loads(text) for text in rows.stdout.splitlines()]) == 5
+
+
+def test_the_first_row_does_not_wait_for_the_twins_event_timer() -> None:
+    """At rest the anchor TPDO (TPDO3, the twin) comes only with its event timer. With that
+    timer off (0) the twin at rest never changes past its difference, so no TPDO3 comes on
+    its own: the monitor's first row is then the answer to its remote request, or none."""
+    with svanode_on_hub("cli-monitor-rtr", "--params", "none") as (url, home, _):
+        env = tool_env(home)
+        write = run_tool("svamaster", "--bus", url, "sdo", "write", "0x1802", "5", "u16", "0",
+                         env=env)
+        assert write.returncode == 0, write.stderr
+        rows = run_tool("svamaster", "--bus", url, "monitor", "--json", "--count", "1",
+                        "--duration", "20", env=env)
+    assert rows.returncode == 0, rows.stderr
+    [row] = [json.loads(text) for text in rows.stdout.splitlines()]
+    assert row["state"] == "S4_CLOSED" and abs(row["twin_position"]) < 1.0, row

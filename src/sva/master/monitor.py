@@ -480,6 +480,12 @@ def run_monitor(master: SvaMaster, view: MonitorView, limits: MonitorLimits, *,
     end = math.inf if limits.duration is None else clock.mono + limits.duration
     master.add_emcy_callback(events.put)
     master.process_image.add_listener(aligner.on_frame)
+    # At rest the anchor (TPDO3, the twin) comes only with its event timer, once a second:
+    # asked for now by remote request, with the TPDOs before it (asked in TPDO order and
+    # answered as each request arrives, with the payload taken then, so the answers group
+    # as one burst), the first row shows the moment the monitor started instead of coming
+    # up to a second later. A request inside a TPDO's inhibit time is answered when it ends.
+    master.request_tpdos([lay.number for lay in layouts])
     view.start()
     last_row, warned = -math.inf, False
     try:
