@@ -125,6 +125,19 @@ class FrameLog(can.Listener):
         return self.data(can_id, since)
 
 
+
+def wait_until(condition: Callable[[], bool], timeout: float, interval: float = 0.002) -> None:
+    """Poll ``condition`` (waiting on an Event, not sleeping) until true, or fail after
+    ``timeout`` s of waits (counted, so a loaded machine waits longer, never shorter)."""
+    event = threading.Event()
+    waited = 0.0
+    while not condition():
+        if waited >= timeout:
+            raise AssertionError(f"condition not met within {timeout} s")
+        event.wait(interval)
+        waited += interval
+
+
 class FakeClock:
     """A monotonic clock the test (or a test's driver thread) moves by hand."""
 

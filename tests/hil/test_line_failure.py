@@ -13,7 +13,6 @@ import itertools
 import json
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -24,7 +23,7 @@ import can
 import pytest
 from can.interfaces import virtual
 
-from canutil import vcan_available
+from canutil import vcan_available, wait_until
 from cli.toolproc import TIMEOUT as TOOL_TIMEOUT
 from cli.toolproc import run_tool, tool_env, wait_for_text
 from hil.conftest import EDS, NODE_ID, SPEED, TIMEOUT_SCALE
@@ -51,14 +50,6 @@ class TwoLineRig:
     line_a: FaultyBus  # the node's end of line A
     bus: MasterLines
     master: SvaMaster
-
-
-def _wait(condition: Callable[[], bool], timeout: float) -> None:
-    event, waited = threading.Event(), 0.0
-    while not condition():
-        assert waited < timeout, "condition not met in time"
-        event.wait(0.005)
-        waited += 0.005
 
 
 @contextlib.contextmanager
@@ -112,7 +103,7 @@ def _stroke_survives(master: SvaMaster, bus: MasterLines, kill_line_a: Callable[
     kill_line_a()  # line A dies: nothing arrives, sends vanish (no Tx error)
     died = time.monotonic()
     # The node hears the master's heartbeat on B only, for a window: it switches and says so.
-    _wait(node_on_b, 4 * EVALUATION_MS / 1000 * TIMEOUT_SCALE + 2.0)
+    wait_until(node_on_b, 4 * EVALUATION_MS / 1000 * TIMEOUT_SCALE + 2.0)
     emcy = master.wait_for_emcy(EmcyCode.COMMUNICATION, timeout)
     # SILENT, or EVALUATION when the power-on window (0x1F60 sub 2) was still open.
     assert emcy.manufacturer[0] in (LineFault.SILENT, LineFault.EVALUATION)
@@ -141,7 +132,7 @@ def test_a_command_sent_on_a_dead_line_is_re_sent_on_the_other(two_lines: TwoLin
     rig.line_a.fail("drop")  # dead before the command: the node never sees the first copy
     master.command(Command.OPEN)  # no answer on A in SDO_TIMEOUT -> re-sent on B, answered
     assert rig.bus.failovers == 1 and rig.bus.current == Line.B
-    _wait(lambda: rig.node_lines.active == Line.B, 2.0 * TIMEOUT_SCALE)  # the master's 0x07F
+    wait_until(lambda: rig.node_lines.active == Line.B, 2.0 * TIMEOUT_SCALE)  # the master's 0x07F
     master.wait_for(State.S5_OPEN, 30.0 * TIMEOUT_SCALE)
     assert master.sdo_read(Sva.LAST_COMMAND.index, Sva.LAST_COMMAND.subindex) == Command.OPEN
     # Moved by the master's indication, not by a fault of its own: no EMCY for it.
@@ -165,7 +156,7 @@ def test_line_failure_on_socketcan_vcan0_vcan1() -> None:
 def test_the_master_sees_the_node_on_both_lines_before_the_fault(two_lines: TwoLineRig) -> None:
     bus = two_lines.bus
     two_lines.master.sdo_write(Cia301.HEARTBEAT_PRODUCER.index, 0, 50)
-    _wait(lambda: bus.heard().get(NODE_ID) == {Line.A, Line.B}, 3.0 * TIMEOUT_SCALE)
+    wait_until(lambda: bus.heard().get(NODE_ID) == {Line.A, Line.B}, 3.0 * TIMEOUT_SCALE)
     assert bus.failovers == 0 and bus.current == Line.A
     assert two_lines.master.sdo_read(Sva.ACTIVE_LINE.index, Sva.ACTIVE_LINE.subindex) == Line.A
 

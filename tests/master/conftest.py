@@ -21,6 +21,7 @@ import can
 import pytest
 from can.interfaces import virtual
 
+import canutil
 from canutil import FakeClock
 from sva.master import SvaMaster
 from sva.node.app import ActuatorNode
@@ -38,14 +39,8 @@ NodePredicate = Callable[[ActuatorNode], bool]
 
 
 def wait_until(condition: Callable[[], bool], timeout: float = TIMEOUT) -> None:
-    """Poll ``condition`` (waiting on an Event, not sleeping) until true, or fail."""
-    event = threading.Event()
-    waited = 0.0
-    while not condition():
-        if waited >= timeout:
-            raise AssertionError(f"condition not met within {timeout} s")
-        event.wait(0.005)
-        waited += 0.005
+    """:func:`canutil.wait_until` with this folder's bound."""
+    canutil.wait_until(condition, timeout, interval=0.005)
 
 
 #: The node's SDO server timeout in fake-clock seconds (see make_node).

@@ -5,7 +5,6 @@ from __future__ import annotations
 import functools
 import itertools
 import struct
-import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,6 +15,7 @@ import pytest
 from can.interfaces import virtual
 from canopen.sdo.exceptions import SdoAbortedError
 
+import canutil
 from canutil import FakeClock, FrameLog
 from sva.node.device import CanopenDevice
 
@@ -32,14 +32,8 @@ def _master_dictionary() -> canopen.ObjectDictionary:
 
 
 def wait_until(condition: Callable[[], bool], timeout: float = TIMEOUT) -> None:
-    """Poll ``condition`` (waiting on an Event, not sleeping) until true or fail."""
-    event = threading.Event()
-    waited = 0.0
-    while not condition():
-        if waited >= timeout:
-            raise AssertionError("condition not met in time")
-        event.wait(0.002)
-        waited += 0.002
+    """:func:`canutil.wait_until` with this folder's bound."""
+    canutil.wait_until(condition, timeout, interval=0.002)
 
 
 @dataclass

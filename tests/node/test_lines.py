@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import itertools
-import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -19,6 +18,8 @@ from sva.bus.lines import BABBLE_ID, FaultyBus
 from sva.node.device import CanopenDevice
 from sva.node.lines import LineConfig, LineSelector, NodeLines
 from sva.profile import Cia301, EmcyCode, Line, LineFault, Sva, cob
+
+from .conftest import wait_until
 
 EDS = Path(__file__).resolve().parents[2] / "eds" / "sva.eds"
 NODE_ID = 5
@@ -141,20 +142,11 @@ class Lines:
         before = self.lines.window_counts(line).get(MASTER, 0)
         for _ in range(count):
             self.send(line, cob.heartbeat(MASTER), b"\x05")
-        _wait(lambda: self.lines.window_counts(line).get(MASTER, 0) >= before + count)
+        wait_until(lambda: self.lines.window_counts(line).get(MASTER, 0) >= before + count)
 
     def end_window(self, seconds: float) -> None:
         self.clock.advance(seconds)
         self.lines.tick()
-
-
-def _wait(condition: Callable[[], bool], timeout: float = 3.0) -> None:
-    """Poll ``condition`` (waiting on an Event, not sleeping) until true or fail."""
-    event, waited = threading.Event(), 0.0
-    while not condition():
-        assert waited < timeout, "condition not met in time"
-        event.wait(0.002)
-        waited += 0.002
 
 
 @pytest.fixture
@@ -218,12 +210,12 @@ def test_sdo_answers_on_the_line_of_the_request(two_lines: Lines) -> None:
 def test_pdo_and_sync_are_taken_from_the_active_line_only(two_lines: Lines) -> None:
     r = two_lines
     r.send(Line.A, cob.NMT, bytes([0x01, NODE_ID]))  # NMT: from either line
-    _wait(lambda: r.device.nmt_state.name == "OPERATIONAL")
+    wait_until(lambda: r.device.nmt_state.name == "OPERATIONAL")
     before = r.device.stats.frames_received
     r.send(Line.B, cob.SYNC)
     r.send(Line.B, cob.RPDO_BASE[0] + NODE_ID, bytes(8))
     r.send(Line.A, cob.SYNC)  # a frame behind them on the active line, to wait for
-    _wait(lambda: r.device.stats.frames_received > before)
+    wait_until(lambda: r.device.stats.frames_received > before)
     assert r.device.stats.frames_received == before + 1  # the two on B never reached it
 
 
@@ -231,9 +223,9 @@ def test_indicate_active_interface_from_the_master(two_lines: Lines) -> None:
     r = two_lines
     mark = r.logs[1].mark()
     r.send(Line.B, cob.INDICATE_ACTIVE_INTERFACE)
-    _wait(lambda: r.lines.active == Line.B)
+    wait_until(lambda: r.lines.active == Line.B)
     r.lines.tick()
-    _wait(lambda: r.device.get_value(Sva.ACTIVE_LINE.index, Sva.ACTIVE_LINE.subindex) == 1)
+    wait_until(lambda: r.device.get_value(Sva.ACTIVE_LINE.index, Sva.ACTIVE_LINE.subindex) == 1)
     # Taken, not re-announced (no 0x07F echo), and no fault: no EMCY.
     assert r.logs[1].frames(cob.INDICATE_ACTIVE_INTERFACE, since=mark) == []
     assert EmcyCode.COMMUNICATION not in r.device.active_errors
@@ -247,7 +239,7 @@ def test_a_dead_line_is_left_announced_and_reported_on_the_other(two_lines: Line
     for _ in range(4):  # four failed heartbeats: 4 x 4 = the threshold 16
         r.clock.advance(0.01)
         r.device.process()
-    _wait(lambda: r.lines.active == Line.B)
+    wait_until(lambda: r.lines.active == Line.B)
     emcy = r.logs[1].wait_data(cob.emcy(NODE_ID), lambda d: d[:2] == b"\x00\x81", since=mark)
     assert emcy[3:6] == bytes([LineFault.TX_ERRORS, Line.A, Line.B])
     assert r.logs[1].frames(cob.INDICATE_ACTIVE_INTERFACE, since=mark)  # announced on B
@@ -274,11 +266,11 @@ def test_a_jammed_line_counts_rx_errors_and_is_left(two_lines: Lines) -> None:
     r = two_lines
     r.device.set_value(Cia301.HEARTBEAT_PRODUCER.index, 0, 10)
     r.faulty_a.fail("jam")  # a flood of 0x001 frames; sends lose arbitration
-    _wait(lambda: r.lines.counters()[1].rx_errors >= 20)
+    wait_until(lambda: r.lines.counters()[1].rx_errors >= 20)
     for _ in range(4):
         r.clock.advance(0.01)
         r.device.process()
-    _wait(lambda: r.lines.active == Line.B)
+    wait_until(lambda: r.lines.active == Line.B)
     assert r.device.stats.frames_received < 20  # the flood never reached the services
     assert all(m.arbitration_id != BABBLE_ID for m in r.logs[1].frames())
 
@@ -288,7 +280,7 @@ def test_a_corrupting_line_counts_error_frames(two_lines: Lines) -> None:
     r.faulty_a.fail("corrupt")
     for _ in range(3):
         r.send(Line.A, cob.SYNC)
-    _wait(lambda: r.lines.counters()[1].rx_errors >= 3)
+    wait_until(lambda: r.lines.counters()[1].rx_errors >= 3)
     assert r.lines.counters()[2].rx_errors == 0
 
 
