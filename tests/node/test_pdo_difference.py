@@ -9,12 +9,13 @@ from .conftest import Rig
 from .test_pdo import TPDO1, TPDO2, barrier, f32, operational
 
 
-def _no_timers(rig: Rig) -> None:
-    """TPDO1 without inhibit time or event timer: only change of state sends it."""
+def _no_timers(rig: Rig, event_timer_ms: int = 0) -> None:
+    """TPDO1 without inhibit time, and without event timer unless given: only change of
+    state (and that timer) sends it."""
     cob = 0x180 + rig.device.node_id
     assert rig.write_u32(0x1800, 1, cob | 0x80000000) is None
     assert rig.download(0x1800, 3, (0).to_bytes(2, "little")) is None
-    assert rig.download(0x1800, 5, (0).to_bytes(2, "little")) is None
+    assert rig.download(0x1800, 5, event_timer_ms.to_bytes(2, "little")) is None
     assert rig.write_u32(0x1800, 1, cob) is None
 
 
@@ -90,11 +91,7 @@ def test_zero_difference_sends_any_change_and_other_objects_always_count(rig: Ri
 
 
 def test_the_event_timer_sends_whatever_the_difference(rig: Rig) -> None:
-    cob = 0x180 + rig.device.node_id
-    assert rig.write_u32(0x1800, 1, cob | 0x80000000) is None
-    assert rig.download(0x1800, 3, (0).to_bytes(2, "little")) is None
-    assert rig.download(0x1800, 5, (100).to_bytes(2, "little")) is None
-    assert rig.write_u32(0x1800, 1, cob) is None
+    _no_timers(rig, event_timer_ms=100)
     _difference(rig, Sva.POSITION.value_difference.key, 5.0)
     operational(rig)
     _position(rig, 0.5)
