@@ -152,3 +152,23 @@ def test_bad_jobs_is_a_usage_error(sweep_file: Path, jobs: str,
         main(["sweep", str(sweep_file), "--jobs", jobs])
     assert exc.value.code == 2
     assert "--jobs" in capsys.readouterr().err
+
+
+def test_one_job_writes_each_run_before_the_next_starts(sweep_file: Path, tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    # a killed sweep keeps every finished run: with one job too (no pool), each record is in
+    # the file before the next run begins
+    import sva.sim.sweep as sweep_mod
+
+    results = tmp_path / "r.jsonl"
+    seen: list[int] = []
+    real = sweep_mod.run_one
+
+    def run_one(task: tuple[str, int, str, bool]) -> dict:
+        seen.append(len(results.read_text().splitlines()) if results.exists() else 0)
+        return real(task)
+
+    monkeypatch.setattr(sweep_mod, "run_one", run_one)
+    sweep = load_sweep(sweep_file)
+    run_sweep(sweep, results, max_workers=1)
+    assert sweep.total > 1 and seen == list(range(sweep.total))

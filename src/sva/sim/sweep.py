@@ -314,11 +314,13 @@ def _executor(backend: str, workers: int) -> Iterator[cf.Executor]:
         yield client.get_executor()
 
 
-def _as_done(futures: list[cf.Future[Any]]) -> Iterator[cf.Future[Any]]:
-    """The futures as they finish (a serial executor's are all finished: in their order)."""
-    if all(f.done() for f in futures):
-        return iter(futures)
-    return cf.as_completed(futures)
+def _as_done(ex: cf.Executor, fn: Any, tasks: list[Any]) -> Iterator[cf.Future[Any]]:
+    """The futures of ``fn`` over ``tasks`` as they finish. A serial executor runs a task when
+    it is submitted, so it gets them one at a time: each run is written (and the progress
+    moves) before the next one starts, as with a pool."""
+    if isinstance(ex, _Serial):
+        return (ex.submit(fn, task) for task in tasks)
+    return cf.as_completed([ex.submit(fn, task) for task in tasks])
 
 
 def run_sweep(sweep: Sweep, results: Path, max_workers: int | None = None,
@@ -346,8 +348,7 @@ def run_sweep(sweep: Sweep, results: Path, max_workers: int | None = None,
     bar = Progress(sweep.name, len(tasks), progress, unit="runs")
     simulated = 0.0
     with _executor(backend, workers) as ex, results.open("a", encoding="utf-8") as out:
-        futures = [ex.submit(run_one, t) for t in tasks]
-        for n, fut in enumerate(_as_done(futures), 1):
+        for n, fut in enumerate(_as_done(ex, run_one, tasks), 1):
             rec = fut.result()
             out.write(json.dumps(rec) + "\n")
             out.flush()  # a killed sweep keeps every finished run
