@@ -88,13 +88,11 @@ def frame_bits(arbitration_id: int, dlc: int, data: bytes | None = None,
     if remote:
         if data:
             raise ValueError(f"a remote frame carries no data, not {len(data)} bytes")
-        header = _header_bits(arbitration_id, dlc, extended, remote=True)
-        bits = header + _msb(crc15(header), 15)
-        return len(bits) + stuff_count(bits) + _TAIL_BITS + INTERFRAME_BITS
-    if data is not None and len(data) != dlc:
+        data = b""  # no data field: nothing unknown, so the stuffing is counted exactly
+    elif data is not None and len(data) != dlc:
         raise ValueError(f"{len(data)} data bytes for a DLC of {dlc}")
-    header = _header_bits(arbitration_id, dlc, extended)
-    stuffed_len = len(header) + 8 * dlc + 15
+    header = _header_bits(arbitration_id, dlc, extended, remote)
+    stuffed_len = len(header) + (0 if remote else 8 * dlc) + 15
     if data is None:
         stuff = (stuffed_len - 1) // 4
     else:

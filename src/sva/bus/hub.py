@@ -414,9 +414,9 @@ class Hub:
             self._stats.frames_out += queued
             self._stats.frames_filtered += filtered
 
-    def _count(self, name: str, n: int = 1) -> None:
+    def _count(self, name: str) -> None:
         with self._lock:
-            setattr(self._stats, name, getattr(self._stats, name) + n)
+            setattr(self._stats, name, getattr(self._stats, name) + 1)
 
     def _status_line(self) -> str:
         return f"sva CAN hub {self.channel!r}: {self.client_count} client(s)\n"

@@ -244,13 +244,11 @@ class SvaMaster:
         """The enabled TPDOs as decoded now (canopen's maps, with their inhibit times)."""
         return self._receiver.layouts()
 
-    def request_tpdos(self, numbers: Collection[int]) -> list[int]:
-        """Ask the device to send these enabled TPDOs now, by remote request (CiA 301 RTR,
-        one frame each, in TPDO-number order); the COB-IDs asked (a TPDO whose COB-ID
-        forbids RTR is not asked)."""
-        wanted = sorted((lay for lay in self._receiver.layouts() if lay.number in numbers),
-                        key=lambda lay: lay.number)
-        return self._receiver.remote_request(wanted)
+    def request_tpdos(self) -> list[int]:
+        """Ask the device to send its enabled TPDOs now, by remote request (CiA 301 RTR, one
+        frame each, in TPDO-number order); the COB-IDs asked (a TPDO whose COB-ID forbids
+        RTR is not asked)."""
+        return self._receiver.remote_request(self._receiver.layouts())
 
     def configure_tpdo(self, number: int, config: TpdoConfig) -> None:
         """Reconfigure one TPDO by SDO, as CiA 301 asks (disable, parameters, mapping,

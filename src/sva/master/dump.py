@@ -30,12 +30,12 @@ from sva.profile.cob import (
     SDO_RX_BASE,
     SDO_TX_BASE,
     SYNC,
+    TIME,
     TPDO_BASE,
 )
 
 __all__ = ["DecodedFrame", "FrameDecoder"]
 
-_TIME = 0x100
 _NMT_NAMES: dict[int, str] = {NmtCommand.START: "start", NmtCommand.STOP: "stop",
               NmtCommand.ENTER_PRE_OPERATIONAL: "preop", NmtCommand.RESET_NODE: "reset",
               NmtCommand.RESET_COMMUNICATION: "reset-comm"}
@@ -160,7 +160,7 @@ class FrameDecoder:
             return "SYNC", None, "SYNC" + (f" counter {data[0]}" if data else ""), {}
         if EMCY_BASE < can_id <= EMCY_BASE + 127:
             return self._emcy(can_id - EMCY_BASE, data)
-        if can_id == _TIME:
+        if can_id == TIME:
             return "TIME", None, "TIME", {}
         if can_id in self._pdos:
             return self._pdo(can_id, data)

@@ -485,7 +485,7 @@ def run_monitor(master: SvaMaster, view: MonitorView, limits: MonitorLimits, *,
     # answered as each request arrives, with the payload taken then, so the answers group
     # as one burst), the first row shows the moment the monitor started instead of coming
     # up to a second later. A request inside a TPDO's inhibit time is answered when it ends.
-    master.request_tpdos([lay.number for lay in layouts])
+    master.request_tpdos()
     view.start()
     last_row, warned = -math.inf, False
     try:
