@@ -203,8 +203,6 @@ def _lone_config(args: argparse.Namespace) -> ActuatorConfig:
     """The lone node's configuration: the file's, with ``--start-off`` applied."""
     config = _base_config(args.config)
     if args.start_off:
-        import dataclasses
-
         config = dataclasses.replace(config, start_preloaded=False)
     return config
 
