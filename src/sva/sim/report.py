@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sva.config.loader import to_plain
+from sva.firmware.supervision import STROKE_STATES
 from sva.profile import Command, Refusal, SensorFlags, Source, State
 from sva.sim.actuator import Actuator, Sample, StrokeRecord
 from sva.sim.scenario import PlantChange, PlantFault, Scenario, TimedFault
@@ -25,7 +26,6 @@ COMPLETED = ("S4_CLOSED", "S5_OPEN", "S6_HOLDING")
 #: the stroke, away from the seats.
 TORQUE_SETTLE_S = 1.0
 TORQUE_WINDOW_DEG = (6.0, 84.0)
-_STROKES = (S.S9_CLOSING, S.S10_OPENING)  # a constant: accumulate() runs every period
 
 
 @dataclass(slots=True)
@@ -48,7 +48,7 @@ def accumulate(c: CycleStats, t: float, state: State, since: float, true_deg: fl
     if diff > c.max_angle_diff:
         c.max_angle_diff = diff
         c.t_max_angle_diff = t
-    if state in _STROKES and t - since >= TORQUE_SETTLE_S \
+    if state in STROKE_STATES and t - since >= TORQUE_SETTLE_S \
             and TORQUE_WINDOW_DEG[0] <= true_deg <= TORQUE_WINDOW_DEG[1]:
         d = abs(true_torque - twin_torque)
         c.torque_n += 1
