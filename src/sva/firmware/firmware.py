@@ -185,8 +185,7 @@ class Firmware:
     def _freeze_status(self) -> None:
         """Build the last period's status now: something is about to change what it shows
         (a command, a setting), and it must show the period as it ended."""
-        if self._status is None and self._publish is not None:
-            self._status = _build_status(self, *self._publish)
+        self.status  # noqa: B018 -- the property builds and keeps it
 
     # ---- commands ----------------------------------------------------------------------------
     @property
