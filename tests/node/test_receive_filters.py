@@ -126,3 +126,29 @@ def test_a_set_without_receive_filters_leaves_its_bus_alone(
     with field:
         assert bus.filters is None
         assert field.bus_filters is None
+
+
+def test_a_lone_node_sets_its_filters_once_at_start_and_gives_the_bus_back_at_stop() -> None:
+    # each set_filters is a message to the hub on a hub session: one at start, with every
+    # service's CAN-ID, not one per subscription the start makes
+    calls: list[object] = []
+    bus = can.Bus(interface="virtual", channel="filters-once", receive_own_messages=False)
+    real = bus.set_filters
+
+    def counting(filters: object = None) -> None:
+        calls.append(filters)
+        real(filters)  # type: ignore[arg-type]
+
+    bus.set_filters = counting  # type: ignore[method-assign]
+    try:
+        node = ActuatorNode(bus, 0x20, EDS, io=World(), receive_filters=True)
+        node.start(thread=False)
+        try:
+            assert len(calls) == 1
+            ids = {f["can_id"] for f in calls[0]}  # type: ignore[attr-defined]
+            assert {0x000, 0x620} <= ids  # NMT and the SDO server's request ID among them
+        finally:
+            node.stop()
+        assert len(calls) == 2 and calls[1] is None  # the bus's own (none) back
+    finally:
+        bus.shutdown()

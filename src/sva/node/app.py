@@ -188,9 +188,11 @@ class ActuatorNode:
     def start(self, *, thread: bool = True) -> None:
         """Start the CANopen services (boot-up, PRE-OPERATIONAL) and the loop."""
         self._stop.clear()
-        if self._filters is not None:
-            self._filters.attach()
         self.device.start()
+        if self._filters is not None:
+            # once the services have subscribed: attached before, every subscription of the
+            # start set the bus's filters anew (about ten set_filters, each a hub message)
+            self._filters.attach()
         self._publish(self.status)
         if thread:
             self._thread = threading.Thread(target=self.run, name="sva-loop", daemon=True)
@@ -202,10 +204,10 @@ class ActuatorNode:
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
         self._thread = None
+        if self._filters is not None:
+            self._filters.detach()  # before the stop, whose clear() would set them again
         if self.device.running:
             self.device.stop()
-        if self._filters is not None:
-            self._filters.detach()
 
     def __enter__(self) -> ActuatorNode:
         self.start()

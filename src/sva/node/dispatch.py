@@ -251,8 +251,9 @@ class ReceiveFilters:
     valid TPDOs that allow remote requests: a filter matches remote frames too), in
     step with every change of its table (a COB-ID written by SDO, a new node-ID by LSS).
 
-    For a bus the device has to itself: :meth:`attach` before the device starts,
-    :meth:`detach` (the bus's own filters back) after it stopped. Frames filtered out are
+    For a bus the device has to itself: :meth:`attach` once the device has started (its
+    services have subscribed: the filters are set once, not at each subscription),
+    :meth:`detach` (the bus's own filters back) before it stops. Frames filtered out are
     not counted in the device's statistics. On SocketCAN the kernel filters; on python-can's
     virtual interface python-can does, in :meth:`~can.BusABC.recv`; on a session of the
     loopback hub (:class:`sva.bus.remote.HubClientBus`) ``set_filters`` sends them to the
