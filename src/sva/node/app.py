@@ -46,7 +46,7 @@ from sva.config.schema import ActuatorConfig
 from sva.firmware import Firmware, Status
 from sva.firmware.io import ActuatorIO, FaultInjector
 from sva.node.device import CanopenDevice
-from sva.node.dispatch import FrameDispatcher, ReceiveFilters
+from sva.node.dispatch import ReceiveFilters
 from sva.node.errors import AbortCode
 from sva.node.lss import LssStore
 from sva.node.od import Value
@@ -153,9 +153,8 @@ class ActuatorNode:
                                     serial_number=serial_number, lss_store=lss_store,
                                     use_notifier=use_notifier, autostart=autostart,
                                     sdo_timeout=sdo_timeout)
-        listener = self.device.listener
-        self._filters = (ReceiveFilters(bus, listener) if receive_filters
-                         and isinstance(listener, FrameDispatcher) else None)
+        self._filters = (ReceiveFilters(bus, self.device.listener) if receive_filters
+                         else None)
         if self._vetoed:
             self.firmware = Firmware(self.config)
         # The node keeps the stroke history (0x2600) and the last stroke's torque against

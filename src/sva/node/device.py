@@ -248,7 +248,7 @@ class CanopenDevice:
         return self._running
 
     @property
-    def listener(self) -> can.Listener:
+    def listener(self) -> FrameDispatcher:
         """The receiver of the device, for ``use_notifier=False``."""
         return self._dispatcher
 

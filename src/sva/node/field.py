@@ -54,7 +54,7 @@ import can
 
 from sva.node import heap
 from sva.node.app import ActuatorNode, run_periods
-from sva.node.dispatch import FrameDispatcher, covering_filters
+from sva.node.dispatch import covering_filters
 from sva.profile import Cia301
 from sva.profile.lss import UNCONFIGURED
 
@@ -315,11 +315,9 @@ class NodeSet:
             self._filters_saved = self.bus.filters
             self._filtering = True
         for node in self._nodes:
-            listener = node.device.listener
-            if isinstance(listener, FrameDispatcher):
-                # (after node.start: replaces a node's own ReceiveFilters, which would
-                # filter its port, not the bus)
-                listener.on_change = self._follow
+            # (after node.start: replaces a node's own ReceiveFilters, which would filter
+            # its port, not the bus)
+            node.device.listener.on_change = self._follow
         self._follow(frozenset())
 
     def _detach_filters(self) -> None:
@@ -329,7 +327,7 @@ class NodeSet:
             self._filtering = False
             for node in self._nodes:
                 listener = node.device.listener
-                if isinstance(listener, FrameDispatcher) and listener.on_change == self._follow:
+                if listener.on_change == self._follow:
                     listener.on_change = None
             self._apply(self._filters_saved)
             self._filters_set = None
@@ -343,12 +341,7 @@ class NodeSet:
                 return
             wanted: set[int] = set()
             for node in self._nodes:
-                listener = node.device.listener
-                if not isinstance(listener, FrameDispatcher):
-                    self._filters_set = None  # a device the set cannot see into: every frame
-                    self._apply(None)
-                    return
-                wanted |= listener.can_ids
+                wanted |= node.device.listener.can_ids
             filters = covering_filters(wanted)
             if filters != self._filters_set:
                 self._filters_set = filters
@@ -397,5 +390,4 @@ def _serial(node: ActuatorNode) -> int:
 
 def _wants(node: ActuatorNode, can_id: int) -> bool:
     """Whether a service of ``node``'s device subscribed to ``can_id``."""
-    listener = node.device.listener
-    return isinstance(listener, FrameDispatcher) and listener.wants(can_id)
+    return node.device.listener.wants(can_id)
