@@ -1,4 +1,4 @@
-"""Bit lengths of CAN frames: worst case, exact stuffing, bad input."""
+"""Bit lengths of CAN frames (sva.bus.bitrate): worst case, exact stuffing, CRC, bad input."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import random
 
 import pytest
 
-from sva.bus.bitrate import frame_bits, frame_time, stuff_count
+from sva.bus.bitrate import crc15, frame_bits, frame_time, stuff_count
 
 
 def test_worst_case_lengths_are_the_textbook_figures() -> None:
@@ -77,3 +77,37 @@ def test_a_remote_frame_with_data_is_refused() -> None:
         frame_bits(0x181, 1, b"\x00", remote=True)
     assert frame_time(0x181, 8, bitrate=50_000, remote=True) == frame_bits(
         0x181, 8, remote=True) / 50_000
+
+
+def test_worst_case_bits_of_standard_and_extended_frames() -> None:
+    # The textbook bounds: 8n + 47 + floor((34 + 8n - 1) / 4) standard, 8n + 67 + ... extended
+    # (interframe space included).
+    for n in range(9):
+        assert frame_bits(0x123, n) == 8 * n + 47 + (34 + 8 * n - 1) // 4
+        assert frame_bits(0x123, n, extended=True) == 8 * n + 67 + (54 + 8 * n - 1) // 4
+    assert frame_bits(0x7FF, 8) == 135
+
+
+def test_exact_stuffing_lies_between_the_unstuffed_and_the_worst_case() -> None:
+    for can_id, data in ((0x000, b"\x00" * 8), (0x7FF, b"\xff" * 8), (0x555, b"\x55" * 8),
+                         (0x1A0, bytes(range(8))), (0x700, b"\x05")):
+        exact = frame_bits(can_id, len(data), data)
+        assert 47 + 8 * len(data) <= exact <= frame_bits(can_id, len(data))
+    # All zeros: a stuff bit after every 4 bits of the long dominant runs.
+    assert frame_bits(0x000, 8, b"\x00" * 8) > frame_bits(0x555, 8, b"\x55" * 8)
+    # Alternating bits need no stuffing in the data; the frame is then near the minimum.
+    assert frame_bits(0x555, 8, b"\x55" * 8) <= 47 + 64 + 4
+
+
+def test_stuff_count_counts_the_stuff_bit_in_the_next_run() -> None:
+    assert stuff_count([0] * 5) == 1
+    assert stuff_count([0] * 9) == 1  # 00000 (1) 0000: the stuff bit breaks the run
+    assert stuff_count([0] * 10) == 2  # ... and the fifth zero after it needs another
+    assert stuff_count([0, 0, 0, 0, 0, 1, 1, 1, 1]) == 2  # the stuffed 1 starts a run of 5
+    assert stuff_count([0, 1] * 10) == 0
+
+
+def test_crc15_of_a_known_vector() -> None:
+    # CRC-15/CAN of the ASCII "123456789" is 0x059E (the catalogue check value).
+    bits = [(byte >> (7 - i)) & 1 for byte in b"123456789" for i in range(8)]
+    assert crc15(bits) == 0x059E
