@@ -67,6 +67,14 @@ def recv_exactly(bus: can.BusABC, count: int, timeout: float = RECV_TIMEOUT) -> 
     return got
 
 
+def drain(bus: can.BusABC) -> list[can.Message]:
+    """Every frame already waiting on ``bus``, without waiting for more."""
+    out = []
+    while (msg := bus.recv(0)) is not None:
+        out.append(msg)
+    return out
+
+
 def assert_nothing_more(bus: can.BusABC, wait: float = 0.2) -> None:
     """No further message arrives within ``wait`` seconds."""
     extra = bus.recv(wait)

@@ -22,7 +22,7 @@ from sva.node.app import ActuatorNode
 from sva.node.od import default_eds_path
 from sva.world import World
 
-from .conftest import assert_nothing_more, frame, recv_exactly
+from .conftest import assert_nothing_more, drain, frame, recv_exactly
 from .rawws import TEXT, RawClient, decode_frame
 
 OpenClient = Callable[..., can.BusABC]
@@ -298,18 +298,11 @@ def test_filters_apply_to_frames_the_modelled_line_delivers() -> None:
             sender.send(frame(can_id, [1]))
         now[0] = 1.0
         assert hub.pump_line() == 2
-        assert [m.arbitration_id for m in _drain(wants)] == [0x701]
-        assert [m.arbitration_id for m in _drain(everything)] == [0x181, 0x701]
+        assert [m.arbitration_id for m in drain(wants)] == [0x701]
+        assert [m.arbitration_id for m in drain(everything)] == [0x181, 0x701]
         st = hub.line_stats()
         assert st is not None and st.frames == 2
         assert hub.stats.frames_filtered == 1 and hub.stats.frames_out == 3
     finally:
         for bus in (sender, wants, everything):
             bus.shutdown()
-
-
-def _drain(bus: can.BusABC) -> list[can.Message]:
-    out = []
-    while (msg := bus.recv(0)) is not None:
-        out.append(msg)
-    return out

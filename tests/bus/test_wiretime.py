@@ -23,6 +23,8 @@ from sva.bus.bitrate import frame_bits
 from sva.bus.wiretime import Line, arbitration_key, cob_class
 from sva.cli import svahub
 
+from .conftest import drain
+
 RATE = 50_000
 SRC_DIR = str(Path(sva.__file__).resolve().parents[1])
 
@@ -229,28 +231,21 @@ class _Clock:
         return self.now
 
 
-def _drain(bus: can.BusABC) -> list[can.Message]:
-    out = []
-    while (msg := bus.recv(0)) is not None:
-        out.append(msg)
-    return out
-
-
 def test_the_hub_relays_a_frame_when_its_wire_time_has_passed() -> None:
     clock = _Clock()
     hub = Hub(line=Line(RATE), line_clock=clock)
     a, b = hub.open_local_bus(), hub.open_local_bus()
     try:
         a.send(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False))
-        assert hub.pump_line() == 0 and _drain(b) == []  # still on the wire
+        assert hub.pump_line() == 0 and drain(b) == []  # still on the wire
         clock.now = frame_bits(0x181, 8, bytes(8)) / RATE
         assert hub.pump_line() == 1
-        [msg] = _drain(b)
+        [msg] = drain(b)
         assert (msg.arbitration_id, bytes(msg.data)) == (0x181, bytes(8))
-        assert _drain(a) == []  # not echoed to its sender
+        assert drain(a) == []  # not echoed to its sender
         # Error frames are not modelled: relayed at once.
         a.send(can.Message(is_error_frame=True))
-        assert len(_drain(b)) == 1
+        assert len(drain(b)) == 1
     finally:
         a.shutdown()
         b.shutdown()
@@ -266,7 +261,7 @@ def test_a_client_that_leaves_the_hub_loses_its_queued_frames() -> None:
         a.shutdown()  # one frame is on the wire, four wait
         clock.now = 1.0
         hub.pump_line()
-        assert [bytes(m.data) for m in _drain(b)] == [b"\x00"]
+        assert [bytes(m.data) for m in drain(b)] == [b"\x00"]
         st = hub.line_stats()
         assert st is not None and st.queued == 0 and st.frames == 1
     finally:
@@ -287,7 +282,7 @@ def test_a_flooded_hub_line_saturates_with_growing_latency_and_losses() -> None:
             flood.send(can.Message(arbitration_id=0x181, data=bytes([i & 0xFF] * 8),
                                    is_extended_id=False))
             hub.pump_line()
-            received += len(_drain(master))
+            received += len(drain(master))
         st = hub.line_stats()
         assert st is not None
         assert st.load > 0.98
