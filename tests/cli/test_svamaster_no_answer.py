@@ -6,13 +6,12 @@ cases, from real processes: the error names the node and the bus and says what t
 from __future__ import annotations
 
 import subprocess
-import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from toolproc import TIMEOUT, svanode_on_hub, tool_env
+from toolproc import run_tool, svanode_on_hub, tool_env
 
 from sva.bus import Hub
 from sva.cli import svamaster
@@ -21,10 +20,8 @@ HINT = "is svanode running? right --node-id? node STOPPED?"
 
 
 def _master(url: str, home: Path, *args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "sva.cli.svamaster", "--bus", url,
-                           "--sdo-timeout", "0.3", *args], env=tool_env(home),
-                          stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                          timeout=TIMEOUT)
+    return run_tool("svamaster", "--bus", url, "--sdo-timeout", "0.3", *args,
+                    env=tool_env(home))
 
 
 def _assert_named(proc: subprocess.CompletedProcess[str], url: str) -> None:

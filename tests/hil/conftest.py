@@ -372,7 +372,7 @@ def hil_factory(transport: str, request: pytest.FixtureRequest) -> Iterator[Call
     rigs: list[Hil] = []
 
     def open_bus() -> can.BusABC:
-        bus = _open_virtual(channel) if transport == "virtual" else _open_socketcan()
+        bus = open_transport(transport, channel)
         buses.append(bus)
         return bus
 
