@@ -4,7 +4,8 @@
     svasim run my-scenario.yaml --config actuator.yaml
     svasim run healthy-1h --json > report.json   # progress on stderr, report on stdout
     svasim list
-    svasim config            # the default configuration as YAML (every key, documented units)
+    svasim config            # the default configuration as YAML, every key (no units: they are
+                             # the comments beside the fields in sva/config/schema.py)
     svasim validate FILE     # check a scenario, --config or sweep file without running it
     svasim sweep examples/sweep-drift.yaml --out results/drift --jobs 2   # Monte-Carlo sweep
 """
