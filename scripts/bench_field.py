@@ -151,10 +151,8 @@ class _FakeClock:
         return self.now
 
 
-def _timed(obj: Any, name: str, acc: dict[str, float], key: str) -> None:
-    """Wrap ``obj.name`` so that its thread CPU time adds up in ``acc[key]``."""
-    inner = getattr(obj, name)
-
+def _timing(inner: Any, acc: dict[str, float], key: str) -> Any:
+    """``inner``, with its thread CPU time added up in ``acc[key]``."""
     def timed(*args: Any, **kwargs: Any) -> Any:
         t0 = time.thread_time()
         try:
@@ -162,7 +160,34 @@ def _timed(obj: Any, name: str, acc: dict[str, float], key: str) -> None:
         finally:
             acc[key] += time.thread_time() - t0
 
-    setattr(obj, name, timed)
+    return timed
+
+
+def _timed(obj: Any, name: str, acc: dict[str, float], key: str) -> None:
+    """Wrap ``obj.name`` so that its thread CPU time adds up in ``acc[key]``."""
+    setattr(obj, name, _timing(getattr(obj, name), acc, key))
+
+
+class _Timed:
+    """``target`` seen through its owner, with ``name`` timed into ``acc[key]``: for a
+    compiled class (the optional mypyc build), whose methods cannot be patched."""
+
+    def __init__(self, target: Any, name: str, acc: dict[str, float], key: str) -> None:
+        self.__dict__.update(_target=target, **{name: _timing(getattr(target, name), acc, key)})
+
+    def __getattr__(self, attr: str) -> Any:
+        return getattr(self.__dict__["_target"], attr)
+
+    def __setattr__(self, attr: str, value: Any) -> None:
+        setattr(self.__dict__["_target"], attr, value)
+
+
+def _timed_on(owner: Any, attr: str, name: str, acc: dict[str, float], key: str) -> None:
+    """Time ``owner.attr.name``: patched in place, or through a :class:`_Timed` stand-in."""
+    try:
+        _timed(getattr(owner, attr), name, acc, key)
+    except AttributeError:  # a compiled class: its attributes are read-only
+        setattr(owner, attr, _Timed(getattr(owner, attr), name, acc, key))
 
 
 def work_split(n: int, periods: int) -> dict[str, Any]:
@@ -214,8 +239,8 @@ def work_split(n: int, periods: int) -> dict[str, Any]:
 
         run(100)
         for node in field:
-            _timed(node.io, "exchange", acc, "model")
-            _timed(node.firmware, "step", acc, "model")
+            _timed_on(node, "io", "exchange", acc, "model")
+            _timed_on(node, "firmware", "step", acc, "model")
             _timed(node, "_publish", acc, "publish")
             _timed(node.device, "process", acc, "timers")
         total = run(periods)
@@ -394,9 +419,12 @@ PYTHON = {INSTALLED: sys.executable}
 def _child(src: str, args: list[str]) -> dict[str, Any]:
     """One point measured by this script in a child process on the sva under ``src``."""
     python = PYTHON[INSTALLED] if src == INSTALLED else sys.executable
+    env = dict(os.environ)
+    if src == INSTALLED:  # an inherited PYTHONPATH=src would shadow the installed package
+        env.pop("PYTHONPATH", None)
     out = subprocess.run([python, __file__, "--src", src, *args], check=True,
                          capture_output=True, text=True, stdin=subprocess.DEVNULL,
-                         timeout=600).stdout
+                         timeout=600, env=env).stdout
     return dict(json.loads(out.strip().splitlines()[-1]))
 
 
