@@ -238,19 +238,22 @@ def work_split(n: int, periods: int) -> dict[str, Any]:
             return time.thread_time() - t0
 
         run(100)
-        for node in field:
-            _timed_on(node, "io", "exchange", acc, "model")
-            _timed_on(node, "firmware", "step", acc, "model")
-            _timed(node, "_publish", acc, "publish")
-            _timed(node.device, "process", acc, "timers")
+        try:
+            for node in field:
+                _timed_on(node, "io", "exchange", acc, "model")
+                _timed_on(node, "firmware", "step", acc, "model")
+                _timed(node, "_publish", acc, "publish")
+                _timed(node.device, "process", acc, "timers")
+        except (AttributeError, TypeError):  # a compiled node: its parts cannot be wrapped
+            acc = {}
         total = run(periods)
     finally:
         field.stop()
         bus.shutdown()
     per = 1e6 / periods / n
-    out = {k: v * per for k, v in acc.items()}
-    out.update(n=n, total=total * per, other=(total - sum(acc.values())) * per,
-               frames=frames[0], digest=digest.hexdigest()[:16])
+    out: dict[str, Any] = {k: v * per for k, v in acc.items()}
+    out.update(n=n, total=total * per, frames=frames[0], digest=digest.hexdigest()[:16],
+               other=(total - sum(acc.values())) * per if acc else None)
     return out
 
 
@@ -448,9 +451,11 @@ def _split(periods: int, ns: list[int], sources: dict[str, str] | None) -> None:
     for n in ns:
         for label, src in (sources or {"": SRC}).items():
             r = _child(src, ["--split-one", str(n), "--split", str(periods)])
-            print(f"  {label:7s}{n:4d}  {r['total']:6.1f}  {r['model']:6.1f}"
-                  f"  {r['publish']:7.1f}  {r['timers']:6.1f}  {r['other']:5.1f}  "
-                  f"{r['frames']:6d}  {r['digest']}", flush=True)
+            parts = ("model", "publish", "timers", "other")
+            cells = [f"{r[k]:{w}.1f}" if r.get(k) is not None else " " * (w - 1) + "-"
+                     for k, w in zip(parts, (6, 7, 6, 5), strict=True)]
+            print(f"  {label:7s}{n:4d}  {r['total']:6.1f}  " + "  ".join(cells) +
+                  f"  {r['frames']:6d}  {r['digest']}", flush=True)
 
 
 def _sweep_one_process(sweep: list[int], seconds: float,

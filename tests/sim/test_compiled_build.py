@@ -120,3 +120,29 @@ def test_the_compiled_build_gives_the_golden_numbers(tmp_path: Path) -> None:
     for name, values in golden["trace"].items():
         assert now["trace"][name] == values, name
     assert len(now["trace"]["t"]) == 121 and sys.executable != str(python)
+
+
+def _field_frames(python: Path, src: str, cwd: Path, env: dict[str, str]) -> dict[str, object]:
+    """A node set's frames over 300 periods on a fake clock (bench_field's split: every node
+    opening, default TPDOs), as a count and a digest of identifiers and data."""
+    out = subprocess.run([str(python), str(ROOT / "scripts" / "bench_field.py"), "--src", src,
+                          "--split-one", "3", "--split", "300"], cwd=cwd, env=env,
+                         capture_output=True, text=True, check=False, timeout=600,
+                         stdin=subprocess.DEVNULL)
+    assert out.returncode == 0, out.stderr
+    return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def test_compiled_nodes_send_the_frames_the_pure_nodes_send(tmp_path: Path) -> None:
+    # The node's per-period path (publish, object store, codecs, TPDO checks, timers) is in
+    # the compiled list too: three nodes of a set must put the same frames on the bus.
+    python = _fast_python()
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    check = "import sva.node.pdo as m; print(m.__file__)"
+    where = subprocess.run([str(python), "-c", check], cwd=tmp_path, env=env, check=True,
+                           capture_output=True, text=True, timeout=60).stdout.strip()
+    assert where.endswith(".so"), f"{python}: sva.node.pdo is {where}, not compiled"
+    compiled = _field_frames(python, "installed", tmp_path, env)
+    pure = _field_frames(Path(sys.executable), str(ROOT / "src"), tmp_path, env)
+    assert compiled["frames"] == pure["frames"] > 200  # boot-ups, heartbeats, TPDOs
+    assert compiled["digest"] == pure["digest"]

@@ -176,7 +176,7 @@ class ActuatorNode:
         # period reacts, from the loop, like a command from the bus.
         self._master_lost = threading.Event()
         self.device.add_master_loss_listener(lambda _node_id: self._master_lost.set())
-        self._thread: threading.Thread | None = None
+        self._loop_thread: threading.Thread | None = None
         self._next_publish = -math.inf
         self._stop = threading.Event()
         self.failed = threading.Event()  # set when the application loop died (see error)
@@ -194,15 +194,15 @@ class ActuatorNode:
             self._filters.attach()
         self._publish(self.status)
         if thread:
-            self._thread = threading.Thread(target=self.run, name="sva-loop", daemon=True)
-            self._thread.start()
+            self._loop_thread = threading.Thread(target=self.run, name="sva-loop", daemon=True)
+            self._loop_thread.start()
 
     def stop(self) -> None:
         """Stop the loop, then the CANopen services (no more heartbeat or EMCY)."""
         self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=5.0)
-        self._thread = None
+        if self._loop_thread is not None and self._loop_thread is not threading.current_thread():
+            self._loop_thread.join(timeout=5.0)
+        self._loop_thread = None
         if self._filters is not None:
             self._filters.detach()  # before the stop, whose clear() would set them again
         if self.device.running:

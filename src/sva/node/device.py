@@ -12,6 +12,7 @@ run with the lock held, on whichever thread caused them: they must be quick and 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import threading
 import time
@@ -594,7 +595,7 @@ def _go_online(device: CanopenDevice, now: float) -> None:
 
 def _collect_stats(device: CanopenDevice) -> DeviceStats:
     """The device's own counters with those its services keep (lock held by the caller)."""
-    stats = DeviceStats(**vars(device._stats))
+    stats = dataclasses.replace(device._stats)  # (no vars(): a compiled one has no __dict__)
     stats.frames_received = device._dispatcher.frames_received
     stats.frames_ignored = device._dispatcher.frames_ignored
     stats.handler_errors += device._dispatcher.handler_errors

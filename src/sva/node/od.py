@@ -12,7 +12,6 @@ copy of that parse with its node-ID-relative values resolved, as a fresh import 
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import logging
 import math
@@ -22,7 +21,6 @@ import struct
 from collections.abc import Iterator
 from configparser import RawConfigParser
 from dataclasses import dataclass
-from functools import cached_property
 from os import PathLike
 from pathlib import Path
 from typing import Any, TypeVar
@@ -64,54 +62,54 @@ class _Codec:
     high: Limit | None
 
 
-@dataclass(frozen=True)
 class Entry:
     """One sub-object (or a plain VAR object, sub-index 0) of the dictionary.
 
-    The derived properties are cached on first use (an entry's variable does not change its
-    type): they are read on every payload built and every value decoded.
+    Its type-derived attributes are computed once, here (an entry's variable does not change
+    its type): they are read on every payload built and every value decoded. Plain attributes
+    rather than ``functools.cached_property``, which the optional compiled build (mypyc) does
+    not cache: there every read rebuilt the codec.
     """
 
-    index: int
-    subindex: int
-    var: ODVariable
-    low: Limit | None = None
-    high: Limit | None = None
+    __slots__ = (
+        "_codec",
+        "bit_length",
+        "data_type",
+        "high",
+        "index",
+        "is_float",
+        "is_numeric",
+        "low",
+        "size",
+        "subindex",
+        "var",
+    )
+
+    def __init__(self, index: int, subindex: int, var: ODVariable,
+                 low: Limit | None = None, high: Limit | None = None) -> None:
+        self.index = index
+        self.subindex = subindex
+        self.var = var
+        self.low = low
+        self.high = high
+        data_type = self.data_type = int(var.data_type or 0)
+        self.is_numeric: bool = data_type in datatypes.NUMBER_TYPES
+        self.is_float: bool = data_type in datatypes.FLOAT_TYPES
+        #: Size in bytes of a fixed-size type, ``None`` for strings and domains.
+        self.size: int | None = len(var) // 8 if var.fixed_size else None
+        self.bit_length: int = len(var)
+        packer = ODVariable.STRUCT_TYPES.get(data_type)
+        self._codec: _Codec | None = None
+        if packer is not None and self.is_numeric:
+            self._codec = _Codec(packer, packer.size, data_type in datatypes.INTEGER_TYPES,
+                                 var.min, var.max)
+
+    def __repr__(self) -> str:
+        return f"Entry(0x{self.index:04X}, {self.subindex}, {self.name!r})"
 
     @property
     def name(self) -> str:
         return self.var.qualname
-
-    @cached_property
-    def data_type(self) -> int:
-        return int(self.var.data_type or 0)
-
-    @cached_property
-    def is_numeric(self) -> bool:
-        return self.data_type in datatypes.NUMBER_TYPES
-
-    @cached_property
-    def is_float(self) -> bool:
-        return self.data_type in datatypes.FLOAT_TYPES
-
-    @cached_property
-    def size(self) -> int | None:
-        """Size in bytes of a fixed-size type, ``None`` for strings and domains."""
-        if self.var.fixed_size:
-            return len(self.var) // 8
-        return None
-
-    @cached_property
-    def bit_length(self) -> int:
-        return len(self.var)
-
-    @cached_property
-    def _codec(self) -> _Codec | None:
-        packer = ODVariable.STRUCT_TYPES.get(self.data_type)
-        if packer is None or self.data_type not in datatypes.NUMBER_TYPES:
-            return None
-        return _Codec(packer, packer.size, self.data_type in datatypes.INTEGER_TYPES,
-                      self.var.min, self.var.max)
 
     @property
     def readable(self) -> bool:
@@ -151,8 +149,10 @@ class Entry:
             if (kind is int or (kind is float and not codec.integer)) and (
                     (codec.low is None or value >= codec.low)  # type: ignore[operator]
                     and (codec.high is None or value <= codec.high)):  # type: ignore[operator]
-                with contextlib.suppress(struct.error):  # the full path says why
+                try:
                     return codec.packer.pack(value)
+                except struct.error:  # the full path below says why
+                    pass
         if isinstance(value, bool):
             value = int(value)
         if self.data_type in datatypes.INTEGER_TYPES and isinstance(value, float):
@@ -184,7 +184,10 @@ class Entry:
 
     def default_bytes(self) -> bytes:
         """The power-on value: ParameterValue, else DefaultValue, else zero."""
-        for candidate in (self.var.value, self.var.default):
+        # read as Any, not as canopen annotates them (int | None): a string object's value
+        # is a str (compiled code would check the annotation and refuse it)
+        var: Any = self.var
+        for candidate in (var.value, var.default):
             if candidate is not None:
                 return self.encode(candidate)
         size = self.size
