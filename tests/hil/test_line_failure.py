@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+import canopen
 import pytest
 from can.interfaces import virtual
 
@@ -30,7 +31,7 @@ from hil.conftest import EDS, NODE_ID, SPEED, TIMEOUT_SCALE
 from sva.bus import Hub, open_bus
 from sva.bus.lines import FaultyBus
 from sva.master import SvaMaster
-from sva.master.connection import MasterLines
+from sva.master.connection import MasterLines, resend_on_other_line
 from sva.node import strokelog
 from sva.node.app import ActuatorNode
 from sva.node.lines import NodeLines
@@ -137,6 +138,20 @@ def test_a_command_sent_on_a_dead_line_is_re_sent_on_the_other(two_lines: TwoLin
     assert master.sdo_read(Sva.LAST_COMMAND.index, Sva.LAST_COMMAND.subindex) == Command.OPEN
     # Moved by the master's indication, not by a fault of its own: no EMCY for it.
     assert EmcyCode.COMMUNICATION not in rig.node.device.active_errors
+
+
+def test_only_two_lines_let_canopen_re_send_an_sdo_request() -> None:
+    n = next(_numbers)
+    lines = [can.Bus(interface="virtual", channel=f"sva-hil-resend-{n}-{x}") for x in "AB"]
+    node = canopen.RemoteNode(NODE_ID, canopen.import_od(str(EDS), NODE_ID))
+    resend_on_other_line(node, lines[0])
+    assert node.sdo.MAX_RETRIES == 1  # canopen's own: one line has no other line to try
+    bus = MasterLines(lines)
+    try:
+        resend_on_other_line(node, bus)
+        assert node.sdo.MAX_RETRIES == 2  # the first try, and a re-send on the other line
+    finally:
+        bus.shutdown()
 
 
 @pytest.mark.socketcan

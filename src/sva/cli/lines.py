@@ -22,7 +22,7 @@ import canopen
 
 from sva.bus import BusSpec
 from sva.cli.common import bus_from_args, open_bus_spec
-from sva.master.connection import MasterLines
+from sva.master.connection import MasterLines, resend_on_other_line
 from sva.profile import Line, Obj, Sva
 
 __all__ = ["add_line_parser", "bus_lines", "open_lines", "open_master_bus", "repeatable_bus",
@@ -118,7 +118,7 @@ def _counters(network: canopen.Network, node_id: int, eds: str, timeout: float
     node = canopen.RemoteNode(node_id, canopen.import_od(eds, node_id))
     network.add_node(node)
     node.sdo.RESPONSE_TIMEOUT = timeout
-    node.sdo.MAX_RETRIES = 2  # one re-send, on the other line (MasterLines)
+    resend_on_other_line(node, network.bus)
     try:
         return {name: int.from_bytes(node.sdo.upload(obj.index, obj.subindex), "little")
                 for name, obj in COUNTERS}

@@ -30,7 +30,7 @@ from sva.profile import Line, cob
 
 logger = logging.getLogger(__name__)
 
-__all__ = ["Attach", "Connection", "MasterLines"]
+__all__ = ["Attach", "Connection", "MasterLines", "resend_on_other_line"]
 
 #: Called with the new network and node before the notifier starts.
 Attach = Callable[[canopen.Network, canopen.RemoteNode], None]
@@ -68,9 +68,7 @@ class Connection:
         node = canopen.RemoteNode(self.node_id,
                                   canopen.import_od(str(self.eds_path), self.node_id))
         node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout
-        if isinstance(self.bus, MasterLines):
-            # One re-send after a response timeout: MasterLines sends it on the other line.
-            node.sdo.MAX_RETRIES = 2
+        resend_on_other_line(node, self.bus)
         network.add_node(node)
         for hook in attach:
             hook(network, node)
@@ -108,6 +106,14 @@ class Connection:
         if self._node is None:
             raise MasterError("not connected: call connect() first")
         return self._node
+
+
+def resend_on_other_line(node: canopen.RemoteNode, bus: can.BusABC | None) -> None:
+    """On :class:`MasterLines`, let canopen re-send an unanswered SDO request of ``node`` once
+    (two tries in all; canopen's default is one): MasterLines sends the re-send on the other
+    line. On one line there is no other line to try, so the default stays."""
+    if isinstance(bus, MasterLines):
+        node.sdo.MAX_RETRIES = 2
 
 
 _SDO_REQUESTS = range(cob.SDO_RX_BASE + 1, cob.SDO_RX_BASE + 0x80)
