@@ -8,22 +8,21 @@ and reset the node's boot-up (the device resets into the application), and final
 0x1F56 (software identification) and 0x1F57 (flash status) read back.
 
 The boot-up is listened for from before the write (canopen's ``wait_for_bootup`` only sees
-a boot-up that comes after it was called).
+a boot-up that comes after it was called): by the master's
+:class:`~sva.master.watch.HeartbeatWatch`, which counts every heartbeat it gets.
 """
 
 from __future__ import annotations
 
 import logging
-import threading
 from dataclasses import dataclass
 from typing import Any
-
-import canopen
 
 from sva.master.connection import Connection
 from sva.master.errors import Timeout
 from sva.master.sdo import SdoAccess
-from sva.profile import Cia301, NmtState, cob
+from sva.master.watch import HeartbeatWatch
+from sva.profile import Cia301, NmtState
 from sva.profile.program import ProgramCommand, ProgramStatus, flash_error
 
 logger = logging.getLogger(__name__)
@@ -75,51 +74,28 @@ def _status(value: int) -> ProgramStatus | int:
         return value
 
 
-class _BootWatch:
-    """Boot-up frames of one node, counted from :meth:`arm` on."""
-
-    def __init__(self) -> None:
-        self._event = threading.Event()
-        self._armed = False
-        self.last_state: int | None = None
-
-    def attach(self, network: canopen.Network, node: canopen.RemoteNode) -> None:
-        network.subscribe(cob.heartbeat(int(node.id or 0)), self._on_frame)
-
-    def _on_frame(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if len(data) != 1:
-            return
-        self.last_state = data[0] & 0x7F
-        if self._armed and data[0] == 0:
-            self._event.set()
-
-    def arm(self) -> None:
-        self._event.clear()
-        self._armed = True
-
-    def wait(self, timeout: float) -> bool:
-        return self._event.wait(timeout)
-
-
 def program_control(connection: Connection, action: str, *, timeout: float) -> ProgramReport:
     """Run ``action`` (start, stop, reset) on the connection's node; the connection is opened
     and closed here. Raises :class:`~sva.master.errors.SdoError` (an abort: the node's state
     forbids it) or :class:`~sva.master.errors.Timeout` (no boot-up within ``timeout``)."""
     command = ACTIONS[action]
-    watch = _BootWatch()
+    watch = HeartbeatWatch(connection.node_id, on_boot=lambda: None)
     node = connection.open(watch.attach)
     try:
         sdo = SdoAccess(connection)
         before = _status(int(sdo.get(Cia301.PROGRAM_CONTROL)))
-        if watch.last_state != NmtState.PRE_OPERATIONAL:
+        with watch.cond:
+            last_state = watch.state
+        if last_state != NmtState.PRE_OPERATIONAL:
             node.nmt.send_command(0x80)  # enter PRE-OPERATIONAL (handled before the write)
         booted = False
         wants_boot = command == ProgramCommand.RESET or (
             command == ProgramCommand.START and before != ProgramStatus.STARTED)
-        watch.arm()
+        with watch.cond:
+            mark = watch.seq  # taken before the write: a boot-up that follows at once counts
         sdo.set(Cia301.PROGRAM_CONTROL, int(command))
         if wants_boot:
-            if not watch.wait(timeout):
+            if not watch.wait_state(mark, NmtState.INITIALISING, timeout):
                 raise Timeout(f"no boot-up from node 0x{connection.node_id:02X} within "
                               f"{timeout:g} s "
                               f"after the {action}")
