@@ -28,9 +28,10 @@ class Verdict(IntEnum):
     IDLE = 3
 
 
-#: The members as module constants: every detector returns one every period, and an enum
-#: member looked up on its class costs ~75 ns in CPython 3.11 (a constant ~6 ns).
-_OK, _UNKNOWN, _FAULT, _IDLE = Verdict.OK, Verdict.UNKNOWN, Verdict.FAULT, Verdict.IDLE
+#: The members as module constants, for the detectors here and in sva.redundancy.residual and
+#: the manager: every detector returns one every period, and an enum member looked up on its
+#: class costs ~75 ns in CPython 3.11 (a module constant ~6 ns).
+OK, UNKNOWN, FAULT, IDLE = Verdict.OK, Verdict.UNKNOWN, Verdict.FAULT, Verdict.IDLE
 
 
 class Observation(NamedTuple):
@@ -95,16 +96,16 @@ class StuckAtDetector:
             lo.popleft()
         first = buf[0]  # the window's oldest sample (the newest is this one)
         if t - first[0] < window - 1e-9:
-            return _UNKNOWN  # window not full yet
+            return UNKNOWN  # window not full yet
         self.onset = first[0]
         if hi[0][1] - lo[0][1] <= self.flat_threshold:  # the window's spread
-            return _FAULT
+            return FAULT
         if self.min_motion > 0.0:
             ref_motion = abs(reference - first[2])
             if ref_motion >= self.min_motion:
                 moved = abs(value - first[1])
-                return _FAULT if moved < self.follow_ratio * ref_motion else _OK
-        return _OK
+                return FAULT if moved < self.follow_ratio * ref_motion else OK
+        return OK
 
 
 class OutOfRangeDetector:
@@ -124,11 +125,11 @@ class OutOfRangeDetector:
     def update(self, obs: Observation) -> Verdict:
         if self.lo <= obs.value <= self.hi:
             self._count = 0
-            return _OK
+            return OK
         if self._count == 0:
             self._first = obs.t
         self._count += 1
         if self._count >= self.debounce:
             self.onset = self._first
-            return _FAULT
-        return _UNKNOWN
+            return FAULT
+        return UNKNOWN

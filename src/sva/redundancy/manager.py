@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from sva.profile import SensorFlags, Source
-from sva.redundancy.detectors import Observation, Verdict
+from sva.redundancy.detectors import FAULT, OK, UNKNOWN, Observation, Verdict
 
 # The sensor flag bits of 0x2100 (the device profile's numbering).
 FLAG_FAULTY = int(SensorFlags.FAULTY)
@@ -21,7 +21,6 @@ FLAG_RANGE = int(SensorFlags.OUT_OF_RANGE)
 FLAG_SUBSTITUTED = int(SensorFlags.SUBSTITUTED)
 FLAG_RESIDUAL = int(SensorFlags.RESIDUAL)
 FLAG_NOISY = int(SensorFlags.NOISY)
-_OK, _UNKNOWN, _FAULT = Verdict.OK, Verdict.UNKNOWN, Verdict.FAULT
 _SENSOR, _TWIN = Source.SENSOR, Source.TWIN  # (enum members on their class cost ~75 ns)
 
 
@@ -86,16 +85,16 @@ class SensorChannel:
         for name, bit, det in self.detectors:
             verdict = det.update(obs)
             verdicts[name] = verdict
-            if verdict == _OK:
+            if verdict == OK:
                 continue
-            if verdict == _FAULT:
+            if verdict == FAULT:
                 flags |= bit
                 if faults is None:
                     faults = []
                 faults.append(name)
                 onsets.append(det.onset)
                 all_ok = False
-            elif verdict == _UNKNOWN:
+            elif verdict == UNKNOWN:
                 all_ok = False
                 if name in tripped:
                     evidence = False

@@ -43,7 +43,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 
-from sva.redundancy.detectors import Observation, Verdict
+from sva.redundancy.detectors import FAULT, IDLE, OK, UNKNOWN, Observation, Verdict
 
 #: Correction of Siegmund's approximation (Siegmund 1985, for normal observations).
 _SIEGMUND = 1.166
@@ -197,10 +197,6 @@ def samples_per_false_alarm(rate_per_hour: float, dt: float) -> float:
     return 3600.0 / (rate_per_hour * dt)
 
 
-#: Module constants (see sva.redundancy.detectors): returned every period.
-_OK, _UNKNOWN, _FAULT, _IDLE = Verdict.OK, Verdict.UNKNOWN, Verdict.FAULT, Verdict.IDLE
-
-
 class RestCusum:
     """A reading at rest must stay at its own settled level (two-sided CUSUM)."""
 
@@ -247,7 +243,7 @@ class RestCusum:
         if not obs.at_rest:
             if not self._clean:  # in motion every period: reset once
                 self.reset()
-            return _IDLE
+            return IDLE
         self._clean = False
         reference = self.reference
         if reference is None:
@@ -256,7 +252,7 @@ class RestCusum:
             if self._n >= self.n_ref:
                 self.reference = self._sum / self._n
                 self._hi_zero = self._lo_zero = self.ready_at = obs.t
-            return _UNKNOWN
+            return UNKNOWN
         z = (obs.value - reference) / self.sigma
         h, k = self.h, self.k
         cap = 2.0 * h  # bounded memory: back to OK within 2h/k samples of a recovery
@@ -275,8 +271,8 @@ class RestCusum:
             self._lo_zero = obs.t
         if hi > h or lo > h:
             self.onset = self._hi_zero if hi > h else self._lo_zero
-            return _FAULT
-        return _OK
+            return FAULT
+        return OK
 
 
 class TwinAgreement:
@@ -315,7 +311,7 @@ class TwinAgreement:
         if not math.isfinite(twin_sigma):
             self.reset()
             self._small_since = obs.t
-            return _IDLE
+            return IDLE
         if twin_sigma < self._last_sigma:
             # The twin's error only grows between anchorings: a drop is a new anchoring, and
             # residuals from before it belong to the old twin.
@@ -331,7 +327,7 @@ class TwinAgreement:
         total += r
         self._sum = total
         if n + 1 < window:
-            return _UNKNOWN
+            return UNKNOWN
         mean = total / window
         allowed = math.sqrt(twin_sigma**2 + self.sigma**2 / window)
         ratio = self.last_ratio = abs(mean) / allowed
@@ -342,10 +338,10 @@ class TwinAgreement:
             self._small_since = obs.t
         if ratio > n_sigma:
             self.onset = self._small_since
-            return _FAULT
+            return FAULT
         if ratio > self.vouch_sigmas or twin_sigma > self.vouch_limit:
-            return _UNKNOWN  # not proven faulty, not evidence of health either
-        return _OK
+            return UNKNOWN  # not proven faulty, not evidence of health either
+        return OK
 
 
 class _Slope:
@@ -419,10 +415,10 @@ class TwinRate:
             if not self._clean:  # every period at rest: reset once
                 self.reset()
             self._since = obs.t
-            return _IDLE  # not in steady motion: no opinion
+            return IDLE  # not in steady motion: no opinion
         self._clean = False
         r = obs.value - obs.twin
-        verdict = _IDLE  # until a window is full
+        verdict = IDLE  # until a window is full
         ratio = 0.0
         for s in self._slopes:
             slope = s.add(r)
@@ -430,13 +426,13 @@ class TwinRate:
                 continue
             allowed = math.hypot(rate_sigma, self.sigma * s.noise_gain)
             z = abs(slope) / allowed
-            if z > self.n_sigma and verdict != _FAULT:
+            if z > self.n_sigma and verdict != FAULT:
                 # A drift that the slope sees began at the latest at the window's start
                 # (rolling back from there also undoes what it fed).
                 self.onset = max(self._since, obs.t - s.n * self.dt)
-                verdict = _FAULT
-            elif verdict == _IDLE:
-                verdict = _OK
+                verdict = FAULT
+            elif verdict == IDLE:
+                verdict = OK
             ratio = max(ratio, z)
         self.last_ratio = ratio
         return verdict
@@ -514,7 +510,7 @@ class RoughnessDetector:
         self._sum = 0.0
         self._n = 0
         self._start = 0.0
-        self._verdict = _UNKNOWN
+        self._verdict = UNKNOWN
         self.onset = 0.0
         self.last_ratio = 0.0
 
@@ -527,7 +523,7 @@ class RoughnessDetector:
     def update(self, obs: Observation) -> Verdict:
         if not obs.steady:
             self.reset()
-            return _IDLE
+            return IDLE
         x = self._x
         x.append(obs.value - obs.twin if self.on_residual else obs.value)
         if len(x) < 3:
@@ -540,8 +536,8 @@ class RoughnessDetector:
         n = self._n = n + 1
         if n >= self.block:
             self.last_ratio = total / n / (6.0 * self.sigma**2)
-            self._verdict = _FAULT if self.last_ratio > self.threshold else _OK
-            if self._verdict == _FAULT:
+            self._verdict = FAULT if self.last_ratio > self.threshold else OK
+            if self._verdict == FAULT:
                 self.onset = self._start
             self._sum = 0.0
             self._n = 0
