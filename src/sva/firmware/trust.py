@@ -110,8 +110,9 @@ class Trust:
         self._agreements = {name: _find(ch, TwinAgreement) for name, ch in channels.items()}
         self._rest = _find(channels["position"], RestCusum)
         self._pos_ch, self._tq_ch = channels["position"], channels["torque"]
-        self._pos_agreement = self._agreements["position"]
-        self._tq_agreement = self._agreements["torque"]
+        #: Each channel with its twin-agreement test, whose vouching limit update() resets.
+        self._vouching = ((self._pos_ch, self._agreements["position"]),
+                          (self._tq_ch, self._agreements["torque"]))
         self._hydraulic_sigma = (math.nan, math.nan, 0.0)  # (arm, model error) -> sigma
         self.est_open, self.est_close, self.est_friction = estimators
         self._push = push_parameters
@@ -208,23 +209,18 @@ class Trust:
             self._limit_vouching(pos_ch, event, r.position - twin_deg)
         if tq_ch.new_fault is not None:
             self._limit_vouching(tq_ch, tq_ch.new_fault, r.torque - hydraulic)
-        # Healthy: no offset to remember (the common case, first).
-        if not pos_ch.faulty:
-            self._pos_agreement.vouch_limit = math.inf
-        if not tq_ch.faulty:
-            self._tq_agreement.vouch_limit = math.inf
-        for ch in (pos_ch, tq_ch):
-            if not ch.faulty:
+        for ch, agreement in self._vouching:
+            if not ch.faulty:  # healthy (the common case): no offset to remember
+                agreement.vouch_limit = math.inf
                 continue
             block = self.config.detector.roughness_block
             since = ch.events[-1].t if ch.events else t
             still_rough = ch.verdicts.get("noise") == Verdict.FAULT and t - since > 1.5 * block
             if ch.tripped & _GROSS or still_rough:
-                # Healthy again, or the fault turned out gross: 0 V, stuck, or a noise burst
-                # (it trips the rest and twin tests a block before the roughness test, and
-                # stays rough; the jump of a bias step is rough for one block only): no offset
-                # to remember.
-                self._agreement(ch).vouch_limit = math.inf
+                # The fault turned out gross: 0 V, stuck, or a noise burst (it trips the rest
+                # and twin tests a block before the roughness test, and stays rough; the jump
+                # of a bias step is rough for one block only): no offset to remember.
+                agreement.vouch_limit = math.inf
         step = self.est_open.pending_step or self.est_close.pending_step
         if event is None and step is not None and self.suspect_onset is None \
                 and not pos_ch.faulty:
