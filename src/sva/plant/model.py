@@ -124,13 +124,13 @@ class PlantModel:
         self.dwell_time_constant = p.load.dwell_time_constant
         #: exp(-dt / tau) of the motor's speed loop, per step length.
         self.decays: dict[float, float] = {}
-        self._held: tuple[float, float, float, tuple[float, float, float, float]] | None = None
+        self._held: tuple[float, float, float, tuple[float, float, float]] | None = None
 
-    def held(self, x: float, m_a: float, m_b: float) -> tuple[float, float, float, float]:
+    def held(self, x: float, m_a: float, m_b: float) -> tuple[float, float, float]:
         """For a piston held still at ``x`` with oil ``m_a``, ``m_b`` in the chambers:
-        |net hydraulic + process force| (N), the angle, the torque arm and the running
-        friction there, computed as :func:`step` computes them. Memoised for the last
-        (x, m_a, m_b): a valve at rest asks for the same values every step."""
+        |net hydraulic + process force| (N), the torque arm and the running friction there,
+        computed as :func:`step` computes them. Memoised for the last (x, m_a, m_b): a valve
+        at rest asks for the same values every step."""
         h = self._held
         if h is not None and h[0] == x and h[1] == m_a and h[2] == m_b:
             return h[3]
@@ -138,9 +138,8 @@ class PlantModel:
         pa = self.p_comp + self.beta * (m_a / (self.v0 + area * x) - 1.0)
         pb = self.p_comp + self.beta * (m_b / (self.v0 + area * (self.stroke - x)) - 1.0)
         arm = self.kin.arm(x)
-        theta = self.kin.angle(x)
-        out = (abs(area * (pa - pb) + -self.proc_torque / arm), theta, arm,
-               running_friction(theta, self.load))
+        out = (abs(area * (pa - pb) + -self.proc_torque / arm), arm,
+               running_friction(self.kin.angle(x), self.load))
         self._held = (x, m_a, m_b, out)
         return out
 
@@ -274,10 +273,7 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
     if quiescent:
         f_static = breakaway_friction(theta, s.rest, m.load) / arm
         if abs(area * (pa - pb) + f_proc) <= f_static:
-            # Blocked and stuck: no flow, no motion; pressures are exactly unchanged.
-            return _state(s.t + dt, x, 0.0, s.m_a, s.m_b, s.m_s, omega,
-                          _current(m, omega, alpha, 0.0), s.rest + dt, s.m_comp,
-                          s.displaced, s.leaked)
+            return _stuck(s, m, dt, omega, alpha)
 
     p0a, p1a, p0b, p1b, p0s, p1s = _pressure_chain(
         m, s, dt, va, vb, pa, pb, ps, q_a, q_b, q_s, g_ab, g_bs, ge_a, ge_s)
@@ -338,11 +334,17 @@ def _held(s: PlantState, m: PlantModel, dt: float, omega: float, alpha: float
     Held (blocking closed, no preload, spring held, powered): no pump flow and no
     conductance, the quiescent case of :func:`step` with a topology of zeros. The force of
     the unchanged oil at the unchanged x is memoised (:meth:`PlantModel.held`)."""
-    force, _theta, arm, running = m.held(s.x, s.m_a, s.m_b)
+    force, arm, running = m.held(s.x, s.m_a, s.m_b)
     f_static = friction.breakaway_friction(running, m.breakaway_ratio, s.rest,
                                            m.dwell_time_constant) / arm
     if not force <= f_static:  # (not '>': a NaN force takes the full step, as before)
         return None
+    return _stuck(s, m, dt, omega, alpha)
+
+
+def _stuck(s: PlantState, m: PlantModel, dt: float, omega: float, alpha: float) -> PlantState:
+    """The step of a piston blocked and stuck (held, or quiescent in :func:`step`): no flow,
+    no motion, the oil and so the pressures exactly unchanged, one step longer at rest."""
     return _state(s.t + dt, s.x, 0.0, s.m_a, s.m_b, s.m_s, omega,
                   _current(m, omega, alpha, 0.0), s.rest + dt, s.m_comp, s.displaced, s.leaked)
 
