@@ -377,8 +377,10 @@ def run_scenario(scenario: Scenario, progress: Callable[[float], None] | None = 
             fw = a.firmware
             pos_ch, tq_ch = fw.channels["position"], fw.channels["torque"]
         # The common case (sensors trusted, nothing faulty) costs one test, not a call.
+        sample = None  # built once a period at most (a faulty period on the trace needs it twice)
         if pos_ch.faulty or tq_ch.faulty or pos_ch.source or tq_ch.source or log.faulty_any:
-            log.watch(a.sample)
+            sample = a.sample
+            log.watch(sample)
         t = world.t
         state = fw.fsm.state
         # Cycles start with each opening stroke.
@@ -391,7 +393,7 @@ def run_scenario(scenario: Scenario, progress: Callable[[float], None] | None = 
             accumulate(cur, t, state, fw.fsm.since, math.degrees(out.angle), out.stem_torque,
                        fw.twin.angle_deg, fw.published_twin_torque)
         if t >= next_trace - 1e-9:
-            trace.add(a.sample)
+            trace.add(a.sample if sample is None else sample)
             next_trace += trace_period
         if progress is not None and k % report_every == 0:
             progress(t)
