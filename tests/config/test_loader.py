@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from sva.config.field import load_field
 from sva.config.loader import ConfigError, load_file, load_text, to_plain
 from sva.config.schema import ActuatorConfig, PlantParams
 from sva.profile import Command, FaultKind
@@ -84,3 +85,13 @@ def test_dumped_defaults_reload_identically(tmp_path: Path) -> None:
     f = tmp_path / "defaults.yaml"
     f.write_text(yaml.safe_dump(to_plain(ActuatorConfig())))
     assert load_file(ActuatorConfig, f) == ActuatorConfig()
+
+
+@pytest.mark.parametrize("name", ["missing.yaml", "a-directory"])
+def test_an_unreadable_file_is_a_config_error_naming_it(tmp_path: Path, name: str) -> None:
+    (tmp_path / "a-directory").mkdir()
+    path = tmp_path / name
+    for load in (lambda: load_file(ActuatorConfig, path), lambda: load_field(path)):
+        with pytest.raises(ConfigError, match="cannot read: ") as info:
+            load()
+        assert info.value.source == str(path) and info.value.line is None

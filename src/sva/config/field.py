@@ -33,7 +33,7 @@ from typing import Literal
 
 import yaml
 
-from sva.config.loader import ConfigError, compose, load_file, load_node
+from sva.config.loader import ConfigError, compose, load_file, load_node, read_file
 from sva.config.schema import ActuatorConfig
 from sva.profile import FaultKind
 
@@ -121,11 +121,7 @@ def load_field(path: str | Path, base: ActuatorConfig | None = None) -> FieldSpe
     """
     p = Path(path)
     source = str(p)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read: {exc.strerror}", source=source) from None
-    root = compose(text, source)
+    root = compose(read_file(p), source)
     if not isinstance(root, yaml.MappingNode):
         raise ConfigError("a field file is a mapping with a 'nodes' list", source=source)
     defaults = _take(root, "defaults", source)

@@ -202,14 +202,20 @@ def load_text(cls: type[T], text: str, *, source: str = "<string>", base: T | No
     return load_node(cls, node, source=source, base=base)
 
 
+def read_file(path: str | Path) -> str:
+    """The text of a configuration file (UTF-8); a file that cannot be read is a
+    :class:`ConfigError` naming it and why (the OS's words, without its traceback)."""
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read: {exc.strerror}", source=str(p)) from None
+
+
 def load_file(cls: type[T], path: str | Path, *, base: T | None = None) -> T:
     """Load ``cls`` from a YAML file; see :func:`load_text`."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read: {exc.strerror}", source=str(p)) from None
-    return load_text(cls, text, source=str(p), base=base)
+    return load_text(cls, read_file(p), source=str(p), base=base)
 
 
 def to_plain(obj: Any) -> Any:
