@@ -2,18 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import queue
-import subprocess
-import sys
-import threading
 from collections.abc import Callable
-from pathlib import Path
 
 import can
 import pytest
 
-import sva
+from cli.toolproc import HubProcess
 from sva.bus import Hub
 from sva.bus.lines import BABBLE_ID, FaultyBus, LineFaultMode, TwoLineBus
 
@@ -125,30 +119,12 @@ def test_two_line_bus_tags_frames_with_their_line() -> None:
         TwoLineBus([peer_a])
 
 
-def test_svahub_fail_after_fails_its_line(open_client: OpenClient) -> None:
-    src = str(Path(sva.__file__).resolve().parents[1])
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
-        p for p in (src, os.environ.get("PYTHONPATH")) if p))
-    proc = subprocess.Popen([sys.executable, "-m", "sva.cli.svahub", "--port", "0",
-                             "--fail-after", "0", "--fail-mode", "drop"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    lines: queue.Queue[str] = queue.Queue()
-
-    def read(stream: object) -> None:
-        for line in stream:  # type: ignore[attr-defined]
-            lines.put(line)
-
-    for stream in (proc.stdout, proc.stderr):
-        threading.Thread(target=read, args=(stream,), daemon=True).start()
-    try:
-        url, failed = None, False
-        while url is None or not failed:
-            line = lines.get(timeout=30.0)  # bounded: an interpreter start on a loaded host
-            url = line.strip() if line.startswith("ws://") else url
-            failed = failed or "line fault drop" in line
-        a, b = open_client(url), open_client(url)
-        a.send(frame(0x123, b"\x01"))
-        assert_nothing_more(b)
-    finally:
-        proc.terminate()
-        assert proc.wait(30.0) == 0
+def test_svahub_fail_after_fails_its_line(svahub_process: Callable[..., HubProcess],
+                                          open_client: OpenClient) -> None:
+    hub = svahub_process("--port", "0", "--fail-after", "0", "--fail-mode", "drop")
+    url = hub.url()
+    hub.wait_log("line fault drop")
+    a, b = open_client(url), open_client(url)
+    a.send(frame(0x123, b"\x01"))
+    assert_nothing_more(b)
+    assert hub.stop() == 0

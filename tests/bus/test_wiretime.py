@@ -4,20 +4,14 @@ from __future__ import annotations
 
 import http.client
 import json
-import os
-import queue
 import signal
-import subprocess
-import sys
-import threading
-import time
-from pathlib import Path
+from collections.abc import Callable
 from urllib.parse import urlsplit
 
 import can
 import pytest
 
-import sva
+from cli.toolproc import HubProcess
 from sva.bus import Hub, open_bus
 from sva.bus.bitrate import frame_bits
 from sva.bus.wiretime import Line, arbitration_key, cob_class
@@ -26,7 +20,6 @@ from sva.cli import svahub
 from .conftest import drain
 
 RATE = 50_000
-SRC_DIR = str(Path(sva.__file__).resolve().parents[1])
 
 
 # -- the line -----------------------------------------------------------------------------------
@@ -332,49 +325,23 @@ def test_svahub_refuses_a_bad_bitrate_or_interval(
     assert "bitrate must be a positive integer" in err and "--stats-interval" in err
 
 
-def test_svahub_with_a_bitrate_logs_the_line_statistics() -> None:
+def test_svahub_with_a_bitrate_logs_the_line_statistics(
+        svahub_process: Callable[..., HubProcess]) -> None:
     """``svahub --bitrate 50000 --stats-interval 0.2`` as a child: frames pass, the stats log
     line names the line's load and the frames it carried, SIGTERM ends it with status 0."""
-    path = os.pathsep.join(p for p in (SRC_DIR, os.environ.get("PYTHONPATH")) if p)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sva.cli.svahub", "--port", "0", "--bitrate", "50000",
-         "--stats-interval", "0.2"], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=path))
-    errors: queue.Queue[str] = queue.Queue()
-
-    def read_stderr() -> None:
-        assert proc.stderr is not None
-        for text in proc.stderr:
-            errors.put(text)
-
-    reader = threading.Thread(target=read_stderr, daemon=True)
-    reader.start()
+    hub = svahub_process("--port", "0", "--bitrate", "50000", "--stats-interval", "0.2")
+    url = hub.url()
+    assert url.startswith("ws://127.0.0.1:"), url
+    a, b = open_bus(url), open_bus(url)
     try:
-        assert proc.stdout is not None
-        url = proc.stdout.readline().strip()
-        assert url.startswith("ws://127.0.0.1:"), url
-        a, b = open_bus(url), open_bus(url)
-        try:
-            for i in range(3):
-                a.send(can.Message(arbitration_id=0x181, data=bytes([i]), is_extended_id=False))
-                msg = b.recv(10.0)
-                assert msg is not None and bytes(msg.data) == bytes([i])
-        finally:
-            a.shutdown()
-            b.shutdown()
-        deadline = time.monotonic() + 15.0
-        while True:  # a log line written after the frames went through
-            text = errors.get(timeout=max(0.01, deadline - time.monotonic()))
-            if "3 frames in" in text and "line 50000 bit/s: load" in text:
-                break
-        assert "dropped" in text and "frames/s" in text
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(15.0) == 0
+        for i in range(3):
+            a.send(can.Message(arbitration_id=0x181, data=bytes([i]), is_extended_id=False))
+            msg = b.recv(10.0)
+            assert msg is not None and bytes(msg.data) == bytes([i])
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(15.0)
-        reader.join(5.0)
-        for stream in (proc.stdout, proc.stderr):
-            if stream is not None:
-                stream.close()
+        a.shutdown()
+        b.shutdown()
+    # a log line written after the frames went through
+    text = hub.wait_log("3 frames in", "line 50000 bit/s: load", timeout=15.0)
+    assert "dropped" in text and "frames/s" in text
+    assert hub.stop(signal.SIGTERM, timeout=15.0) == 0

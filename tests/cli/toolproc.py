@@ -1,17 +1,22 @@
-"""The tools as child processes: their environment, a bounded run, and one ``svanode`` on an
-in-process loopback hub for a test module (shared by test_cli_ux and test_cli_raw)."""
+"""The tools as child processes: their environment, a bounded run, one ``svanode`` on an
+in-process loopback hub for a test module (shared by test_cli_ux and test_cli_raw), and
+``svahub`` as a child (:class:`HubProcess`; the ``svahub_process`` fixture of
+tests/conftest.py)."""
 
 from __future__ import annotations
 
 import contextlib
 import os
+import queue
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import pytest
 
@@ -87,3 +92,96 @@ def svanode_on_hub(name: str, *node_args: str, bus_by_env: bool = False
             except subprocess.TimeoutExpired:
                 node.kill()
                 node.wait()
+
+
+class HubProcess:
+    """``python -m sva.cli.svahub ARGS`` as a child: its stdout lines (the URL first) and its
+    stderr lines (the log) each in a queue, read by a thread of their own; every wait on it
+    is bounded. End it with :meth:`stop` or :meth:`close` (the fixture closes it anyway)."""
+
+    def __init__(self, *args: str, env: dict[str, str]) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sva.cli.svahub", *args], env=env,
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        #: stdout, line by line; None once it ended.
+        self.lines: queue.Queue[str | None] = queue.Queue()
+        #: stderr, line by line; None once it ended (all of it also in ``stderr``).
+        self.log: queue.Queue[str | None] = queue.Queue()
+        self.stderr: list[str] = []
+        self._readers = [
+            threading.Thread(target=self._read, args=(self.proc.stdout, self.lines, []),
+                             daemon=True),
+            threading.Thread(target=self._read, args=(self.proc.stderr, self.log, self.stderr),
+                             daemon=True)]
+        for reader in self._readers:
+            reader.start()
+
+    @staticmethod
+    def _read(stream: IO[str] | None, lines: queue.Queue[str | None], kept: list[str]
+              ) -> None:
+        assert stream is not None
+        for line in stream:
+            kept.append(line.rstrip("\n"))
+            lines.put(line.rstrip("\n"))
+        lines.put(None)
+
+    def describe(self) -> str:
+        """Its exit status (None: running) and the end of its log, for a failure message."""
+        tail = "\n".join(self.stderr[-15:])
+        return f"svahub (rc={self.proc.poll()}):\n{tail}"
+
+    def url(self, timeout: float = TIMEOUT) -> str:
+        """Its first stdout line, the hub's URL (the test fails if none comes)."""
+        try:
+            line = self.lines.get(timeout=timeout)
+        except queue.Empty:
+            pytest.fail(f"svahub printed nothing within {timeout:g} s: {self.describe()}")
+        if line is None:
+            self.proc.wait(timeout)
+            self._readers[1].join(timeout)  # all of its stderr, for the message
+            pytest.fail(f"svahub ended early: {self.describe()}")
+        return line
+
+    def wait_log(self, *texts: str, timeout: float = TIMEOUT) -> str:
+        """The next log line that contains every one of ``texts`` (the test fails if none
+        comes within ``timeout``, or the log ends)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                line = self.log.get(timeout=max(0.0, deadline - time.monotonic()))
+            except queue.Empty:
+                pytest.fail(f"no svahub log line with {texts} within {timeout:g} s: "
+                            f"{self.describe()}")
+            if line is None:
+                pytest.fail(f"svahub's log ended without a line with {texts}: "
+                            f"{self.describe()}")
+            if all(text in line for text in texts):
+                return line
+
+    def stop(self, sig: signal.Signals = signal.SIGTERM, timeout: float = TIMEOUT) -> int:
+        """Send ``sig`` and return its exit status (the test fails if it does not end)."""
+        assert self.proc.poll() is None, f"svahub ended before {sig.name}: {self.describe()}"
+        self.proc.send_signal(sig)
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"svahub still running {timeout:g} s after {sig.name}")
+
+    def errors(self, timeout: float = TIMEOUT) -> str:
+        """Everything it wrote to stderr, once it ended (killed if it still runs)."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout)
+        self._readers[1].join(timeout)
+        return "\n".join(self.stderr)
+
+    def close(self, timeout: float = TIMEOUT) -> None:
+        """Kill it if it still runs, and close its pipes."""
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout)
+        for reader in self._readers:
+            reader.join(timeout)
+        for stream in (self.proc.stdout, self.proc.stderr):
+            if stream is not None:
+                stream.close()

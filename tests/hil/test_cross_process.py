@@ -17,13 +17,14 @@ import subprocess
 import sys
 import tempfile
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
 
 import sva
+from cli.toolproc import HubProcess
 
 from .conftest import scaled
 
@@ -121,7 +122,7 @@ class Line:
     """A running hub with one node on it."""
 
     url: str
-    hub: Process
+    hub: HubProcess
     node: Process
     processes: list[Process]
 
@@ -136,16 +137,15 @@ class Line:
         assert any(line.startswith("svanode: stopped after") for line in self.node.stdout), (
             self.node.describe()
         )
-        assert self.hub.terminate() == 0, self.hub.describe()
+        assert self.hub.stop(timeout=STOP_TIMEOUT) == 0, self.hub.describe()
 
 
 @pytest.fixture
-def line() -> Iterator[Line]:
+def line(svahub_process: Callable[..., HubProcess]) -> Iterator[Line]:
     processes: list[Process] = []
     try:
-        hub = Process("svahub", ["-m", "sva.cli.svahub", "--port", "0"])
-        processes.append(hub)
-        url = hub.next_line()
+        hub = svahub_process("--port", "0")  # (the fixture ends it, after the node)
+        url = hub.url(START_TIMEOUT)
         assert url.startswith("ws://127.0.0.1:") and url.endswith("/"), url
         node = Process(
             "svanode",
