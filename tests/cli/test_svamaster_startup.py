@@ -33,6 +33,15 @@ def test_svamaster_imports_no_hub_server(tmp_path: Path) -> None:
     assert _python(code, tmp_path).splitlines() == ["[]", "True"]
 
 
+def test_a_bus_other_than_a_hub_imports_no_hub_client(tmp_path: Path) -> None:
+    # sva.bus.remote brings python-can-remote, whose package imports its server side too
+    code = ("import sys\nfrom sva.bus import open_bus\n"
+            "open_bus('virtual:sva-test-no-hub-client').shutdown()\n"
+            "print([m for m in ('sva.bus.remote', 'can_remote', 'http.server') "
+            "if m in sys.modules])")
+    assert _python(code, tmp_path) == "[]"
+
+
 @pytest.mark.parametrize("name", sva.bus.__all__)
 def test_every_name_of_sva_bus_is_there_on_first_use(name: str) -> None:
     # each exported name is the one its submodule defines (the lazy table has no typo)

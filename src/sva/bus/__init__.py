@@ -7,9 +7,12 @@
   :mod:`sva.bus.hub`); ``svahub`` runs one in the foreground.
 
 The names are imported on first use (PEP 562 ``__getattr__``): a client that only opens a
-bus (``svamaster status``) does not pay for the hub's server side (:mod:`sva.bus.hub` with
-:mod:`http.server`, the wire-time model :mod:`sva.bus.wiretime`, the WebSocket framing of
-:mod:`sva.bus.wire`: about 20 ms of imports at every start of a command).
+bus (``svamaster status``) does not pay for the hub itself (:mod:`sva.bus.hub` and the
+wire-time model :mod:`sva.bus.wiretime`: about 25 ms of imports at every start of a command).
+The hub's client, :mod:`sva.bus.remote`, is imported only when a hub bus is opened: it brings
+python-can-remote, whose package imports its server side too (:mod:`http.server`), and the
+frame checks of :mod:`sva.bus.wire` (about 40 ms more) that a SocketCAN or ``virtual`` bus
+does not need.
 """
 
 from __future__ import annotations

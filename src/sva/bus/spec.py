@@ -44,8 +44,6 @@ from urllib.parse import urlsplit
 import can
 from can.typechecking import Channel
 
-from .remote import HubClientBus, ReconnectingHubBus
-
 logger = logging.getLogger(__name__)
 
 __all__ = [
@@ -164,6 +162,10 @@ class BusSpec:
         try:
             if interface == "remote":
                 # Our subclass of python-can-remote's client; see sva.bus.remote for why.
+                # Imported here: python-can-remote's package imports its server too
+                # (http.server, ...), about 40 ms that a bus other than a hub does not need.
+                from .remote import HubClientBus, ReconnectingHubBus
+
                 if reconnect:
                     return ReconnectingHubBus(
                         channel, reconnect_timeout=reconnect_timeout, **bus_kwargs
