@@ -218,3 +218,60 @@ def test_a_payload_is_the_raw_data_of_its_entries_live_or_stored() -> None:
     expected = b"".join(store.raw(e.index, e.subindex) for e in entries)
     assert store.payload(entries) == expected
     assert expected.startswith(live.encode(7))
+
+
+# -- garbage collection in the idle time of a period ---------------------------------------------
+def test_a_hold_raises_the_automatic_threshold_and_the_last_release_restores_it(
+        no_holders: None) -> None:
+    before = gc.get_threshold()
+    heap.hold()
+    heap.hold()
+    assert gc.get_threshold() == (before[0] * heap.BACKSTOP, *before[1:])
+    heap.release()
+    assert gc.get_threshold()[0] == before[0] * heap.BACKSTOP  # one hold is left
+    heap.release()
+    assert gc.get_threshold() == before
+
+
+def test_collect_in_slack_runs_the_generation_the_usual_thresholds_call_for(
+        no_holders: None) -> None:
+    assert heap.collect_in_slack() == -1  # not held: the collector runs by itself
+    heap.hold()
+    try:
+        assert gc.get_count()[0] < gc.get_threshold()[0]  # the backstop did not trip
+        assert heap.collect_in_slack() == -1  # nothing allocated since the hold's collection
+        t0 = heap._thresholds[0]
+        keep = [[] for _ in range(t0 + 10)]  # young containers past the usual threshold
+        passes = gc.get_stats()[0]["collections"]
+        generation = heap.collect_in_slack()
+        assert generation >= 0 and gc.get_stats()[generation]["collections"] >= 1
+        assert gc.get_count()[0] < t0 and (generation > 0 or
+                                           gc.get_stats()[0]["collections"] == passes + 1)
+        assert heap.collect_in_slack() == -1  # collected: nothing is due now
+        del keep
+    finally:
+        heap.release()
+
+
+def test_the_loop_collects_in_a_periods_idle_time_not_in_its_steps(
+        no_holders: None, monkeypatch: pytest.MonkeyPatch) -> None:
+    clock = _WaitingClock()
+    events: list[str] = []
+    nodes = [_Node(clock, 0.001) for _ in range(3)]
+    for node in nodes:  # a step records itself
+        step = node.step
+        node.step = lambda now, step=step: events.append("step") or step(now)  # type: ignore
+
+    def collect() -> int:  # one pass due after each period's steps; a pass takes 0.5 ms
+        if not events or events[-1] != "step":
+            return -1
+        events.append("gc")
+        clock.advance(0.0005)
+        return 0
+
+    monkeypatch.setattr(heap, "collect_in_slack", collect)
+    run_periods(nodes, clock, clock, max_lag=1.0, duration=0.05)  # type: ignore[arg-type]
+    periods = "".join("s" if e == "step" else "g" for e in events).split("g")
+    # a collection after every period's three steps, never between two steps of a period
+    assert len(periods) >= 4 and all(p == "sss" for p in periods[:-1])
+    assert all(n.stats.overruns == 0 for n in nodes)  # 3 ms of steps + 0.5 ms: on time

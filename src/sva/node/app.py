@@ -45,6 +45,7 @@ import can
 from sva.config.schema import ActuatorConfig
 from sva.firmware import Firmware, Status
 from sva.firmware.io import ActuatorIO, FaultInjector
+from sva.node import heap
 from sva.node.device import CanopenDevice
 from sva.node.dispatch import ReceiveFilters
 from sva.node.errors import AbortCode
@@ -89,6 +90,9 @@ _ESCALATE = frozenset({Refusal.NO_POSITION_SOURCE, Refusal.FAULT_ACTIVE})
 #: Seconds between two runs of the device timers (heartbeat, TPDO event timers, EMCY
 #: inhibit, SDO timeout) at most, between the periods of :func:`run_periods`.
 TIMER_INTERVAL = 0.005
+#: The idle time left in a period below which the loop does not start a garbage collection
+#: (:func:`sva.node.heap.collect_in_slack`: a young pass takes about 0.3 ms at 64 nodes).
+GC_SLACK = 0.002
 
 
 @dataclass
@@ -528,6 +532,9 @@ def run_periods(nodes: Sequence[_Stepped], clock: Callable[[], float], stop: thr
     ``max_lag`` behind, it logs, counts a lag reset on every node and carries on from now. A
     node whose step fails (see :meth:`ActuatorNode.step`) is stepped no more; the loop ends
     when none is left, at ``duration`` seconds or when ``stop`` is set.
+
+    While the heap is held (:mod:`sva.node.heap`), the garbage collector runs in the idle
+    time of a period (:func:`~sva.node.heap.collect_in_slack`), not in the middle of steps.
     """
     if not nodes:
         return
@@ -549,6 +556,8 @@ def run_periods(nodes: Sequence[_Stepped], clock: Callable[[], float], stop: thr
                 for node in active:
                     node.device.process(now)
                 timers_due = now + TIMER_INTERVAL
+            elif deadline - now > GC_SLACK and heap.collect_in_slack() >= 0:
+                continue  # the collection took time: look at the clock again
             stop.wait(min(deadline, timers_due) - now)
             continue
         deadline += period

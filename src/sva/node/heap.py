@@ -13,6 +13,15 @@ time begins, then moves every surviving object into the permanent generation
 Frozen objects are never collected, so the freeze is counted: it is lifted
 (:func:`gc.unfreeze`) when the last holder releases it, and the garbage of stopped node sets
 becomes collectable again.
+
+What the loop allocates is still collected, but not whenever an allocation trips the
+collector's threshold: that may be in the middle of a period's steps, on the loop thread, and
+measured with 64 nodes a young-generation pass held one period 0.8 ms and a generation-1 pass
+4.5 ms (5 of the 10 worst periods of 1000). While the heap is held the collector's automatic
+threshold is raised :data:`BACKSTOP` times, and the loop calls :func:`collect_in_slack` when a
+period's steps are done: it runs the generation the collector itself would have run by its
+usual thresholds, so a pass lands in the idle rest of a period. The raised threshold stays a
+backstop: a process whose loop is behind (no slack) or not running is still collected.
 """
 
 from __future__ import annotations
@@ -26,15 +35,23 @@ logger = logging.getLogger(__name__)
 
 _lock = threading.Lock()
 _holders = 0
+#: While held, the automatic threshold is this many times the usual one (see the module doc).
+BACKSTOP = 20
+#: The collector's thresholds when the first hold began (restored by the last release).
+_thresholds: tuple[int, int, int] = gc.get_threshold()
 
 
 def hold() -> None:
-    """Collect now, then freeze the heap (until every :func:`hold` is :func:`release`\\ d)."""
-    global _holders
+    """Collect now, then freeze the heap (until every :func:`hold` is :func:`release`\\ d)
+    and raise the automatic threshold (:func:`collect_in_slack` collects instead)."""
+    global _holders, _thresholds
     with _lock:
         t0 = time.perf_counter()
         found = gc.collect()
         gc.freeze()
+        if _holders == 0:
+            _thresholds = gc.get_threshold()
+            gc.set_threshold(_thresholds[0] * BACKSTOP, *_thresholds[1:])
         _holders += 1
         logger.debug("heap: %d unreachable object(s) collected in %.1f ms, %d frozen",
                      found, 1000 * (time.perf_counter() - t0), gc.get_freeze_count())
@@ -49,6 +66,23 @@ def release() -> None:
         _holders -= 1
         if _holders == 0:
             gc.unfreeze()
+            gc.set_threshold(*_thresholds)
+
+
+def collect_in_slack() -> int:
+    """In a loop's idle time: run the collection the usual thresholds call for now, if any
+    (generation 0 past its threshold; 1 every tenth; 2 when generation 1 has passed its own
+    that often), returning the generation run, or -1 for none. Without a hold it does nothing:
+    the collector then runs by itself."""
+    if not _holders or not gc.isenabled():
+        return -1
+    count0, count1, count2 = gc.get_count()
+    t0, t1, t2 = _thresholds
+    if count0 < t0:
+        return -1
+    generation = (2 if count2 >= t2 else 1) if count1 >= t1 else 0
+    gc.collect(generation)
+    return generation
 
 
 def holders() -> int:
