@@ -86,7 +86,7 @@ from sva.config.schema import ActuatorConfig  # noqa: E402
 from sva.node.app import ActuatorNode  # noqa: E402
 from sva.node.field import NodeSet  # noqa: E402
 from sva.node.od import default_eds_path  # noqa: E402
-from sva.profile import Command  # noqa: E402
+from sva.profile import Command, cob  # noqa: E402
 from sva.world import World  # noqa: E402
 
 EDS = str(default_eds_path())
@@ -344,11 +344,17 @@ def across_processes(n: int, seconds: float, processes: int) -> dict[str, Any]:
                 if not line.startswith("svanode:"):
                     raise RuntimeError(f"svanode did not start: {line!r}")
             _start_and_open(net.send_message, ids)
+            # This master reads only SDO answers (the loop counters): it asks the hub for
+            # those alone, so the hub does not relay it every node's PDOs and heartbeats
+            # (a monitoring master would take them: that is its cost, not the nodes').
+            bus.set_filters([{"can_id": cob.SDO_TX_BASE, "can_mask": 0x780, "extended": False}])
             _wait(1.0)
             c0 = _loop_counters(net, od, ids)
             cpu0, t0 = sum(_proc_cpu(p.pid) for p in procs), time.monotonic()
+            hub0 = time.process_time()
             _wait(seconds)
             cpu, wall = sum(_proc_cpu(p.pid) for p in procs) - cpu0, time.monotonic() - t0
+            hub_cpu = time.process_time() - hub0
             c1 = _loop_counters(net, od, ids)
         finally:
             net.disconnect()
@@ -370,7 +376,7 @@ def across_processes(n: int, seconds: float, processes: int) -> dict[str, Any]:
         worst = max(worst, (b[1] - a[1]) / max(1, b[0] - a[0]))
     return {"n": n, "processes": len(per), "cpu_pct_per_node": 100 * cpu / wall / n,
             "worst_overrun_pct": 100 * worst if not silent else float("nan"),
-            "silent_nodes": silent}
+            "silent_nodes": silent, "hub_cpu_pct": 100 * hub_cpu / wall}
 
 
 def line_load(seconds: float, n: int = 12, bitrate: int = 50_000) -> dict[str, Any]:
@@ -440,7 +446,7 @@ def _print_one(r: dict[str, Any], label: str = "") -> None:
 
 def _print_processes(r: dict[str, Any], label: str = "") -> None:
     print(f"  {label}{r['n']:4d}  {r['cpu_pct_per_node']:9.2f}  {r['worst_overrun_pct']:16.2f}  "
-          f"{r['silent_nodes']:12d}", flush=True)
+          f"{r['silent_nodes']:12d}  {r.get('hub_cpu_pct', float('nan')):17.1f}", flush=True)
 
 
 def _split(periods: int, ns: list[int], sources: dict[str, str] | None) -> None:
@@ -486,7 +492,8 @@ def _sweep_one_process(sweep: list[int], seconds: float,
 def _sweep_processes(sweep: list[int], seconds: float, processes: int,
                      sources: dict[str, str] | None, keep_going: bool = False) -> None:
     print(f"\n2. Across {processes} svanode processes on a loopback hub:")
-    print(("         " if sources else "") + "     N  CPU/node %  worst overruns %  silent nodes")
+    print(("         " if sources else "")
+          + "     N  CPU/node %  worst overruns %  silent nodes  hub+master CPU %")
     rows: dict[str, list[dict[str, Any]]] = {k: [] for k in (sources or {"": SRC})}
     for n in [n for n in sweep if n >= processes]:
         for label in rows:
