@@ -39,8 +39,12 @@ def _compiled() -> dict[str, object]:
     version = f"{sys.version_info.major}.{sys.version_info.minor}"
     # mypy reads pyproject's [tool.mypy] (untyped filterpy and scipy); the target is the
     # interpreter that builds (the config's python_version is for the checks), its cache is
-    # the temporary directory's.
-    options = [f"--python-version={version}", f"--cache-dir={tmp}/mypy_cache"]
+    # the temporary directory's. Whether python-can and canopen are visible to it depends on
+    # the environment the build runs in (a fresh venv has neither before the wheel is
+    # installed): where they are not, the "type: ignore" comments written for their types are
+    # unused, which the checks' warn_unused_ignores would make an error.
+    options = [f"--python-version={version}", f"--cache-dir={tmp}/mypy_cache",
+               "--no-warn-unused-ignores"]
     return {"ext_modules": mypycify([*options, *paths], target_dir=f"{tmp}/c", opt_level="3"),
             "options": {"build": {"build_base": f"{tmp}/build"}}}
 
