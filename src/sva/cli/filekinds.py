@@ -14,7 +14,7 @@ from pathlib import Path
 
 import yaml
 
-from sva.config.loader import ConfigError, compose
+from sva.config.loader import ConfigError, compose, read_file
 from sva.config.schema import ActuatorConfig
 from sva.sim.scenario import Scenario, load_config, load_scenario
 from sva.sim.sweep import SWEEP_KEYS, load_sweep
@@ -77,10 +77,7 @@ def validate_file(path: str | Path, kind: str | None = None) -> FileKind:
     it was checked as. A file that fails as ``kind`` and looks like another kind is refused
     with that said and the tools that read it."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read: {exc.strerror}", source=str(p)) from None
+    text = read_file(p)
     looks = detect_kind(text, str(p))
     expected = KINDS[kind] if kind is not None else (looks or KINDS["scenario"])
     try:

@@ -22,7 +22,7 @@ from sva.master.connection import Connection
 from sva.master.errors import Timeout
 from sva.master.sdo import SdoAccess
 from sva.master.watch import HeartbeatWatch
-from sva.profile import Cia301, NmtState
+from sva.profile import Cia301, NmtCommand, NmtState
 from sva.profile.program import ProgramCommand, ProgramStatus, flash_error
 
 logger = logging.getLogger(__name__)
@@ -87,7 +87,7 @@ def program_control(connection: Connection, action: str, *, timeout: float) -> P
         with watch.cond:
             last_state = watch.state
         if last_state != NmtState.PRE_OPERATIONAL:
-            node.nmt.send_command(0x80)  # enter PRE-OPERATIONAL (handled before the write)
+            node.nmt.send_command(NmtCommand.ENTER_PRE_OPERATIONAL)  # handled before the write
         booted = False
         wants_boot = command == ProgramCommand.RESET or (
             command == ProgramCommand.START and before != ProgramStatus.STARTED)

@@ -38,7 +38,7 @@ from typing import Any, Literal
 
 import yaml
 
-from sva.config.loader import ConfigError, compose, load_file, load_node
+from sva.config.loader import ConfigError, compose, load_file, load_node, read_file
 from sva.config.schema import ActuatorConfig, PlantParams
 from sva.profile import Command, FaultKind
 from sva.world import MUTABLE_SECTIONS
@@ -275,10 +275,7 @@ def load_scenario(spec: str | Path, base: ActuatorConfig | None = None) -> Scena
         text = ref.read_text(encoding="utf-8")
         source = f"<builtin {spec}>"
     elif path.exists():
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as exc:
-            raise ConfigError(f"cannot read: {exc.strerror}", source=str(path)) from None
+        text = read_file(path)
         source = str(path)
     else:
         raise ConfigError(f"no such file, and not a built-in scenario ({', '.join(BUILTIN)})",

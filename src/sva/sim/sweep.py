@@ -42,7 +42,7 @@ from typing import IO, Any
 import numpy as np
 import yaml
 
-from sva.config.loader import ConfigError, compose
+from sva.config.loader import ConfigError, compose, read_file
 from sva.sim.progress import Progress
 
 SWEEP_KEYS = ("name", "base", "duration", "runs", "seed", "fault", "axes")
@@ -89,10 +89,7 @@ class Sweep:
 def load_sweep(path: str | Path) -> Sweep:
     """Read and check a sweep file; errors name the key and the line."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read: {exc.strerror}", source=str(p)) from None
+    text = read_file(p)
     src = str(p)
     root = compose(text, src)
     if not isinstance(root, yaml.MappingNode):
