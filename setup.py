@@ -39,10 +39,9 @@ def _compiled() -> dict[str, object]:
     version = f"{sys.version_info.major}.{sys.version_info.minor}"
     # mypy reads pyproject's [tool.mypy] (untyped filterpy and scipy); the target is the
     # interpreter that builds (the config's python_version is for the checks), its cache is
-    # the temporary directory's. Whether python-can and canopen are visible to it depends on
-    # the environment the build runs in (a fresh venv has neither before the wheel is
-    # installed): where they are not, the "type: ignore" comments written for their types are
-    # unused, which the checks' warn_unused_ignores would make an error.
+    # the temporary directory's. python-can and canopen come with mypyc-requires, so their
+    # types are seen; should a build environment lack them, the "type: ignore" comments written
+    # for those types would be unused, which the checks' warn_unused_ignores makes an error.
     options = [f"--python-version={version}", f"--cache-dir={tmp}/mypy_cache",
                "--no-warn-unused-ignores"]
     return {"ext_modules": mypycify([*options, *paths], target_dir=f"{tmp}/c", opt_level="3"),

@@ -5,7 +5,8 @@ unchanged: a pure-Python wheel, no compiler, no mypy. With ``SVA_MYPYC=1``
 (``SVA_MYPYC=1 pip install .``, or ``scripts/build_fast.sh``):
 
 * the wheel's build requirements gain ``[tool.sva] mypyc-requires`` from pyproject.toml (mypy,
-  which ships mypyc), so the isolated build environment has it; nothing else ever needs it;
+  which ships mypyc, and the typed libraries the compiled code calls, so that mypyc sees their
+  types), so the isolated build environment has them; nothing else ever needs them;
 * setup.py compiles ``[tool.sva] mypyc-modules`` to C extensions (it needs a C compiler, checked
   here first so a machine without one gets a clear error, not a compiler trace);
 * an editable install is refused: its extensions would sit next to the sources in src/ and

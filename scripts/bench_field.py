@@ -80,7 +80,8 @@ SRC = _src_from_argv(sys.argv)
 if SRC != INSTALLED:
     sys.path.insert(0, SRC)
 
-from sva.bus import Hub, open_bus  # noqa: E402  (after the --src path)
+import sva.node.app  # noqa: E402  (after the --src path)
+from sva.bus import Hub, open_bus  # noqa: E402
 from sva.bus.wiretime import Line  # noqa: E402
 from sva.config.schema import ActuatorConfig  # noqa: E402
 from sva.node.app import ActuatorNode  # noqa: E402
@@ -90,6 +91,9 @@ from sva.profile import Command, cob  # noqa: E402
 from sva.world import World  # noqa: E402
 
 EDS = str(default_eds_path())
+#: The optional compiled build (scripts/build_fast.sh) compiles the node and the model: their
+#: methods are read-only there, and the split gives the total alone.
+COMPILED_NODE = not sva.node.app.__file__.endswith(".py")
 SWEEP = (1, 2, 4, 8, 12, 16, 24, 32, 48, 64, 96, 127)
 FIRST_ID = 1
 OPEN = int(Command.OPEN)
@@ -168,28 +172,6 @@ def _timed(obj: Any, name: str, acc: dict[str, float], key: str) -> None:
     setattr(obj, name, _timing(getattr(obj, name), acc, key))
 
 
-class _Timed:
-    """``target`` seen through its owner, with ``name`` timed into ``acc[key]``: for a
-    compiled class (the optional mypyc build), whose methods cannot be patched."""
-
-    def __init__(self, target: Any, name: str, acc: dict[str, float], key: str) -> None:
-        self.__dict__.update(_target=target, **{name: _timing(getattr(target, name), acc, key)})
-
-    def __getattr__(self, attr: str) -> Any:
-        return getattr(self.__dict__["_target"], attr)
-
-    def __setattr__(self, attr: str, value: Any) -> None:
-        setattr(self.__dict__["_target"], attr, value)
-
-
-def _timed_on(owner: Any, attr: str, name: str, acc: dict[str, float], key: str) -> None:
-    """Time ``owner.attr.name``: patched in place, or through a :class:`_Timed` stand-in."""
-    try:
-        _timed(getattr(owner, attr), name, acc, key)
-    except AttributeError:  # a compiled class: its attributes are read-only
-        setattr(owner, attr, _Timed(getattr(owner, attr), name, acc, key))
-
-
 def work_split(n: int, periods: int) -> dict[str, Any]:
     """What one node's period costs, by part, on a fake clock (no waiting, no real time):
     thread CPU time per node and period of the model (I/O exchange + firmware step), of the
@@ -238,14 +220,13 @@ def work_split(n: int, periods: int) -> dict[str, Any]:
             return time.thread_time() - t0
 
         run(100)
-        try:
-            for node in field:
-                _timed_on(node, "io", "exchange", acc, "model")
-                _timed_on(node, "firmware", "step", acc, "model")
-                _timed(node, "_publish", acc, "publish")
-                _timed(node.device, "process", acc, "timers")
-        except (AttributeError, TypeError):  # a compiled node: its parts cannot be wrapped
+        if COMPILED_NODE:  # its methods cannot be wrapped: the total alone
             acc = {}
+        for node in field if acc else ():
+            _timed(node.io, "exchange", acc, "model")
+            _timed(node.firmware, "step", acc, "model")
+            _timed(node, "_publish", acc, "publish")
+            _timed(node.device, "process", acc, "timers")
         total = run(periods)
     finally:
         field.stop()

@@ -253,6 +253,34 @@ def test_collect_in_slack_runs_the_generation_the_usual_thresholds_call_for(
         heap.release()
 
 
+def test_collect_in_slack_runs_no_pass_the_idle_time_cannot_hold(no_holders: None) -> None:
+    heap.hold()
+    try:
+        keep = [[] for _ in range(heap._thresholds[0] + 10)]
+        assert heap.collect_in_slack(heap.SLACK_NEEDED[0] / 2) == -1  # due, but no time for it
+        assert gc.get_count()[0] >= heap._thresholds[0]
+        assert heap.collect_in_slack(heap.SLACK_NEEDED[0]) == 0  # time for a young pass only
+        del keep
+    finally:
+        heap.release()
+
+
+def test_a_threshold_of_zero_stays_off_and_nothing_is_collected_in_slack(
+        no_holders: None) -> None:
+    before = gc.get_threshold()
+    gc.set_threshold(0)  # automatic collection off (gc.isenabled() still says True)
+    try:
+        heap.hold()
+        assert gc.get_threshold()[0] == 0
+        keep = [[] for _ in range(1000)]
+        assert heap.collect_in_slack() == -1  # or every call would collect: the loop would spin
+        del keep
+        heap.release()
+        assert gc.get_threshold()[0] == 0
+    finally:
+        gc.set_threshold(*before)
+
+
 def test_the_loop_collects_in_a_periods_idle_time_not_in_its_steps(
         no_holders: None, monkeypatch: pytest.MonkeyPatch) -> None:
     clock = _WaitingClock()
@@ -261,17 +289,20 @@ def test_the_loop_collects_in_a_periods_idle_time_not_in_its_steps(
     for node in nodes:  # a step records itself
         step = node.step
         node.step = lambda now, step=step: events.append("step") or step(now)  # type: ignore
+    slacks: list[float] = []
 
-    def collect() -> int:  # one pass due after each period's steps; a pass takes 0.5 ms
-        if not events or events[-1] != "step":
-            return -1
+    def collect(slack: float) -> int:  # always something to collect, at no cost of time
         events.append("gc")
-        clock.advance(0.0005)
+        slacks.append(slack)
         return 0
 
     monkeypatch.setattr(heap, "collect_in_slack", collect)
     run_periods(nodes, clock, clock, max_lag=1.0, duration=0.05)  # type: ignore[arg-type]
     periods = "".join("s" if e == "step" else "g" for e in events).split("g")
-    # a collection after every period's three steps, never between two steps of a period
+    # one collection after every period's three steps (however often it says it collected:
+    # the loop does not spin on it), never between two steps of a period
     assert len(periods) >= 4 and all(p == "sss" for p in periods[:-1])
-    assert all(n.stats.overruns == 0 for n in nodes)  # 3 ms of steps + 0.5 ms: on time
+    assert all(n.stats.overruns == 0 for n in nodes)
+    # the idle time it is given ends at the next timer sweep (an interval after the steps
+    # began) or the next period, whichever comes first: 5 - 3 ms of steps
+    assert all(abs(s - (TIMER_INTERVAL - 0.003)) < 2e-4 for s in slacks)

@@ -80,7 +80,11 @@ def test_the_backend_adds_mypy_only_to_a_compiled_build(monkeypatch: pytest.Monk
     sva_backend._no_compiled_editable()  # an editable install without it is fine
     monkeypatch.setenv("SVA_MYPYC", "1")
     assert sva_backend.compiling()
-    assert [r.split("==")[0] for r in sva_backend.settings()["mypyc-requires"]] == ["mypy"]
+    requires = sva_backend.settings()["mypyc-requires"]
+    assert requires[0].startswith("mypy==")
+    # the typed libraries the compiled node calls, exactly as the package depends on them
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    assert set(requires[1:]) <= set(project["dependencies"]) and len(requires) == 3
     with pytest.raises(SystemExit, match="not an editable one"):
         sva_backend._no_compiled_editable()
     monkeypatch.setenv("SVA_MYPYC", "yes")

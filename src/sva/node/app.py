@@ -90,9 +90,6 @@ _ESCALATE = frozenset({Refusal.NO_POSITION_SOURCE, Refusal.FAULT_ACTIVE})
 #: Seconds between two runs of the device timers (heartbeat, TPDO event timers, EMCY
 #: inhibit, SDO timeout) at most, between the periods of :func:`run_periods`.
 TIMER_INTERVAL = 0.005
-#: The idle time left in a period below which the loop does not start a garbage collection
-#: (:func:`sva.node.heap.collect_in_slack`: a young pass takes about 0.3 ms at 64 nodes).
-GC_SLACK = 0.002
 
 
 @dataclass
@@ -545,6 +542,7 @@ def run_periods(nodes: Sequence[_Stepped], clock: Callable[[], float], stop: thr
     start = clock()
     deadline = start + period
     timers_due = start  # the device timers run again by then (a step runs them too)
+    collect = False  # a garbage collection may run in this period's idle time
     for node in active:
         node.begin_run(start)
     while active and not stop.is_set():
@@ -556,11 +554,14 @@ def run_periods(nodes: Sequence[_Stepped], clock: Callable[[], float], stop: thr
                 for node in active:
                     node.device.process(now)
                 timers_due = now + TIMER_INTERVAL
-            elif deadline - now > GC_SLACK and heap.collect_in_slack() >= 0:
-                continue  # the collection took time: look at the clock again
+            elif collect:  # once a period, in the idle time before the next timers or step
+                collect = False
+                if heap.collect_in_slack(min(deadline, timers_due) - now) >= 0:
+                    continue  # the collection took time: look at the clock again
             stop.wait(min(deadline, timers_due) - now)
             continue
         deadline += period
+        collect = True
         # Each step runs its node's timers: the next sweep is due an interval after the
         # first of them (not right after the last step, which would run them twice).
         timers_due = now + TIMER_INTERVAL
