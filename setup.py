@@ -39,11 +39,10 @@ def _compiled() -> dict[str, object]:
     version = f"{sys.version_info.major}.{sys.version_info.minor}"
     # mypy reads pyproject's [tool.mypy] (untyped filterpy and scipy); the target is the
     # interpreter that builds (the config's python_version is for the checks), its cache is
-    # the temporary directory's. python-can and canopen come with mypyc-requires, so their
-    # types are seen; should a build environment lack them, the "type: ignore" comments written
-    # for those types would be unused, which the checks' warn_unused_ignores makes an error.
-    options = [f"--python-version={version}", f"--cache-dir={tmp}/mypy_cache",
-               "--no-warn-unused-ignores"]
+    # the temporary directory's. python-can and canopen come with mypyc-requires: their types
+    # are seen as in the checks (a build that could not see them would compile their objects
+    # as Any, and the checks' warn_unused_ignores stops it on the comments written for them).
+    options = [f"--python-version={version}", f"--cache-dir={tmp}/mypy_cache"]
     return {"ext_modules": mypycify([*options, *paths], target_dir=f"{tmp}/c", opt_level="3"),
             "options": {"build": {"build_base": f"{tmp}/build"}}}
 

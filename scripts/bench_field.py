@@ -155,8 +155,10 @@ class _FakeClock:
         return self.now
 
 
-def _timing(inner: Any, acc: dict[str, float], key: str) -> Any:
-    """``inner``, with its thread CPU time added up in ``acc[key]``."""
+def _timed(obj: Any, name: str, acc: dict[str, float], key: str) -> None:
+    """Wrap ``obj.name`` so that its thread CPU time adds up in ``acc[key]``."""
+    inner = getattr(obj, name)
+
     def timed(*args: Any, **kwargs: Any) -> Any:
         t0 = time.thread_time()
         try:
@@ -164,12 +166,7 @@ def _timing(inner: Any, acc: dict[str, float], key: str) -> Any:
         finally:
             acc[key] += time.thread_time() - t0
 
-    return timed
-
-
-def _timed(obj: Any, name: str, acc: dict[str, float], key: str) -> None:
-    """Wrap ``obj.name`` so that its thread CPU time adds up in ``acc[key]``."""
-    setattr(obj, name, _timing(getattr(obj, name), acc, key))
+    setattr(obj, name, timed)
 
 
 def work_split(n: int, periods: int) -> dict[str, Any]:
@@ -222,11 +219,12 @@ def work_split(n: int, periods: int) -> dict[str, Any]:
         run(100)
         if COMPILED_NODE:  # its methods cannot be wrapped: the total alone
             acc = {}
-        for node in field if acc else ():
-            _timed(node.io, "exchange", acc, "model")
-            _timed(node.firmware, "step", acc, "model")
-            _timed(node, "_publish", acc, "publish")
-            _timed(node.device, "process", acc, "timers")
+        else:
+            for node in field:
+                _timed(node.io, "exchange", acc, "model")
+                _timed(node.firmware, "step", acc, "model")
+                _timed(node, "_publish", acc, "publish")
+                _timed(node.device, "process", acc, "timers")
         total = run(periods)
     finally:
         field.stop()
