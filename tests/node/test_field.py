@@ -99,6 +99,37 @@ def test_frames_reach_only_the_nodes_that_subscribed(field_rig: FieldRig) -> Non
     assert after[0x21] == before[0x21] and after[0x23] == before[0x23]
 
 
+def test_a_moved_cob_id_is_routed_to_its_node_and_the_old_one_no_more(
+        field_rig: FieldRig) -> None:
+    """The set routes by a table kept in step with every node's subscriptions: after an SDO
+    moves node 0x22's RPDO1 to another CAN-ID, frames on the new ID reach that node only, and
+    frames on the old one reach nobody."""
+    node = field_rig.field.node(0x22)
+    field_rig.download_u32(0x22, 0x1400, 1, 0x80000000 | 0x222)  # RPDO1 off
+    field_rig.download_u32(0x22, 0x1400, 1, 0x3A5)  # on again, on a free CAN-ID
+    before = {n.node_id: n.device.stats.frames_received for n in field_rig.field}
+    field_rig.network.send_message(0x222, b"\x00")  # its old COB-ID
+    wait_until(lambda: field_rig.field.unrouted_frames == 1)
+    field_rig.network.send_message(0x3A5, b"\x00")
+    wait_until(lambda: node.device.stats.frames_received == before[0x22] + 1)
+    after = {n.node_id: n.device.stats.frames_received for n in field_rig.field}
+    assert after[0x21] == before[0x21] and after[0x23] == before[0x23]
+    assert field_rig.field.unrouted_frames == 1
+
+
+def test_a_stopped_set_routes_nothing_and_leaves_no_hook(
+        bus_factory: Callable[[], can.BusABC]) -> None:
+    clock = FakeClock()
+    field = NodeSet(bus_factory(), clock=clock)
+    for n, node_id in enumerate(IDS[:2]):
+        field.add(_node(field, node_id, n, clock))
+    field.start(thread=False)
+    assert 0x600 + 0x21 in field._routes  # its SDO server
+    field.stop()
+    assert field._routes == {}
+    assert all(n.device.listener.on_change is None for n in field)
+
+
 def test_nmt_broadcast_reaches_every_node_and_addressed_nmt_one(field_rig: FieldRig) -> None:
     field_rig.network.send_message(0x000, bytes([0x01, 0x00]))  # start all
     wait_until(lambda: all(n.device.nmt_state == NmtState.OPERATIONAL for n in field_rig.field))

@@ -92,16 +92,17 @@ class FrameDispatcher(can.Listener):
                 self._remote = {k: h for k, h in self._remote.items() if k != can_id}
                 self._changed()
 
-    def wants(self, can_id: int) -> bool:
-        """Whether a handler is subscribed to ``can_id`` (for one receiver that routes the
-        frames of a bus to several devices: :mod:`sva.node.field`)."""
-        return can_id in self._handlers
-
     def clear(self) -> None:
         with self._subscriptions:
             self._handlers = {}
             self._remote = {}
             self._changed()
+
+    @property
+    def data_ids(self) -> frozenset[int]:
+        """The CAN-IDs a handler takes data frames on (for one receiver that routes the
+        frames of a bus to several devices: :mod:`sva.node.field`)."""
+        return frozenset(self._handlers)
 
     @property
     def can_ids(self) -> frozenset[int]:

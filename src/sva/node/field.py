@@ -5,8 +5,9 @@ object dictionary, its own parameter and LSS files); what they share is what a p
 would otherwise have once per node:
 
 * **one receive path**: one python-can :class:`can.Notifier` on the bus, whose listener
-  routes each frame by COB-ID to the devices that subscribed to it
-  (:meth:`~sva.node.dispatch.FrameDispatcher.wants`: NMT and SYNC reach every node, SDO,
+  routes each frame by COB-ID to the devices that subscribed to it, with one lookup in a
+  table kept in step with every node's subscriptions
+  (:attr:`~sva.node.dispatch.FrameDispatcher.data_ids`: NMT and SYNC reach every node, SDO,
   RPDO and heartbeat-consumer frames only their node, LSS every node, as LSS addresses by
   identity). Error, remote and extended frames go to every node (each counts them);
 * **one real-time loop thread**, stepping every node each period
@@ -43,6 +44,7 @@ Each node is built on a :meth:`NodeSet.port` of its own (a thin bus sending on t
 
 from __future__ import annotations
 
+import functools
 import logging
 import queue
 import threading
@@ -96,18 +98,16 @@ class _Router(can.Listener):
         self.unrouted = 0  # data frames no node subscribed to
 
     def on_message_received(self, msg: can.Message) -> None:
-        nodes = self._field.nodes
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id or msg.is_fd:
-            for node in nodes:  # each device counts what it ignores, as alone
+            for node in self._field.nodes:  # each device counts what it ignores, as alone
                 node.device.listener.on_message_received(msg)
             return
-        routed = False
-        for node in nodes:
-            if _wants(node, msg.arbitration_id):
-                routed = True
-                node.device.listener.on_message_received(msg)
-        if not routed:
+        nodes = self._field._routes.get(msg.arbitration_id)
+        if nodes is None:
             self.unrouted += 1
+            return
+        for node in nodes:
+            node.device.listener.on_message_received(msg)
 
     def on_error(self, exc: Exception) -> None:
         # Every device counts the error (and one of them throttles the Notifier thread).
@@ -134,7 +134,14 @@ class NodeSet:
                  receive_filters: bool = False) -> None:
         self.bus = bus
         self.receive_filters = receive_filters
-        self._filter_lock = threading.Lock()
+        #: Held while the routes or the filters change (from any node's subscription).
+        self._table_lock = threading.Lock()
+        #: Data-frame CAN-ID -> the running nodes subscribed to it, in the set's order. Kept in
+        #: step with every node's table and replaced whole on a change, so that the receive
+        #: path routes a frame with one lookup, not one question per node.
+        self._routes: dict[int, tuple[ActuatorNode, ...]] = {}
+        self._data_ids: dict[ActuatorNode, frozenset[int]] = {}  # what each node routes
+        self._can_ids: dict[ActuatorNode, frozenset[int]] = {}  # and filters (remote too)
         self._filters_saved: Any = None
         self._filtering = False
         self._filters_set: list[dict[str, Any]] | None = None
@@ -227,7 +234,9 @@ class NodeSet:
         started: list[ActuatorNode] = []
         try:
             for node in self._nodes:
+                self._watch(node)  # its start subscribes: an earlier node's frames reach it
                 node.start(thread=False)
+                self._watch(node)  # (again: a node's own ReceiveFilters took the hook)
                 started.append(node)
             if self.receive_filters:  # before the set receives: nothing it needs is missed
                 self._attach_filters()
@@ -236,6 +245,7 @@ class NodeSet:
             for node in started:
                 node.stop()
             self._detach_filters()
+            self._unwatch()
             self._end_delivery()
             raise
         logger.info("node set: %d node(s) on %s", len(self._nodes), self.bus.channel_info)
@@ -259,6 +269,7 @@ class NodeSet:
             notifier.stop(timeout=2.0)
         self._end_delivery()
         self._detach_filters()
+        self._unwatch()
         if self._heap_held:
             self._heap_held = False
             heap.release()
@@ -311,41 +322,66 @@ class NodeSet:
         return self._filters_set
 
     def _attach_filters(self) -> None:
-        with self._filter_lock:
+        with self._table_lock:
             self._filters_saved = self.bus.filters
             self._filtering = True
-        for node in self._nodes:
-            # (after node.start: replaces a node's own ReceiveFilters, which would filter
-            # its port, not the bus)
-            node.device.listener.on_change = self._follow
-        self._follow(frozenset())
+            self._refilter()
 
     def _detach_filters(self) -> None:
-        with self._filter_lock:
+        with self._table_lock:
             if not self._filtering:
                 return
             self._filtering = False
-            for node in self._nodes:
-                listener = node.device.listener
-                if listener.on_change == self._follow:
-                    listener.on_change = None
             self._apply(self._filters_saved)
             self._filters_set = None
 
-    def _follow(self, _changed: frozenset[int]) -> None:
-        """A node's table changed (or the set starts): the bus gets the union of them all.
-        Called under that node's subscription lock; reads the others' tables without theirs
-        (each is replaced whole on a change), so two nodes changing at once cannot deadlock."""
-        with self._filter_lock:
-            if not self._filtering:
-                return
-            wanted: set[int] = set()
-            for node in self._nodes:
-                wanted |= node.device.listener.can_ids
-            filters = covering_filters(wanted)
-            if filters != self._filters_set:
-                self._filters_set = filters
-                self._apply(filters)
+    def _refilter(self) -> None:
+        """The bus gets the union of every node's CAN-IDs (under the table lock)."""
+        filters = covering_filters(frozenset().union(*self._can_ids.values()))
+        if filters != self._filters_set:
+            self._filters_set = filters
+            self._apply(filters)
+
+    # -- routes --------------------------------------------------------------------------
+    def _watch(self, node: ActuatorNode) -> None:
+        """Follow ``node``'s subscription table from now on (routes; filters while set)."""
+        listener = node.device.listener
+        listener.on_change = functools.partial(self._table_changed, node)
+        self._table_changed(node, listener.can_ids)
+
+    def _unwatch(self) -> None:
+        for node in self._nodes:
+            hook = node.device.listener.on_change
+            if isinstance(hook, functools.partial) and hook.func == self._table_changed:
+                node.device.listener.on_change = None
+        with self._table_lock:
+            self._routes, self._data_ids, self._can_ids = {}, {}, {}
+
+    def _table_changed(self, node: ActuatorNode, can_ids: frozenset[int]) -> None:
+        """``node``'s table changed: the routes of the IDs it took or dropped change (a
+        COB-ID written by SDO, a node-ID set by LSS, a stop), and the bus filters follow.
+        Called under that node's subscription lock; touches no other node's lock, so two
+        nodes changing at once cannot deadlock."""
+        data_ids = node.device.listener.data_ids
+        with self._table_lock:
+            old = self._data_ids.get(node, frozenset())
+            if data_ids != old:
+                order = {n: k for k, n in enumerate(self._nodes)}
+                routes = dict(self._routes)
+                for can_id in old - data_ids:
+                    rest = tuple(n for n in routes[can_id] if n is not node)
+                    if rest:
+                        routes[can_id] = rest
+                    else:
+                        del routes[can_id]
+                for can_id in data_ids - old:
+                    routes[can_id] = tuple(sorted((*routes.get(can_id, ()), node),
+                                                  key=order.__getitem__))
+                self._data_ids[node] = data_ids
+                self._routes = routes
+            self._can_ids[node] = can_ids
+            if self._filtering:
+                self._refilter()
 
     def _apply(self, filters: Any) -> None:
         try:
@@ -359,7 +395,7 @@ class NodeSet:
         """``sender`` sent ``msg``: queue it for the set's other nodes that subscribed to it."""
         if sender is None or len(self._nodes) < 2 or msg.is_extended_id or msg.is_remote_frame:
             return
-        if any(n is not sender and _wants(n, msg.arbitration_id) for n in self._nodes):
+        if any(n is not sender for n in self._routes.get(msg.arbitration_id, ())):
             self._local.put((sender, msg))
 
     def _deliver(self) -> None:
@@ -371,8 +407,8 @@ class NodeSet:
             if sender is None:
                 continue  # the stop marker
             self.local_frames += 1
-            for node in self._nodes:
-                if node is not sender and _wants(node, msg.arbitration_id):
+            for node in self._routes.get(msg.arbitration_id, ()):
+                if node is not sender:
                     node.device.listener.on_message_received(msg)
 
     def _end_delivery(self) -> None:
@@ -387,7 +423,3 @@ def _serial(node: ActuatorNode) -> int:
     sn = Cia301.SERIAL_NUMBER
     return int(node.device.get_value(sn.index, sn.subindex))
 
-
-def _wants(node: ActuatorNode, can_id: int) -> bool:
-    """Whether a service of ``node``'s device subscribed to ``can_id``."""
-    return node.device.listener.wants(can_id)

@@ -75,6 +75,9 @@ class RandomWalkKF:
         self.kf.P = np.asarray(p0, dtype=float)
         self.kf.F = np.eye(n)
         self.kf.Q = np.asarray(q, dtype=float)
+        # S is 1 x 1 (scalar observations): its inverse is its reciprocal, to the last bit the
+        # LU inverse filterpy calls by default, at a third of the cost of a window's update.
+        self.kf.inv = np.reciprocal
         self.history: list[EstimateRecord] = []
         self.frozen = False
         self.gate = gate
@@ -85,18 +88,19 @@ class RandomWalkKF:
 
     def _cache(self) -> None:
         # Plain floats: read every control period, changed only by an update.
-        self.x = tuple(float(v) for v in self.kf.x[:, 0])
-        self.variance = tuple(float(v) for v in np.diag(self.kf.P))
+        self.x = tuple(self.kf.x[:, 0].tolist())
+        self.variance = tuple(self.kf.P.diagonal().tolist())
 
-    def update(self, t: float, z: float, h: np.ndarray, r: float) -> EstimateRecord | None:
+    def update(self, t: float, z: float, h: np.ndarray, r: float,
+               innovation: tuple[float, float] | None = None) -> EstimateRecord | None:
         """Predict (eq. 9, P + Q) then update with observation z (eq. 10, 12, 13).
 
+        ``innovation``: what :meth:`innovation` returned for the same (z, h, r) with nothing
+        changed since (the step test asked first): the gate does not compute it again.
         Returns None (and changes nothing) if the innovation fails the gate."""
         kf = self.kf
         hm = np.asarray(h, dtype=float).reshape(1, -1)
-        p_prior = kf.P + kf.Q
-        y = z - float((hm @ kf.x)[0, 0])
-        s = float((hm @ p_prior @ hm.T)[0, 0]) + r
+        y, s = self.innovation(z, hm, r) if innovation is None else innovation
         if y * y > self.gate * self.gate * s:
             self.rejected += 1
             return None
@@ -264,8 +268,9 @@ class EfficiencyEstimator:
         in_zone = lo <= self._x0 <= hi and lo <= x <= hi
         if not in_zone:
             r += self.seat_window_var
+        innovation = None
         if self.step_test is not None and in_zone:
-            y, s = self.filter.innovation(z, h, r)
+            innovation = y, s = self.filter.innovation(z, h, r)
             if self.step_test.check(y, s):
                 self.steps += 1
                 self.last_step = y
@@ -279,7 +284,7 @@ class EfficiencyEstimator:
                             "or the position sensor drifting (decided at rest)", t, self.name,
                             y, abs(y) / math.sqrt(s))
                 return
-        self.filter.update(t, z, h, r)
+        self.filter.update(t, z, h, r, innovation)
 
     def accept_step(self) -> int:
         """The plant changed (the position sensor was vouched for at rest): learn the step
