@@ -58,6 +58,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import _benchutil
 import can
 import canopen
 
@@ -338,14 +339,7 @@ def across_processes(n: int, seconds: float, processes: int) -> dict[str, Any]:
         finally:
             net.disconnect()
             bus.shutdown()
-            for proc in procs:
-                proc.terminate()
-            for proc in procs:
-                try:
-                    proc.communicate(timeout=20)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.communicate()
+            _benchutil.stop(procs, 20, _benchutil.terminate, drain=True)
     worst, silent = 0.0, 0
     for node_id in ids:
         a, b = c0[node_id], c1[node_id]
@@ -407,9 +401,7 @@ PYTHON = {INSTALLED: sys.executable}
 def _child(src: str, args: list[str]) -> dict[str, Any]:
     """One point measured by this script in a child process on the sva under ``src``."""
     python = PYTHON[INSTALLED] if src == INSTALLED else sys.executable
-    env = dict(os.environ)
-    if src == INSTALLED:  # an inherited PYTHONPATH=src would shadow the installed package
-        env.pop("PYTHONPATH", None)
+    env = _benchutil.installed_env() if src == INSTALLED else dict(os.environ)
     out = subprocess.run([python, __file__, "--src", src, *args], check=True,
                          capture_output=True, text=True, stdin=subprocess.DEVNULL,
                          timeout=600, env=env).stdout

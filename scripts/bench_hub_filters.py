@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+import _benchutil
 import can
 
 SRC = str(Path(__file__).resolve().parents[1] / "src")
@@ -152,15 +153,7 @@ def hub_cost(n: int, filters: bool, seconds: float, per_process: int,
             counter.join(2)
             master.shutdown()
     finally:
-        for proc in children:
-            if proc.stdin:
-                proc.stdin.close()
-        for proc in children:
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        _benchutil.stop(children, 20, _benchutil.close_stdin, drain=False)
         hub.terminate()
         hub.wait(timeout=20)
     wall = t1 - t0

@@ -40,6 +40,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import _benchutil
 import tomllib
 
 HERE = Path(__file__).resolve().parent.parent
@@ -117,13 +118,12 @@ Tree = Path | tuple[str, str]
 
 
 def _child(tree: Tree, code: str, *args: str) -> dict[str, Any]:
-    env = dict(os.environ)
     if isinstance(tree, Path):
         python, cwd = sys.executable, None
-        env["PYTHONPATH"] = str(tree / "src")
+        env = dict(os.environ, PYTHONPATH=str(tree / "src"))
     else:  # an installed package, run from an empty directory: nothing found by walking up
         python, cwd = tree
-        env.pop("PYTHONPATH", None)
+        env = _benchutil.installed_env()
     out = subprocess.run([python, "-c", code, *args], env=env, check=True, cwd=cwd,
                          capture_output=True, text=True, timeout=3600)
     return dict(json.loads(out.stdout.strip().splitlines()[-1]))

@@ -35,6 +35,7 @@ import threading
 import time
 from dataclasses import dataclass
 
+import _benchutil
 import can
 
 from sva.bus import Hub
@@ -133,13 +134,7 @@ def one_run(hub: Hub, kind: Kind, env: dict[str, str]) -> tuple[float, float]:
             time.sleep(SETTLE)  # the measuring interval before the RSS read, not a sync
             rss = _vm_hwm_kib(proc.pid) / 1024
         finally:
-            if proc.poll() is None:
-                proc.terminate()
-            try:
-                proc.communicate(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.communicate()
+            _benchutil.stop([proc], 10, _benchutil.terminate, drain=True)
     finally:
         notifier.stop()
         bus.shutdown()

@@ -57,6 +57,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import _benchutil
+
 NODE_ID = 0x20
 SRC = str(Path(__file__).resolve().parents[1] / "src")
 DEFAULT_OLD_SRC = "/work/main/src"
@@ -133,15 +135,8 @@ def _process(args: list[str], env: dict[str, str]) -> Iterator[subprocess.Popen[
     try:
         yield proc
     finally:
-        if proc.stdin is not None:
-            with contextlib.suppress(OSError):
-                proc.stdin.close()
-        proc.terminate()
-        try:
-            proc.wait(30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+        # the output is read by _wait_line's thread: waited for, not drained here
+        _benchutil.stop([proc], 30, _benchutil.close_stdin, _benchutil.terminate, drain=False)
 
 
 def _quiet_count(counter: SdoCounter) -> int:
