@@ -46,10 +46,17 @@ print(json.dumps({"model_file": sva.plant.model.__file__,
 
 
 def _script(name: str) -> ModuleType:
+    """scripts/NAME.py as a module. scripts/ is on sys.path while it runs, as it is for
+    ``python scripts/NAME.py``: its sibling imports (``_benchutil``) resolve."""
+    scripts = str(ROOT / "scripts")
     spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    sys.path.insert(0, scripts)
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(scripts)
     return module
 
 
@@ -102,6 +109,13 @@ def _fast_python() -> Path:
     return python
 
 
+def _refuse_a_stale_build(python: Path, package: Path) -> None:
+    """Fails unless ``package`` (the venv's installed ``sva``) is a build of these sources:
+    an older build would compare another code's numbers or frames."""
+    stale = _script("bench_sim").stale_files(package)
+    assert not stale, f"{python}'s sva is not this tree's ({stale[:3]}): rerun build_fast.sh"
+
+
 def test_the_compiled_build_gives_the_golden_numbers(tmp_path: Path) -> None:
     python = _fast_python()
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
@@ -114,9 +128,7 @@ def test_the_compiled_build_gives_the_golden_numbers(tmp_path: Path) -> None:
     got = json.loads(out.stdout.strip().splitlines()[-1])
     model = Path(got["model_file"])
     assert model.suffix == ".so", f"{python}: sva.plant.model is {model}, not compiled"
-    # the build is of these sources: an older one would compare another code's numbers
-    stale = _script("bench_sim").stale_files(model.parents[1])
-    assert not stale, f"{python}'s sva is not this tree's ({stale[:3]}): rerun build_fast.sh"
+    _refuse_a_stale_build(python, model.parents[1])
     now = got["result"]
     assert now["report"].keys() == golden["report"].keys()
     for key in golden["report"]:
@@ -146,6 +158,7 @@ def test_compiled_nodes_send_the_frames_the_pure_nodes_send(tmp_path: Path) -> N
     where = subprocess.run([str(python), "-c", check], cwd=tmp_path, env=env, check=True,
                            capture_output=True, text=True, timeout=60).stdout.strip()
     assert where.endswith(".so"), f"{python}: sva.node.pdo is {where}, not compiled"
+    _refuse_a_stale_build(python, Path(where).parents[1])
     compiled = _field_frames(python, "installed", tmp_path, env)
     pure = _field_frames(Path(sys.executable), str(ROOT / "src"), tmp_path, env)
     assert compiled["frames"] == pure["frames"] > 200  # boot-ups, heartbeats, TPDOs
