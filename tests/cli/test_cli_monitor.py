@@ -13,8 +13,8 @@ from pathlib import Path
 
 import canopen
 import pytest
-from toolproc import TIMEOUT, run_tool, svanode_on_hub, tool_env
 
+from cli.toolproc import TIMEOUT, run_tool, svanode_on_hub, tool_env
 from sva.profile import Cia301, PdoParameter, eds_path
 
 #: The node's publish period: a row's values are of one publish, at most one apart on a

@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from toolproc import run_tool, svanode_on_hub, tool_env
+
+from cli.toolproc import run_tool, svanode_on_hub, tool_env
 
 
 @dataclass

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
-from toolproc import TIMEOUT, run_tool, svanode_on_hub, tool_env
 
 import sva
+from cli.toolproc import TIMEOUT, run_tool, svanode_on_hub, tool_env
 from sva.cli import svamaster
 
 TOOLS = ("svamaster", "svanode", "svasim", "svahub")

@@ -14,8 +14,7 @@ import re
 import subprocess
 from pathlib import Path
 
-from toolproc import run_tool, svanode_on_hub, tool_env, wait_for_text
-
+from cli.toolproc import run_tool, svanode_on_hub, tool_env, wait_for_text
 from sva.profile import EmcyCode
 
 

@@ -7,8 +7,8 @@ from collections.abc import Callable
 
 import can
 import pytest
-from toolproc import HubProcess
 
+from cli.toolproc import HubProcess
 from sva.bus import open_bus
 from sva.cli import svahub
 

@@ -11,8 +11,8 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from toolproc import run_tool, svanode_on_hub, tool_env
 
+from cli.toolproc import run_tool, svanode_on_hub, tool_env
 from sva.bus import Hub
 from sva.cli import svamaster
 

@@ -10,9 +10,9 @@ import sys
 from pathlib import Path
 
 import pytest
-from toolproc import TIMEOUT, tool_env
 
 import sva.bus
+from cli.toolproc import TIMEOUT, tool_env
 
 #: The hub's server side, which a client of the hub does not use. (``sva.bus.wire``, the
 #: protocol's messages, is both sides': the client checks its ``set_filters`` with it.)
