@@ -13,6 +13,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -114,6 +115,18 @@ def _refuse_a_stale_build(python: Path, package: Path) -> None:
     an older build would compare another code's numbers or frames."""
     stale = _script("bench_sim").stale_files(package)
     assert not stale, f"{python}'s sva is not this tree's ({stale[:3]}): rerun build_fast.sh"
+
+
+def test_a_build_of_other_sources_is_refused(tmp_path: Path) -> None:
+    # what both compiled-build tests check first, on a copy of the package (no build needed)
+    package = tmp_path / "sva"
+    shutil.copytree(ROOT / "src" / "sva", package, ignore=shutil.ignore_patterns("__pycache__"))
+    _refuse_a_stale_build(Path("python"), package)  # these sources: accepted
+    with (package / "node" / "pdo.py").open("a", encoding="utf-8") as f:
+        f.write("# an older or newer version\n")
+    (package / "plant" / "model.py").unlink()
+    with pytest.raises(AssertionError, match=r"\['node/pdo.py', 'plant/model.py'\]"):
+        _refuse_a_stale_build(Path("python"), package)
 
 
 def test_the_compiled_build_gives_the_golden_numbers(tmp_path: Path) -> None:
