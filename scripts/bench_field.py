@@ -3,7 +3,7 @@
 
     PYTHONPATH=src .venv/bin/python scripts/bench_field.py [--seconds 4] [--max-n 127]
         [--processes 2] [--skip-processes] [--skip-line] [--keep-going] [--split PERIODS]
-        [--src DIR] [--compare OTHER_SRC] [--python PYTHON]
+        [--src DIR] [--compare OTHER_SRC] [--python PYTHON] [--realtime PRIORITY]
 
 0. **By part** (``--split PERIODS``): one node's period on a fake clock (no real time, no
    waiting) split into the model (I/O exchange + firmware step), the publish (status into the
@@ -32,6 +32,10 @@ this one's; ``--compare OTHER_SRC`` runs parts 1 and 2 for both, each point in a
 of its own, the two sources alternating point by point, so that "before" and "after" share
 the machine's load of the moment. ``--python PYTHON`` makes "after" the ``sva`` installed for
 PYTHON (e.g. the compiled build, ``.venv-fast/bin/python``: ``--src installed`` in its child).
+
+``--realtime PRIORITY`` runs every process that holds nodes under SCHED_FIFO (``svanode
+--realtime``; the one-process points then each run in a child process of their own), so that
+no other job on the machine holds a loop off the CPU; the hub and this master stay ordinary.
 
 The one-process rows also say what the garbage collector cost in the window: how many
 generation-2 collections ran and the longest collection pause (``gc.callbacks``), the usual
@@ -311,7 +315,7 @@ def across_processes(n: int, seconds: float, processes: int) -> dict[str, Any]:
             procs.append(subprocess.Popen(
                 [sys.executable, "-m", "sva.cli.svanode", "--bus", hub.url, "--node-id",
                  f"{first}-{first + count - 1}", "--serial", str(0x1000 + first),
-                 "--params", "none", "--lss-store", "none", "-q"],
+                 "--params", "none", "--lss-store", "none", "-q", *REALTIME],
                 stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                 text=True, env=env))
             first += count
@@ -396,13 +400,15 @@ def _print_line(name: str, result: tuple[Any, float], n: int) -> None:
 
 #: ``--python``: the interpreter of the ``--src installed`` children.
 PYTHON = {INSTALLED: sys.executable}
+#: ``["--realtime", PRIORITY]`` for every process that holds nodes, or nothing (main() sets it).
+REALTIME: list[str] = []
 
 
 def _child(src: str, args: list[str]) -> dict[str, Any]:
     """One point measured by this script in a child process on the sva under ``src``."""
     python = PYTHON[INSTALLED] if src == INSTALLED else sys.executable
     env = _benchutil.installed_env() if src == INSTALLED else dict(os.environ)
-    out = subprocess.run([python, __file__, "--src", src, *args], check=True,
+    out = subprocess.run([python, __file__, "--src", src, *args, *REALTIME], check=True,
                          capture_output=True, text=True, stdin=subprocess.DEVNULL,
                          timeout=600, env=env).stdout
     return dict(json.loads(out.strip().splitlines()[-1]))
@@ -444,8 +450,9 @@ def _sweep_one_process(sweep: list[int], seconds: float,
     rows: dict[str, list[dict[str, Any]]] = {k: [] for k in (sources or {"": SRC})}
     for n in sweep:
         for label in rows:
-            if sources:
-                r = _child(sources[label], ["--one", str(n), "--seconds", str(seconds)])
+            if sources or REALTIME:  # (a real-time point: a child of its own, not this one)
+                r = _child(sources[label] if sources else SRC,
+                           ["--one", str(n), "--seconds", str(seconds)])
             else:
                 r = one_process(n, seconds)
             rows[label].append(r)
@@ -501,6 +508,8 @@ def main(argv: list[str] | None = None) -> int:
                         "PERIODS periods, for N = 1, 12, 32, 64")
     p.add_argument("--keep-going", action="store_true",
                    help="do not end a sweep at the first N past 10 %% overruns")
+    p.add_argument("--realtime", type=int, metavar="PRIORITY",
+                   help="processes holding nodes run under SCHED_FIFO at PRIORITY")
     p.add_argument("--one", type=int, help=argparse.SUPPRESS)  # a child's single point
     p.add_argument("--split-one", type=int, help=argparse.SUPPRESS)
     p.add_argument("--across", action="store_true", help=argparse.SUPPRESS)
@@ -508,7 +517,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.split_one is not None:
         print(json.dumps(work_split(args.split_one, args.split)))
         return 0
+    if args.realtime is not None:
+        REALTIME[:] = ["--realtime", str(args.realtime)]
     if args.one is not None:  # a child of --compare: one point, as JSON
+        if args.realtime is not None and not args.across:  # the nodes run in this process
+            from sva.cli.common import enter_realtime
+
+            enter_realtime(args.realtime)
         r = (across_processes(args.one, args.seconds, args.processes) if args.across
              else one_process(args.one, args.seconds))
         print(json.dumps(r))

@@ -45,10 +45,12 @@ __all__ = [
     "THIRD_PARTY_LOGGERS",
     "add_bus_arguments",
     "add_logging_arguments",
+    "add_realtime_argument",
     "add_version_argument",
     "bus_from_args",
     "bus_spec_from_args",
     "configure_logging",
+    "enter_realtime",
     "open_bus_spec",
     "parse_node_id",
     "pipe_safe",
@@ -318,3 +320,50 @@ def parse_u32(text: str) -> int:
     if not 0 <= value <= 0xFFFFFFFF:
         raise argparse.ArgumentTypeError(f"must be 0..0xFFFFFFFF, got {text!r}")
     return value
+
+
+def _fifo_priority(text: str) -> int:
+    """A SCHED_FIFO priority (Linux: 1-99)."""
+    low, high = 1, 99
+    if hasattr(os, "sched_get_priority_min"):
+        low, high = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(
+            os.SCHED_FIFO)
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"{value} is not a SCHED_FIFO priority ({low}-{high})")
+    return value
+
+
+def add_realtime_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--realtime", type=_fifo_priority, metavar="PRIORITY",
+        help="run the whole process under SCHED_FIFO at PRIORITY (1-99, Linux; as "
+        "'chrt -f PRIORITY'): no ordinary process can hold the control loop off the CPU. "
+        "Needs root, CAP_SYS_NICE or an RLIMIT_RTPRIO of PRIORITY")
+
+
+def enter_realtime(priority: int) -> None:
+    """Put the calling thread under SCHED_FIFO at ``priority``; on Linux every thread it starts
+    afterwards inherits the policy, so call it before the bus and the node start theirs (a
+    receive thread left at normal priority holding the GIL would hold the loop up with it).
+
+    Why: on a loaded machine the scheduler hands the CPU to other processes for several ms at
+    a time, longer than a period's idle time; a loop that sleeps most of its period loses
+    nothing to a real-time policy, the kernel's RT throttling (95 % by default) still bounds it.
+
+    :raises OSError: naming what is missing (no such call here; not permitted)."""
+    setter = getattr(os, "sched_setscheduler", None)
+    if setter is None:
+        raise OSError(errno.ENOSYS, "--realtime needs Linux's sched_setscheduler, which this "
+                      "system does not have")
+    try:
+        setter(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError as exc:
+        raise PermissionError(
+            errno.EPERM, f"--realtime {priority}: not permitted ({exc.strerror}); it needs "
+            "root, CAP_SYS_NICE (docker run --cap-add SYS_NICE) or an RLIMIT_RTPRIO of at "
+            f"least {priority} (ulimit -r)") from None
+    logging.getLogger(__name__).info("real-time: SCHED_FIFO priority %d", priority)

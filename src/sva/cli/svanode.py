@@ -45,8 +45,10 @@ import can
 from sva.cli.common import (
     add_bus_arguments,
     add_logging_arguments,
+    add_realtime_argument,
     add_version_argument,
     configure_logging,
+    enter_realtime,
     parse_node_id,
     parse_u32,
 )
@@ -84,6 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_lss_arguments(parser)
     parser.add_argument("--config", metavar="FILE", help="actuator configuration YAML")
     parser.add_argument("--eds", metavar="FILE", help="EDS file (default eds/sva.eds)")
+    add_realtime_argument(parser)
     parser.add_argument("--speed", type=float, default=1.0,
                         help="simulated seconds per wall-clock second (default 1 = real time)")
     parser.add_argument("--duration", type=float, help="stop after this many wall seconds")
@@ -239,6 +242,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(args, default_level=logging.INFO)
     if not args.speed > 0:
         parser.error("--speed must be > 0")
+    if args.realtime is not None:  # before any thread starts: they inherit the policy
+        try:
+            enter_realtime(args.realtime)
+        except OSError as exc:
+            print(f"svanode: error: {exc.strerror}", file=sys.stderr)
+            return 2
     if _is_node_set(args):
         return run_node_set(args, parser)
     try:
