@@ -234,6 +234,17 @@ def _bus_gave_up(bus: can.BusABC) -> bool:
                and gave_up.is_set() for line in getattr(bus, "lines", (bus,)))
 
 
+def _realtime(args: argparse.Namespace) -> bool:
+    """``--realtime``, before any thread starts (they inherit the policy); False: refused."""
+    if args.realtime is not None:
+        try:
+            enter_realtime(args.realtime)
+        except OSError as exc:
+            print(f"svanode: error: {exc.strerror}", file=sys.stderr)
+            return False
+    return True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from sva.node.od import default_eds_path
 
@@ -242,12 +253,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure_logging(args, default_level=logging.INFO)
     if not args.speed > 0:
         parser.error("--speed must be > 0")
-    if args.realtime is not None:  # before any thread starts: they inherit the policy
-        try:
-            enter_realtime(args.realtime)
-        except OSError as exc:
-            print(f"svanode: error: {exc.strerror}", file=sys.stderr)
-            return 2
+    if not _realtime(args):
+        return 2
     if _is_node_set(args):
         return run_node_set(args, parser)
     try:
