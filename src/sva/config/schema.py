@@ -9,10 +9,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Final, Literal
 
-RPM = 2.0 * math.pi / 60.0  # rad/s per rpm
-BAR = 1.0e5  # Pa per bar
+# Literals, and Final: a compiled module (the mypyc build) folds them into its code as
+# constants instead of looking them up on this module every period. Each is the double its
+# expression gives (tests/config/test_units.py), so the results are the same to the bit.
+RPM: Final = 0.10471975511965977  # rad/s per rpm: 2 pi / 60
+BAR: Final = 1.0e5  # Pa per bar
+#: deg per rad and rad per deg: ``x * RAD_TO_DEG`` is ``math.degrees(x)`` exactly (CPython
+#: multiplies by the same double), without a call through the math module.
+RAD_TO_DEG: Final = 57.29577951308232  # 180 / pi
+DEG_TO_RAD: Final = 0.017453292519943295  # pi / 180
 
 
 def _positive(obj: object, *names: str) -> None:

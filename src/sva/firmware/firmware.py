@@ -20,11 +20,10 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from collections.abc import Callable, Sequence
+from typing import Any, Final, NamedTuple
 
-from sva.config.schema import BAR, RPM, ActuatorConfig
+from sva.config.schema import BAR, DEG_TO_RAD, RAD_TO_DEG, RPM, ActuatorConfig
 from sva.control.controller import PositionController
 from sva.control.fsm import Event, GuardContext, StateMachine, Transition
 from sva.firmware.io import DriveCommand, Readings
@@ -41,8 +40,12 @@ from sva.twin.wear import WearMonitor
 log = logging.getLogger(__name__)
 
 S = State
-# Read every period: module constants (an enum member looked up on its class costs ~75 ns).
-_OPENING, _CLOSING = S.S10_OPENING, S.S9_CLOSING
+# Read every period: module constants (an enum member looked up on its class costs ~75 ns;
+# Final: a compiled build keeps them in C statics, not in the module's dict).
+_OPENING: Final = S.S10_OPENING
+_CLOSING: Final = S.S9_CLOSING
+_STROKE_STATES: Final = STROKE_STATES
+_REST_STATES: Final = REST_STATES
 
 #: ``(t, state before, transition)`` after every transition.
 TransitionListener = Callable[[float, State, Transition], None]
@@ -85,6 +88,7 @@ class Firmware:
     def __init__(self, config: ActuatorConfig | None = None) -> None:
         cfg = config or ActuatorConfig()
         self.config = cfg
+        self._read_config()
         self.dt = cfg.controller.period
         self.twin = DigitalTwin(cfg.plant, cfg.twin)
         self.controller = PositionController(cfg.controller)
@@ -117,6 +121,19 @@ class Firmware:
                            (self.est_open, self.est_close, self.est_friction),
                            self._push_parameters)
         self.uncertainty = self.trust.uncertainty
+
+    def _read_config(self) -> None:
+        """The configuration's values read every period, as plain attributes (a compiled
+        build reads those directly; the configuration's dataclasses stay Python): at the
+        start and after every live settings change."""
+        cfg = self.config
+        e = cfg.estimator
+        self._rest_settle = cfg.detector.rest_settle_time
+        self._stroke_timeout = cfg.controller.stroke_timeout
+        self._observe_seats = e.observe_seats
+        self._settle_time = e.settle_time
+        self._min_speed = e.min_speed_rpm * RPM
+        self._steady_min, self._steady_max = e.steady_min_deg, e.steady_max_deg
 
     # ---- boot and step -------------------------------------------------------------------------
     def boot(self, readings: Readings) -> Status:
@@ -258,6 +275,7 @@ class Firmware:
         config = with_settings(self.config, changes, self._creep_design)
         self._freeze_status()
         self.config = config
+        self._read_config()
         ctl, det = self.config.controller, self.config.detector
         self.supervisor.config = self.config
         self.controller.params = ctl
@@ -286,11 +304,10 @@ class Firmware:
         if anchor:
             twin.anchor(r.position)
             self.uncertainty.anchor(self.trust.sigma_position)
-        twin_deg = math.degrees(twin_out.angle)
+        twin_deg = twin_out.angle * RAD_TO_DEG
         self.trust.track()
         state = self.fsm.state
-        at_rest = state in REST_STATES and \
-            t - self.fsm.since >= self.config.detector.rest_settle_time
+        at_rest = state in _REST_STATES and t - self.fsm.since >= self._rest_settle
         feedback, torque = self.trust.update(r, dt, twin_deg, twin_out.torque, at_rest)
         self._estimate(state, r, twin_deg)
         self.trust.anchor_at_rest(r, at_rest)
@@ -322,20 +339,20 @@ class Firmware:
                                   twin.absorbed, twin.leak_time)
         # Frozen = estimation suspended because its sensor is not healthy (0x2200 sub 9).
         # (at rest: frozen while a detector objects, not while the rest reference is built)
-        pos_usable = pos_ok if state in STROKE_STATES else self.channels["position"].ok_now
+        stroking = state in _STROKE_STATES
+        pos_usable = pos_ok if stroking else self.channels["position"].ok_now
         self.est_open.filter.frozen = self.est_close.filter.frozen = not pos_usable
-        if state in STROKE_STATES:
-            e = self.config.estimator
+        if stroking:
             # The twin models the seats: their zones are observed too (the seat friction), with
             # the seat term at the vouched sensor's angle (an untrained twin lags by degrees).
             seat = 0.0
-            if e.observe_seats:
-                seat = twin.seat_proximity(math.radians(r.position) if pos_ok else None)
+            if self._observe_seats:
+                seat = twin.seat_proximity(r.position * DEG_TO_RAD if pos_ok else None)
             # Steady motion (the load's torque is what the load module describes), away from
             # the seats or in a seat zone the twin models.
-            steady = (t - self._motion_start >= e.settle_time
-                      and abs(r.motor_speed) >= e.min_speed_rpm * RPM
-                      and (e.steady_min_deg <= twin_deg <= e.steady_max_deg or seat > 0.0))
+            steady = (t - self._motion_start >= self._settle_time
+                      and abs(r.motor_speed) >= self._min_speed
+                      and (self._steady_min <= twin_deg <= self._steady_max or seat > 0.0))
             direction = 1.0 if twin.speed > 0.0 else -1.0 if twin.speed < 0.0 else 0.0
             self.est_friction.sample(t, r.torque, direction, twin.viscous * twin.speed, tq_ok,
                                      steady, proximity=seat)
@@ -378,15 +395,15 @@ class Firmware:
         sup = self.supervisor
         state = self.fsm.state
         t = r.t
-        events: list[Event] = []
-        if state in STROKE_STATES:
+        events: Sequence[Event] = ()
+        if state in _STROKE_STATES:
             stalled = sup.stalled(t, r)  # every period: it times the stall
             if reached:
-                events.append(sup.end_event(state, self.target))
+                events = (sup.end_event(state, self.target),)
             elif stalled:
-                events.append(self._on_stall(state, t, feedback))
-            elif t - self.fsm.since >= self.config.controller.stroke_timeout:
-                events.append(Event.STROKE_FAULT)
+                events = (self._on_stall(state, t, feedback),)
+            elif t - self.fsm.since >= self._stroke_timeout:
+                events = (Event.STROKE_FAULT,)
         else:
             events = sup.rest_events(state, t - self.fsm.since, feedback, r)
         if not events:
@@ -416,7 +433,7 @@ class Firmware:
 
     # ---- transitions and strokes -----------------------------------------------------------
     def _piston(self, deg: float) -> float:
-        return self.twin.kin.position(math.radians(deg))
+        return self.twin.kin.position(deg * DEG_TO_RAD)
 
     def _push_parameters(self) -> None:
         tw = self.twin

@@ -8,7 +8,9 @@ itself; this module only decides.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from enum import Enum
+from typing import Final
 
 from sva.config.schema import BAR, ActuatorConfig
 from sva.control.fsm import Event
@@ -20,7 +22,12 @@ STROKE_STATES = (S.S9_CLOSING, S.S10_OPENING)
 REST_STATES = (S.S4_CLOSED, S.S5_OPEN, S.S6_HOLDING, S.S8_SAFE, S.S11_FAULT)
 # rest_events() runs every period at rest: its states as constants (an enum member looked up
 # on its class costs ~75 ns in CPython 3.11).
-_INITIALISING, _PRELOADING, _ESD = S.S2_INITIALISING, S.S3_PRELOADING, S.S7_ESD
+# (Final: a compiled build keeps them in C statics, not in the module's dict.)
+_INITIALISING: Final = S.S2_INITIALISING
+_PRELOADING: Final = S.S3_PRELOADING
+_ESD: Final = S.S7_ESD
+#: No events (most periods at rest): one empty tuple, not a new list every period.
+_NO_EVENTS: Final[tuple[Event, ...]] = ()
 
 
 class Stall(Enum):
@@ -35,9 +42,23 @@ class Supervisor:
     """Decides init, preload, end-of-stroke, stall, timeout and ESD events."""
 
     def __init__(self, config: ActuatorConfig) -> None:
-        self.config = config
+        self.config = config  # (and its values read every period, see the setter)
         self._recent: deque[float] = deque(maxlen=config.controller.settle_samples)
         self._stall_since: float | None = None
+
+    @property
+    def config(self) -> ActuatorConfig:
+        return self._config
+
+    @config.setter
+    def config(self, config: ActuatorConfig) -> None:
+        # The values read every period as plain attributes (a compiled build reads those
+        # directly; the configuration's dataclasses stay Python), set with the configuration
+        # (Firmware.update_settings replaces it).
+        self._config = config
+        c = config.controller
+        self._closed_limit = c.close_target_deg + c.closed_tolerance_deg
+        self._stall_dp, self._stall_time = c.stall_dp_bar, c.stall_time
 
     def record(self, feedback: float) -> None:
         """The feedback of a completed control period (for :meth:`settled`)."""
@@ -53,13 +74,12 @@ class Supervisor:
 
     def stalled(self, t: float, r: Readings) -> bool:
         """|p_A - p_B| (measured) above the stall limit for ``stall_time``."""
-        c = self.config.controller
-        if abs(r.p_a - r.p_b) < c.stall_dp_bar:
+        if abs(r.p_a - r.p_b) < self._stall_dp:
             self._stall_since = None
             return False
         if self._stall_since is None:
             self._stall_since = t
-        return t - self._stall_since >= c.stall_time
+        return t - self._stall_since >= self._stall_time
 
     def stall_kind(self, state: State, feedback: float, position_faulty: bool) -> Stall:
         """On the stop ahead (within the stall zone) or jammed."""
@@ -82,10 +102,13 @@ class Supervisor:
             return Event.CLOSE_REACHED
         return Event.HOLD_REACHED
 
-    def rest_events(self, state: State, age: float, feedback: float, r: Readings) -> list[Event]:
+    def rest_events(self, state: State, age: float, feedback: float, r: Readings
+                    ) -> Sequence[Event]:
         """Events of the states that are not strokes."""
+        if state != _INITIALISING and state != _PRELOADING and state != _ESD:
+            return _NO_EVENTS  # (most periods: holding, or at an end)
         c = self.config.controller
-        closed = feedback <= c.close_target_deg + c.closed_tolerance_deg
+        closed = feedback <= self._closed_limit
         if state == _INITIALISING:
             if age >= c.init_time and closed and self.settled():
                 return [Event.INIT_OK]
@@ -98,4 +121,4 @@ class Supervisor:
                 return [Event.PRELOAD_TIMEOUT]
         elif state == _ESD and age >= c.esd_min_time and closed and self.settled():
             return [Event.CLOSED_BY_SPRING]
-        return []
+        return _NO_EVENTS

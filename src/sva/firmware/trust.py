@@ -17,9 +17,9 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from typing import NamedTuple, TypeVar
+from typing import Final, NamedTuple, TypeVar
 
-from sva.config.schema import BAR, RPM, ActuatorConfig
+from sva.config.schema import BAR, RAD_TO_DEG, RPM, ActuatorConfig
 from sva.firmware.io import Readings
 from sva.firmware.parts import sensor_sigma
 from sva.redundancy.detectors import Observation, Verdict
@@ -39,6 +39,9 @@ _D = TypeVar("_D")
 PLANT_OR_SENSOR = frozenset({"twin", "rate", "step"})
 #: Detectors whose faults are gross (0 V, stuck): no offset to remember after them.
 _GROSS = frozenset({"range", "stuck"})
+#: Read every period (Final: a compiled build keeps them in C statics, not the module's dict).
+_INF: Final = math.inf
+_FAULT: Final = Verdict.FAULT
 
 
 class TwinUncertainty:
@@ -104,6 +107,17 @@ class Trust:
                  estimators: tuple[EfficiencyEstimator, EfficiencyEstimator, FrictionEstimator],
                  push_parameters: Callable[[], None]) -> None:
         self.config = cfg
+        # The configuration's values read every period, as plain attributes (a compiled
+        # build reads those directly; the configuration's dataclasses stay Python). None of
+        # them is a live setting (Firmware.update_settings): they stay what they are.
+        det, est = cfg.detector, cfg.estimator
+        self._stall_dp = cfg.controller.stall_dp_bar
+        self._torque_error = det.twin_torque_error_nm
+        self._agreement_sigmas = det.agreement_sigmas
+        self._rate_error = det.twin_rate_error
+        self._settle_time = est.settle_time
+        self._min_speed = est.min_speed_rpm * RPM
+        self._steady_min, self._steady_max = est.steady_min_deg, est.steady_max_deg
         self.twin = twin
         self.channels = channels
         # The detectors the trust rules talk to, found once (they are consulted every period).
@@ -156,7 +170,7 @@ class Trust:
         area = twin.area
         torque = area * (r.p_a - r.p_b) * BAR * arm
         # The std depends on the arm only (constant for a rack and pinion): kept per arm.
-        error = self.config.detector.twin_torque_error_nm
+        error = self._torque_error
         last_arm, last_error, sigma = self._hydraulic_sigma
         if arm != last_arm or error != last_error:
             sigma = math.hypot(area * arm * BAR * math.sqrt(2.0) * self._sigma_p, error)
@@ -172,18 +186,16 @@ class Trust:
         are a large rate error at the approach speed), before its efficiency for this
         direction has learned a whole stroke, and whenever the measured pressures say the load
         is not what the twin models (a jam slowing the valve is not a sensor drifting)."""
-        e = self.config.estimator
-        speed = math.degrees(self.twin.speed)
-        if at_rest or speed == 0.0 or r.t - self.last_stroke_start < e.settle_time \
-                or abs(r.motor_speed) < e.min_speed_rpm * RPM \
-                or not e.steady_min_deg <= twin_deg <= e.steady_max_deg:
-            return math.inf
+        speed = self.twin.speed * RAD_TO_DEG
+        if at_rest or speed == 0.0 or r.t - self.last_stroke_start < self._settle_time \
+                or abs(r.motor_speed) < self._min_speed \
+                or not self._steady_min <= twin_deg <= self._steady_max:
+            return _INF
         est = self.est_open if speed > 0.0 else self.est_close
-        if not est.trained or abs(torque_gap) > \
-                self.config.detector.agreement_sigmas * torque_sigma:
-            return math.inf
+        if not est.trained or abs(torque_gap) > self._agreement_sigmas * torque_sigma:
+            return _INF
         rel = math.sqrt(max(est.variance, 0.0)) / est.eta
-        return abs(speed) * math.hypot(rel, self.config.detector.twin_rate_error)
+        return abs(speed) * math.hypot(rel, self._rate_error)
 
     def update(self, r: Readings, dt: float, twin_deg: float, twin_torque: float,
                at_rest: bool) -> tuple[float, float]:
@@ -192,18 +204,20 @@ class Trust:
         # The stuck detector compares the sensor's motion with the twin's modelled motion, but
         # not while the pressures say the valve is stalled: a jammed valve is not a sensor fault.
         path = self.twin.path_deg
-        if abs(r.p_a - r.p_b) < self.config.controller.stall_dp_bar:
+        if abs(r.p_a - r.p_b) < self._stall_dp:
             self._stuck_ref += path - self._last_path
         self._last_path = path
         t = r.t
         hydraulic, hydraulic_sigma = self.hydraulic_torque(r)
         rate_sigma = self.twin_rate_sigma(r, twin_deg, twin_torque - hydraulic, hydraulic_sigma,
                                           at_rest)
-        feedback = pos_ch.update(Observation(  # positional: cheaper, every period
+        # Every period: the tuple's own constructor with every field in order (a NamedTuple's
+        # is a Python function, an interpreted call even from compiled code).
+        feedback = pos_ch.update(tuple.__new__(Observation, (
             t, r.position, self._stuck_ref, twin_deg, self.uncertainty.sigma, at_rest, True,
-            rate_sigma), dt)
-        torque = tq_ch.update(Observation(
-            t, r.torque, twin_torque, hydraulic, hydraulic_sigma, at_rest), dt)
+            rate_sigma)), dt)
+        torque = tq_ch.update(tuple.__new__(Observation, (
+            t, r.torque, twin_torque, hydraulic, hydraulic_sigma, at_rest, True, _INF)), dt)
         event = pos_ch.new_fault
         if event is not None:
             self._limit_vouching(pos_ch, event, r.position - twin_deg)
@@ -211,11 +225,11 @@ class Trust:
             self._limit_vouching(tq_ch, tq_ch.new_fault, r.torque - hydraulic)
         for ch, agreement in self._vouching:
             if not ch.faulty:  # healthy (the common case): no offset to remember
-                agreement.vouch_limit = math.inf
+                agreement.vouch_limit = _INF
                 continue
             block = self.config.detector.roughness_block
             since = ch.events[-1].t if ch.events else t
-            still_rough = ch.verdicts.get("noise") == Verdict.FAULT and t - since > 1.5 * block
+            still_rough = ch.verdicts.get("noise") == _FAULT and t - since > 1.5 * block
             if ch.tripped & _GROSS or still_rough:
                 # The fault turned out gross: 0 V, stuck, or a noise burst (it trips the rest
                 # and twin tests a block before the roughness test, and stays rough; the jump

@@ -13,9 +13,11 @@ Sign convention: positive angle = opening; 0 rad = closed seat, pi/2 rad = open 
 from __future__ import annotations
 
 import math
+from typing import Final
 
-SEAT_CLOSED = 0.0  # rad
-SEAT_OPEN = math.pi / 2.0  # rad
+# (Final: a compiled build keeps them in C statics, not in the module's dict.)
+SEAT_CLOSED: Final = 0.0  # rad
+SEAT_OPEN: Final = math.pi / 2.0  # rad
 
 
 def seat_proximity(theta: float, width: float) -> float:

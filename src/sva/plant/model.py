@@ -29,10 +29,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from sva.config.schema import BAR, RPM, PlantParams
+from sva.config.schema import BAR, DEG_TO_RAD, RPM, PlantParams
 from sva.plant import friction
 from sva.plant.kinematics import Kinematics
-from sva.plant.load import breakaway_friction, running_friction
 
 
 class PlantInput(NamedTuple):
@@ -117,6 +116,13 @@ class PlantModel:
         self.g_vent = fs.vent_conductance
         self.preloaded_pressure = p.preloaded_pressure
         self.load = p.load
+        # The load's numbers step() reads, as plain attributes (a compiled build reads those
+        # directly; the configuration's dataclasses stay Python): what sva.plant.load computes
+        # from them, the same operations on the same values.
+        self.coulomb = p.load.coulomb
+        self.seat_factor = p.load.seat_factor
+        self.seat_torque = p.load.coulomb * p.load.seat_factor
+        self.seat_width = p.load.seat_width_deg * DEG_TO_RAD  # (math.radians, exactly)
         self.proc_torque = p.load.process_torque
         self.load_viscous = p.load.viscous
         self.valve_inertia = p.kinematics.valve_inertia
@@ -124,7 +130,22 @@ class PlantModel:
         self.dwell_time_constant = p.load.dwell_time_constant
         #: exp(-dt / tau) of the motor's speed loop, per step length.
         self.decays: dict[float, float] = {}
+        # The last step length's decay, kept out of the dict: every step has the same length.
+        self.decay_dt = math.nan
+        self.decay = 1.0
         self._held: tuple[float, float, float, tuple[float, float, float]] | None = None
+
+    def running_friction(self, theta: float) -> float:
+        """:func:`sva.plant.load.running_friction` of this model's load (the same number)."""
+        if self.seat_factor == 0.0:
+            return self.coulomb
+        return friction.running_friction(self.coulomb, self.seat_torque,
+                                         friction.seat_proximity(theta, self.seat_width))
+
+    def breakaway_friction(self, theta: float, rest_time: float) -> float:
+        """:func:`sva.plant.load.breakaway_friction` of this model's load (the same number)."""
+        return friction.breakaway_friction(self.running_friction(theta), self.breakaway_ratio,
+                                           rest_time, self.dwell_time_constant)
 
     def held(self, x: float, m_a: float, m_b: float) -> tuple[float, float, float]:
         """For a piston held still at ``x`` with oil ``m_a``, ``m_b`` in the chambers:
@@ -139,7 +160,7 @@ class PlantModel:
         pb = self.p_comp + self.beta * (m_b / (self.v0 + area * (self.stroke - x)) - 1.0)
         arm = self.kin.arm(x)
         out = (abs(area * (pa - pb) + -self.proc_torque / arm), arm,
-               running_friction(self.kin.angle(x), self.load))
+               self.running_friction(self.kin.angle(x)))
         self._held = (x, m_a, m_b, out)
         return out
 
@@ -190,7 +211,7 @@ class PlantModel:
     def initial_state(self, angle_deg: float = 0.0, preloaded: bool = True,
                       dp: float = 0.0) -> PlantState:
         """At rest at ``angle_deg``, chambers at compensator pressure (+dp/2 on A, -dp/2 on B)."""
-        theta = math.radians(angle_deg)
+        theta = angle_deg * DEG_TO_RAD
         x = min(max(self.kin.position(theta), 0.0), self.stroke)
         pa = self.p_comp + 0.5 * dp
         pb = self.p_comp - 0.5 * dp
@@ -271,7 +292,7 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
     quiescent = (v == 0.0 and q_a == 0.0 and q_s == 0.0 and g_ab == 0.0 and g_bs == 0.0
                  and ge_a == 0.0 and ge_s == 0.0)
     if quiescent:
-        f_static = breakaway_friction(theta, s.rest, m.load) / arm
+        f_static = m.breakaway_friction(theta, s.rest) / arm
         if abs(area * (pa - pb) + f_proc) <= f_static:
             return _stuck(s, m, dt, omega, alpha)
 
@@ -283,8 +304,8 @@ def step(s: PlantState, u: PlantInput, m: PlantModel, dt: float) -> PlantState:
     c_v = m.seal_viscous + m.load_viscous / (arm * arm)
     m_eff = m_eq + dt * (c_v - area * (p1a - p1b))
     drive = m_eq * v + dt * (area * (p0a - p0b) + f_proc)
-    f_run = running_friction(theta, m.load) / arm
-    f_lim = breakaway_friction(theta, s.rest, m.load) / arm if v == 0.0 else f_run
+    f_run = m.running_friction(theta) / arm
+    f_lim = m.breakaway_friction(theta, s.rest) / arm if v == 0.0 else f_run
     v_new = 0.0 if abs(drive) <= dt * f_lim else (drive - math.copysign(dt * f_run, drive)) / m_eff
     x_new = x + dt * v_new
     if x_new <= 0.0:  # inelastic end stops
@@ -319,9 +340,14 @@ def _motor(omega0: float, u: PlantInput, m: PlantModel, dt: float) -> tuple[floa
     wc = 0.0
     if u.powered:
         wc = min(max(u.omega_cmd, -m.omega_max), m.omega_max)
-    decay = m.decays.get(dt)
-    if decay is None:
-        decay = m.decays[dt] = math.exp(-dt / m.tau)
+    if dt == m.decay_dt:
+        decay = m.decay
+    else:
+        known = m.decays.get(dt)
+        if known is None:
+            known = m.decays[dt] = math.exp(-dt / m.tau)
+        m.decay_dt, m.decay = dt, known
+        decay = known
     omega = wc + (omega0 - wc) * decay
     return omega, (omega - omega0) / dt
 

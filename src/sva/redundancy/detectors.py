@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from collections import deque
 from enum import IntEnum
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 
 class Verdict(IntEnum):
@@ -31,7 +31,11 @@ class Verdict(IntEnum):
 #: The members as module constants, for the detectors here and in sva.redundancy.residual and
 #: the manager: every detector returns one every period, and an enum member looked up on its
 #: class costs ~75 ns in CPython 3.11 (a module constant ~6 ns).
-OK, UNKNOWN, FAULT, IDLE = Verdict.OK, Verdict.UNKNOWN, Verdict.FAULT, Verdict.IDLE
+#: (Final: a compiled build keeps them in C statics, not in the module's dict.)
+OK: Final = Verdict.OK
+UNKNOWN: Final = Verdict.UNKNOWN
+FAULT: Final = Verdict.FAULT
+IDLE: Final = Verdict.IDLE
 
 
 class Observation(NamedTuple):
@@ -49,7 +53,23 @@ class Observation(NamedTuple):
     twin_rate_sigma: float = float("inf")
 
 
-class StuckAtDetector:
+class Detector:
+    """What a sensor channel runs on every sample (sva.redundancy.manager.SensorChannel).
+
+    A base class rather than a protocol: a compiled build calls :meth:`update` of every
+    detector every period, through the class's method table instead of a lookup by name."""
+
+    #: When the fault began, as estimated when :meth:`update` last returned FAULT.
+    onset: float
+
+    def update(self, obs: Observation) -> Verdict:
+        raise NotImplementedError
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+
+class StuckAtDetector(Detector):
     """Flat-line or no-motion detection over a sliding time window."""
 
     def __init__(self, window: float, flat_threshold: float, *, min_motion: float = 0.0,
@@ -108,7 +128,7 @@ class StuckAtDetector:
         return OK
 
 
-class OutOfRangeDetector:
+class OutOfRangeDetector(Detector):
     """Reading outside [lo, hi] for ``debounce`` consecutive samples."""
 
     def __init__(self, lo: float, hi: float, debounce: int) -> None:

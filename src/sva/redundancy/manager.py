@@ -9,10 +9,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Final
 
 from sva.profile import SensorFlags, Source
-from sva.redundancy.detectors import FAULT, OK, UNKNOWN, Observation, Verdict
+from sva.redundancy.detectors import FAULT, OK, UNKNOWN, Detector, Observation, Verdict
 
 # The sensor flag bits of 0x2100 (the device profile's numbering).
 FLAG_FAULTY = int(SensorFlags.FAULTY)
@@ -21,15 +21,9 @@ FLAG_RANGE = int(SensorFlags.OUT_OF_RANGE)
 FLAG_SUBSTITUTED = int(SensorFlags.SUBSTITUTED)
 FLAG_RESIDUAL = int(SensorFlags.RESIDUAL)
 FLAG_NOISY = int(SensorFlags.NOISY)
-_SENSOR, _TWIN = Source.SENSOR, Source.TWIN  # (enum members on their class cost ~75 ns)
-
-
-class Detector(Protocol):
-    onset: float
-
-    def update(self, obs: Observation) -> Verdict: ...
-
-    def reset(self) -> None: ...
+# (enum members on their class cost ~75 ns; Final: C statics in a compiled build)
+_SENSOR: Final = Source.SENSOR
+_TWIN: Final = Source.TWIN
 
 
 @dataclass(frozen=True, slots=True)

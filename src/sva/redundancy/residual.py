@@ -43,7 +43,7 @@ import math
 from collections import deque
 from collections.abc import Callable
 
-from sva.redundancy.detectors import FAULT, IDLE, OK, UNKNOWN, Observation, Verdict
+from sva.redundancy.detectors import FAULT, IDLE, OK, UNKNOWN, Detector, Observation, Verdict
 
 #: Correction of Siegmund's approximation (Siegmund 1985, for normal observations).
 _SIEGMUND = 1.166
@@ -197,7 +197,7 @@ def samples_per_false_alarm(rate_per_hour: float, dt: float) -> float:
     return 3600.0 / (rate_per_hour * dt)
 
 
-class RestCusum:
+class RestCusum(Detector):
     """A reading at rest must stay at its own settled level (two-sided CUSUM)."""
 
     def __init__(self, sigma: float, n_ref: int, k: float, arl0: float) -> None:
@@ -275,7 +275,7 @@ class RestCusum:
         return OK
 
 
-class TwinAgreement:
+class TwinAgreement(Detector):
     """The mean residual (reading - twin) over a window, within n_sigma of what the twin's
     error and the sensor's noise explain."""
 
@@ -308,7 +308,7 @@ class TwinAgreement:
 
     def update(self, obs: Observation) -> Verdict:
         twin_sigma = obs.twin_sigma
-        if not math.isfinite(twin_sigma):
+        if math.isinf(twin_sigma) or math.isnan(twin_sigma):  # (two C primitives, compiled)
             self.reset()
             self._small_since = obs.t
             return IDLE
@@ -329,7 +329,8 @@ class TwinAgreement:
         if n + 1 < window:
             return UNKNOWN
         mean = total / window
-        allowed = math.sqrt(twin_sigma**2 + self.sigma**2 / window)
+        # (** 2.0: the same pow() as ** 2, a C call in a compiled build, not a generic power)
+        allowed = math.sqrt(twin_sigma**2.0 + self.sigma**2.0 / window)
         ratio = self.last_ratio = abs(mean) / allowed
         n_sigma = self.n_sigma
         if ratio <= 0.5 * n_sigma:
@@ -386,7 +387,7 @@ class _Slope:
         return (s1 - c * s0) * self._scale
 
 
-class TwinRate:
+class TwinRate(Detector):
     """The slope of the residual (reading - twin) in steady motion, within n_sigma of the
     twin's rate error (``Observation.twin_rate_sigma``, unit/s) and the slope's noise."""
 
@@ -411,7 +412,7 @@ class TwinRate:
 
     def update(self, obs: Observation) -> Verdict:
         rate_sigma = obs.twin_rate_sigma
-        if not math.isfinite(rate_sigma):
+        if math.isinf(rate_sigma) or math.isnan(rate_sigma):  # (two C primitives, compiled)
             if not self._clean:  # every period at rest: reset once
                 self.reset()
             self._since = obs.t
@@ -491,7 +492,7 @@ def chi2_upper_quantile(p: float, nu: float) -> float:
             hi = mid
 
 
-class RoughnessDetector:
+class RoughnessDetector(Detector):
     """More noise than the sensor's own: the variance of the second difference, per block."""
 
     def __init__(self, sigma: float, block: int, false_alarm_prob: float, *,
@@ -535,7 +536,7 @@ class RoughnessDetector:
         total = self._sum = self._sum + d * d
         n = self._n = n + 1
         if n >= self.block:
-            self.last_ratio = total / n / (6.0 * self.sigma**2)
+            self.last_ratio = total / n / (6.0 * self.sigma**2.0)  # (** 2.0: see TwinAgreement)
             self._verdict = FAULT if self.last_ratio > self.threshold else OK
             if self._verdict == FAULT:
                 self.onset = self._start

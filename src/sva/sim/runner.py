@@ -11,8 +11,9 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Final
 
+from sva.config.schema import RAD_TO_DEG
 from sva.profile import Command, Refusal, State
 from sva.sim.actuator import Actuator, Sample
 from sva.sim.report import (
@@ -35,6 +36,9 @@ from sva.sim.scenario import (
 )
 
 S = State
+# Read every period (Final: a compiled build keeps them in C statics, not the module's dict).
+_OPENING: Final = S.S10_OPENING
+_CLOSING: Final = S.S9_CLOSING
 __all__ = ["REPORT_VERSION", "RunResult", "Trace", "run_scenario"]
 
 
@@ -110,6 +114,10 @@ class _CycleDriver:
     def __init__(self, spec: CycleSpec, clock: _Clock, mid_deg: float,
                  refuse: Callable[[float, Command, Refusal], None]) -> None:
         self.spec = spec
+        # The spec's values poll() reads every period, as plain attributes (a compiled build
+        # reads those directly; the scenario's dataclasses stay Python).
+        self._count = spec.count
+        self._open_dwell, self._close_dwell = spec.open_dwell, spec.close_dwell
         self.phase = "wait_open"
         self.next_t = spec.start
         self.done = 0
@@ -125,8 +133,8 @@ class _CycleDriver:
             self._refuse(a.t, cmd, Refusal(refusal))
 
     def poll(self, a: Actuator) -> None:
-        spec = self.spec
-        if spec.count and self.done >= spec.count and self.phase == "wait_open":
+        count = self._count
+        if count and self.done >= count and self.phase == "wait_open":
             return
         st, now, mark = a.state, a.t, self.clock.mark
         if self.phase == "wait_open" and now >= self.next_t - 1e-9:
@@ -135,11 +143,11 @@ class _CycleDriver:
             self._command(a, Command.OPEN)
             self.phase, self._mid = "opening", False
         elif self.phase == "opening":
-            if st != S.S10_OPENING:
-                self.next_t = now + spec.open_dwell
+            if st != _OPENING:
+                self.next_t = now + self._open_dwell
                 self.phase = "wait_close"
                 mark(self.cycle, "end-open", now)
-                mark(self.cycle, "rest-open", now + 0.5 * spec.open_dwell)
+                mark(self.cycle, "rest-open", now + 0.5 * self._open_dwell)
             elif not self._mid and a.world.position >= self.mid_deg:
                 self._mid = True
                 mark(self.cycle, "mid-open", now)
@@ -148,12 +156,12 @@ class _CycleDriver:
             self._command(a, Command.CLOSE)
             self.phase, self._mid = "closing", False
         elif self.phase == "closing":
-            if st != S.S9_CLOSING:
-                self.next_t = now + spec.close_dwell
+            if st != _CLOSING:
+                self.next_t = now + self._close_dwell
                 self.phase = "wait_open"
                 self.done += 1
                 mark(self.cycle, "end-close", now)
-                mark(self.cycle, "rest-close", now + 0.5 * spec.close_dwell)
+                mark(self.cycle, "rest-close", now + 0.5 * self._close_dwell)
             elif not self._mid and a.world.position <= self.mid_deg:
                 self._mid = True
                 mark(self.cycle, "mid-close", now)
@@ -390,7 +398,7 @@ def run_scenario(scenario: Scenario, progress: Callable[[float], None] | None = 
         prev_state = state
         if cur is not None:
             out = world.outputs
-            accumulate(cur, t, state, fw.fsm.since, math.degrees(out.angle), out.stem_torque,
+            accumulate(cur, t, state, fw.fsm.since, out.angle * RAD_TO_DEG, out.stem_torque,
                        fw.twin.angle_deg, fw.published_twin_torque)
         if t >= next_trace - 1e-9:
             trace.add(a.sample if sample is None else sample)

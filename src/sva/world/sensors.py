@@ -112,7 +112,9 @@ class AnalogueSensor(FaultState):
         # The parameters as plain attributes: read() runs for every sensor every period.
         self._lo, self._hi, self.noise_std = params.range_lo, params.range_hi, params.noise_std
         self._span = params.range_hi - params.range_lo
-        self._levels = 2**params.adc_bits - 1
+        # Typed: ``2**bits`` is Any to mypy, and a compiled adc() would do all of its
+        # arithmetic on Python objects.
+        self._levels: int = 2**params.adc_bits - 1
         self._last = params.range_lo
 
     def read(self, true_value: float, t: float) -> float:
@@ -133,7 +135,9 @@ class AnalogueSensor(FaultState):
         signal clipped to the rails and quantised; what :meth:`read` returns without a fault
         (the world samples every sensor at once)."""
         lo = self._lo
-        if not math.isfinite(value):  # a broken transmitter saturates; NaN reads bottom
+        # A broken transmitter saturates; NaN reads bottom. (isinf/isnan, not isfinite: those
+        # two are C primitives of a compiled build, isfinite a call through the module.)
+        if math.isinf(value) or math.isnan(value):
             value = self._hi if value > 0.0 else lo
         span, levels = self._span, self._levels
         code = round((value - lo) / span * levels)

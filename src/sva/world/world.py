@@ -10,12 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 from typing import NamedTuple
 
 import numpy as np
 
-from sva.config.schema import BAR, RPM, ActuatorConfig, PlantParams
+from sva.config.schema import BAR, RAD_TO_DEG, RPM, ActuatorConfig, PlantParams
 from sva.firmware.io import DriveCommand, Readings
 from sva.plant.model import PlantInput, PlantModel, PlantOutputs, PlantState, step
 from sva.profile import FaultKind, SensorId
@@ -53,6 +52,13 @@ class Truth(NamedTuple):
     x: float  # m, piston position
     displaced: float  # m^3, pump displacement integral (|D * omega| dt)
     leaked: float  # m^3, oil leaked inside the pump
+
+
+def _readings(fields: tuple[float, float, float, float, float, float, float, float, float,
+                             float]) -> Readings:
+    """A Readings from its fields in order: the tuple's own constructor, not the NamedTuple's
+    (a Python function: an interpreted call every period, even from compiled code)."""
+    return tuple.__new__(Readings, fields)
 
 
 class World:
@@ -99,7 +105,9 @@ class World:
 
     def exchange(self, drive: DriveCommand, dt: float) -> Readings:
         if drive is not self._drive:
-            self._drive, self._input = drive, PlantInput._make(drive)
+            # (the same five fields in the same order: the tuple's own constructor, not
+            # _make, a Python function)
+            self._drive, self._input = drive, tuple.__new__(PlantInput, drive)
         u = self._input
         m = self.model
         s = self.plant
@@ -125,22 +133,22 @@ class World:
             # No fault anywhere (the common case): the seven draws at once, in the order
             # the sensors are read one by one below.
             z = self._noise.normals(7)
-            return Readings(
-                t, pos_s.adc(math.degrees(out.angle) + pos_s.noise_std * z[0]),
+            return _readings((
+                t, pos_s.adc(out.angle * RAD_TO_DEG + pos_s.noise_std * z[0]),
                 tq_s.adc(out.stem_torque + tq_s.noise_std * z[1]),
                 pa.adc(out.p_a / BAR + pa.noise_std * z[2]),
                 pb.adc(out.p_b / BAR + pb.noise_std * z[3]),
                 ps.adc(out.p_s / BAR + ps.noise_std * z[4]),
                 pc.adc(out.p_comp / BAR + pc.noise_std * z[5]), omega_meas,
-                s.current + current_noise * z[6], self._oil_temperature)
-        pos = pos_s.read(math.degrees(out.angle), t)
+                s.current + current_noise * z[6], self._oil_temperature))
+        pos = pos_s.read(out.angle * RAD_TO_DEG, t)
         tq = tq_s.read(out.stem_torque, t)
-        # Positional (the field order of Readings): cheaper than keywords, every period. The
-        # arguments are evaluated left to right: the noise is drawn in the documented order.
-        return Readings(
+        # The field order of Readings. The arguments are evaluated left to right: the noise is
+        # drawn in the documented order.
+        return _readings((
             t, pos, tq, pa.read(out.p_a / BAR, t), pb.read(out.p_b / BAR, t),
             ps.read(out.p_s / BAR, t), pc.read(out.p_comp / BAR, t), omega_meas,
-            s.current + current_noise * self._noise.normal(), self._oil_temperature)
+            s.current + current_noise * self._noise.normal(), self._oil_temperature))
 
     # ---- the plant changing under the firmware (wear, leaks, a jam: simulation only) -------
     def set_plant(self, params: PlantParams) -> None:
@@ -166,11 +174,11 @@ class World:
     @property
     def position(self) -> float:
         """deg, the valve's true angle at the last sample (:attr:`Truth.position`)."""
-        return math.degrees(self._outputs.angle)
+        return self._outputs.angle * RAD_TO_DEG
 
     def truth(self) -> Truth:
         s, out = self.plant, self._outputs
-        return Truth(t=s.t, position=math.degrees(out.angle), torque=out.stem_torque, x=s.x,
+        return Truth(t=s.t, position=out.angle * RAD_TO_DEG, torque=out.stem_torque, x=s.x,
                      displaced=s.displaced, leaked=s.leaked)
 
     # ---- FaultInjector -------------------------------------------------------------------
