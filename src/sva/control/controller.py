@@ -24,8 +24,9 @@ _OFF: Final = DriveCommand(omega_cmd=0.0, blocking_open=False, solenoid_energise
 # The states as module constants: update() runs every period, and an enum member looked up
 # on its class costs ~75 ns in CPython 3.11 (Final: a compiled build keeps them in C statics,
 # not in the module's dict).
-_STROKES: Final = (S.S9_CLOSING, S.S10_OPENING)
-_RELEASING: Final = (S.S2_INITIALISING, S.S7_ESD, S.S8_SAFE)
+# (sets: a compiled build tests a tuple's members one by one with ==, a set by its hash)
+_STROKES: Final = frozenset({S.S9_CLOSING, S.S10_OPENING})
+_RELEASING: Final = frozenset({S.S2_INITIALISING, S.S7_ESD, S.S8_SAFE})
 _PRELOADING: Final = S.S3_PRELOADING
 _OFF_STATE: Final = S.S1_OFF
 

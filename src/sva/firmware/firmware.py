@@ -46,6 +46,10 @@ _OPENING: Final = S.S10_OPENING
 _CLOSING: Final = S.S9_CLOSING
 _STROKE_STATES: Final = STROKE_STATES
 _REST_STATES: Final = REST_STATES
+# The estimator flags as ints (an IntFlag's | is a Python method: _build_status ors ints).
+_OPEN_FROZEN: Final = int(EstimatorFlags.OPEN_FROZEN)
+_CLOSE_FROZEN: Final = int(EstimatorFlags.CLOSE_FROZEN)
+_FRICTION_FROZEN: Final = int(EstimatorFlags.FRICTION_FROZEN)
 
 #: ``(t, state before, transition)`` after every transition.
 TransitionListener = Callable[[float, State, Transition], None]
@@ -493,26 +497,28 @@ class Firmware:
 def _build_status(fw: Firmware, r: Readings, feedback: float, torque: float,
                   twin_torque: float) -> Status:
     """The Status a period ended with: ``fw`` as the period left it, and what the period
-    computed (built when read: see :attr:`Firmware.status`)."""
+    computed (built when read: see :attr:`Firmware.status`).
+
+    Built positionally, in Status's field order, with the tuple's own constructor: a
+    simulation with a faulty sensor reads it every period, and the NamedTuple's keyword
+    constructor (a Python function of 42 arguments) costs several times more
+    (tests/firmware/test_status_fields.py checks every field against its source)."""
     pos_ch, tq_ch = fw.channels["position"], fw.channels["torque"]
     eo, ec, ef = fw.est_open, fw.est_close, fw.est_friction
     fvar = ef.filter.variance
-    flags = (EstimatorFlags.OPEN_FROZEN if eo.filter.frozen else 0) \
-        | (EstimatorFlags.CLOSE_FROZEN if ec.filter.frozen else 0) \
-        | (EstimatorFlags.FRICTION_FROZEN if ef.filter.frozen else 0)
-    return Status(
-        t=r.t, state=fw.fsm.state, last_refusal=fw.last_refusal,
-        last_command=fw.last_command, target=fw.target,
-        position=feedback, position_source=pos_ch.source, position_sensor=r.position,
-        position_twin=fw.twin.angle_deg,
-        torque=torque, torque_source=tq_ch.source, torque_sensor=r.torque,
-        torque_twin=twin_torque,
-        p_a=r.p_a, p_b=r.p_b, p_spring=r.p_spring, p_comp=r.p_comp,
-        oil_temperature=r.oil_temperature,
-        motor_speed_rpm=r.motor_speed / RPM,
-        motor_current=r.motor_current,
-        eta_open=eo.eta, eta_open_var=eo.variance, eta_close=ec.eta,
-        eta_close_var=ec.variance, coulomb=ef.coulomb, coulomb_var=float(fvar[0]),
-        process_torque=ef.process_torque, process_torque_var=float(fvar[1]),
-        estimator_flags=int(flags), position_flags=pos_ch.flags(),
-        torque_flags=tq_ch.flags(), **fw.wear.status_fields(eo, ec, ef))
+    flags = (_OPEN_FROZEN if eo.filter.frozen else 0) \
+        | (_CLOSE_FROZEN if ec.filter.frozen else 0) \
+        | (_FRICTION_FROZEN if ef.filter.frozen else 0)
+    w = fw.wear.status_fields(eo, ec, ef)
+    return tuple.__new__(Status, (
+        r.t, fw.fsm.state, fw.last_refusal, fw.last_command, fw.target,
+        feedback, pos_ch.source, r.position, fw.twin.angle_deg,
+        torque, tq_ch.source, r.torque, twin_torque,
+        r.p_a, r.p_b, r.p_spring, r.p_comp, r.oil_temperature, r.motor_speed / RPM,
+        r.motor_current,
+        eo.eta, eo.variance, ec.eta, ec.variance, ef.coulomb, float(fvar[0]),
+        ef.process_torque, float(fvar[1]),
+        flags, pos_ch.flags(), tq_ch.flags(),
+        w["seat_torque"], w["seat_torque_var"], w["eta_open_trend"], w["eta_close_trend"],
+        w["coulomb_trend"], w["strokes"], w["wear_flags"], w["open_steps"], w["close_steps"],
+        w["last_open_step"], w["last_close_step"]))

@@ -18,8 +18,9 @@ from sva.firmware.io import Readings
 from sva.profile import State
 
 S = State
-STROKE_STATES = (S.S9_CLOSING, S.S10_OPENING)
-REST_STATES = (S.S4_CLOSED, S.S5_OPEN, S.S6_HOLDING, S.S8_SAFE, S.S11_FAULT)
+# Sets: a compiled build tests a tuple's members one by one with ==, a set by its hash.
+STROKE_STATES: Final = frozenset({S.S9_CLOSING, S.S10_OPENING})
+REST_STATES: Final = frozenset({S.S4_CLOSED, S.S5_OPEN, S.S6_HOLDING, S.S8_SAFE, S.S11_FAULT})
 # rest_events() runs every period at rest: its states as constants (an enum member looked up
 # on its class costs ~75 ns in CPython 3.11).
 # (Final: a compiled build keeps them in C statics, not in the module's dict.)

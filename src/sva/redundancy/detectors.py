@@ -16,9 +16,8 @@ the firmware undoes estimation and anchoring back to).
 
 from __future__ import annotations
 
-from collections import deque
 from enum import IntEnum
-from typing import Final, NamedTuple
+from typing import Any, Final, NamedTuple
 
 
 class Verdict(IntEnum):
@@ -83,42 +82,52 @@ class StuckAtDetector(Detector):
         self.flat_threshold = flat_threshold
         self.min_motion = min_motion
         self.follow_ratio = follow_ratio
-        self._buf: deque[tuple[float, float, float]] = deque()
         self.onset = 0.0
-        self._max: deque[tuple[float, float]] = deque()
-        self._min: deque[tuple[float, float]] = deque()
+        # The window's samples and its monotonic max and min queues: lists whose items before
+        # a head index have left the window (a compiled build indexes and appends to a list
+        # natively; a deque's methods it calls by name). Compacted now and then (_COMPACT).
+        self._buf: list[tuple[float, float, float]] = []
+        self._max: list[tuple[float, float]] = []
+        self._min: list[tuple[float, float]] = []
+        self._buf_head = self._max_head = self._min_head = 0
 
     def reset(self) -> None:
         self._buf.clear()
         self._max.clear()
         self._min.clear()
+        self._buf_head = self._max_head = self._min_head = 0
 
     def update(self, obs: Observation) -> Verdict:
         t, value, reference = obs.t, obs.value, obs.reference
         buf = self._buf
         buf.append((t, value, reference))
-        # Monotonic deques give the window's max and min in O(1) amortised.
+        # Monotonic queues give the window's max and min in O(1) amortised.
         hi, lo = self._max, self._min
+        hi_head, lo_head = self._max_head, self._min_head
         item = (t, value)  # one tuple for both (immutable)
-        while hi and hi[-1][1] <= value:
+        while len(hi) > hi_head and hi[-1][1] <= value:
             hi.pop()
         hi.append(item)
-        while lo and lo[-1][1] >= value:
+        while len(lo) > lo_head and lo[-1][1] >= value:
             lo.pop()
         lo.append(item)
         window = self.window
         horizon = t - window - 1e-9
-        while buf[0][0] < horizon:
-            buf.popleft()
-        while hi[0][0] < horizon:
-            hi.popleft()
-        while lo[0][0] < horizon:
-            lo.popleft()
-        first = buf[0]  # the window's oldest sample (the newest is this one)
+        head = self._buf_head
+        while buf[head][0] < horizon:  # (the newest item, this one, is inside)
+            head += 1
+        while hi[hi_head][0] < horizon:
+            hi_head += 1
+        while lo[lo_head][0] < horizon:
+            lo_head += 1
+        first = buf[head]  # the window's oldest sample (the newest is this one)
+        self._buf_head = _compact(buf, head)
+        self._max_head = _compact(hi, hi_head)
+        self._min_head = _compact(lo, lo_head)
         if t - first[0] < window - 1e-9:
             return UNKNOWN  # window not full yet
         self.onset = first[0]
-        if hi[0][1] - lo[0][1] <= self.flat_threshold:  # the window's spread
+        if hi[self._max_head][1] - lo[self._min_head][1] <= self.flat_threshold:  # the spread
             return FAULT
         if self.min_motion > 0.0:
             ref_motion = abs(reference - first[2])
@@ -126,6 +135,19 @@ class StuckAtDetector(Detector):
                 moved = abs(value - first[1])
                 return FAULT if moved < self.follow_ratio * ref_motion else OK
         return OK
+
+
+#: A queue's items that have left the window are dropped once there are this many and at
+#: least as many as there are live ones (amortised O(1) per sample, bounded memory).
+_COMPACT: Final = 64
+
+
+def _compact(items: list[Any], head: int) -> int:
+    """Drop ``items[:head]`` (left the window) when enough have gathered; the new head."""
+    if head < _COMPACT or 2 * head < len(items):
+        return head
+    del items[:head]
+    return 0
 
 
 class OutOfRangeDetector(Detector):

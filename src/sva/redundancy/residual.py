@@ -40,7 +40,6 @@ from __future__ import annotations
 import functools
 import heapq
 import math
-from collections import deque
 from collections.abc import Callable
 
 from sva.redundancy.detectors import FAULT, IDLE, OK, UNKNOWN, Detector, Observation, Verdict
@@ -290,7 +289,10 @@ class TwinAgreement(Detector):
         #: After an offset fault of size b the sensor can only be vouched for by a twin that
         #: would still see it: twin_sigma <= b / vouch_sigmas (inf: no such fault).
         self.vouch_limit = math.inf
-        self._r: deque[float] = deque(maxlen=window)
+        # The window's residuals: a ring (_pos: the next to overwrite, the oldest once full),
+        # a list, which a compiled build indexes natively (a deque's methods it calls by name).
+        self._r: list[float] = []
+        self._pos = 0
         self._sum = 0.0
         self._small_since = 0.0
         self._last_sigma = math.inf
@@ -299,6 +301,7 @@ class TwinAgreement(Detector):
 
     def reset(self) -> None:
         self._r.clear()
+        self._pos = 0
         self._sum = 0.0
 
     def forget(self) -> None:
@@ -321,16 +324,21 @@ class TwinAgreement(Detector):
         buf, window = self._r, self.window
         total = self._sum
         n = len(buf)
+        pos = self._pos
         if n == window:
-            total -= buf[0]
-        buf.append(r)
+            total -= buf[pos]  # the oldest
+            buf[pos] = r
+        else:
+            buf.append(r)
+        self._pos = pos + 1 if pos + 1 < window else 0
         total += r
         self._sum = total
         if n + 1 < window:
             return UNKNOWN
         mean = total / window
-        # (** 2.0: the same pow() as ** 2, a C call in a compiled build, not a generic power)
-        allowed = math.sqrt(twin_sigma**2.0 + self.sigma**2.0 / window)
+        # (math.pow: the same C pow() as ** 2, and a C call in a compiled build, where ** of
+        # a float is a generic power on Python objects)
+        allowed = math.sqrt(math.pow(twin_sigma, 2.0) + math.pow(self.sigma, 2.0) / window)
         ratio = self.last_ratio = abs(mean) / allowed
         n_sigma = self.n_sigma
         if ratio <= 0.5 * n_sigma:
@@ -359,11 +367,13 @@ class _Slope:
         self._scale = 1.0 / (dt * n * (n * n - 1) / 12.0)
         #: Std of the slope (per unit noise std) for white noise: 1 / sqrt(dt^2 sum((i-c)^2)).
         self.noise_gain = math.sqrt(12.0 / (n * (n * n - 1))) / dt
-        self._r: deque[float] = deque(maxlen=n)
+        self._r: list[float] = []  # a ring, as TwinAgreement's
+        self._pos = 0
         self.reset()
 
     def reset(self) -> None:
         self._r.clear()
+        self._pos = 0
         self._i = -1
         self._s0 = self._s1 = 0.0
 
@@ -373,11 +383,15 @@ class _Slope:
         buf, n = self._r, self.n
         s0, s1 = self._s0, self._s1
         full = len(buf) == n
+        pos = self._pos
         if full:
-            old = buf[0]
+            old = buf[pos]  # the oldest
             s0 -= old
             s1 -= (i - n) * old
-        buf.append(r)
+            buf[pos] = r
+        else:
+            buf.append(r)
+        self._pos = pos + 1 if pos + 1 < n else 0
         s0 += r
         s1 += i * r
         self._s0, self._s1 = s0, s1
@@ -507,7 +521,10 @@ class RoughnessDetector(Detector):
         self.block = block
         nu = block / _MA2_INFLATION
         self.threshold = chi2_upper_quantile(false_alarm_prob, nu) / nu
-        self._x: deque[float] = deque(maxlen=3)
+        # The last three values, oldest first, and how many of them there are yet (plain
+        # attributes: a compiled build reads them natively, a deque by calls).
+        self._x0 = self._x1 = self._x2 = 0.0
+        self._seen = 0
         self._sum = 0.0
         self._n = 0
         self._start = 0.0
@@ -516,27 +533,31 @@ class RoughnessDetector(Detector):
         self.last_ratio = 0.0
 
     def reset(self) -> None:
-        self._x.clear()
+        self._seen = 0
         self._sum = 0.0
         self._n = 0
-        self._verdict = Verdict.UNKNOWN
+        self._verdict = UNKNOWN
 
     def update(self, obs: Observation) -> Verdict:
         if not obs.steady:
             self.reset()
             return IDLE
-        x = self._x
-        x.append(obs.value - obs.twin if self.on_residual else obs.value)
-        if len(x) < 3:
-            return self._verdict
-        d = x[2] - 2.0 * x[1] + x[0]
+        x0, x1 = self._x1, self._x2
+        x2 = obs.value - obs.twin if self.on_residual else obs.value
+        self._x0, self._x1, self._x2 = x0, x1, x2
+        if self._seen < 3:
+            self._seen += 1
+            if self._seen < 3:
+                return self._verdict
+        d = x2 - 2.0 * x1 + x0
         n = self._n
         if n == 0:
             self._start = obs.t
         total = self._sum = self._sum + d * d
         n = self._n = n + 1
         if n >= self.block:
-            self.last_ratio = total / n / (6.0 * self.sigma**2.0)  # (** 2.0: see TwinAgreement)
+            # (math.pow: see TwinAgreement.update)
+            self.last_ratio = total / n / (6.0 * math.pow(self.sigma, 2.0))
             self._verdict = FAULT if self.last_ratio > self.threshold else OK
             if self._verdict == FAULT:
                 self.onset = self._start

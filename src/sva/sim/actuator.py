@@ -129,7 +129,8 @@ class Actuator:
 
     @property
     def sample(self) -> Sample:
-        return Sample(self.status, self.world.truth())
+        # (the tuple's own constructor: the NamedTuple's is a Python function)
+        return tuple.__new__(Sample, (self.status, self.world.truth()))
 
     # ---- what a test bench asks ------------------------------------------------------------
     @property

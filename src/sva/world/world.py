@@ -178,8 +178,10 @@ class World:
 
     def truth(self) -> Truth:
         s, out = self.plant, self._outputs
-        return Truth(t=s.t, position=out.angle * RAD_TO_DEG, torque=out.stem_torque, x=s.x,
-                     displaced=s.displaced, leaked=s.leaked)
+        # (t, position, torque, x, displaced, leaked): the tuple's own constructor, every
+        # period a simulation samples (the NamedTuple's is a Python function)
+        return tuple.__new__(Truth, (s.t, out.angle * RAD_TO_DEG, out.stem_torque, s.x,
+                                     s.displaced, s.leaked))
 
     # ---- FaultInjector -------------------------------------------------------------------
     def inject_fault(self, sensor: SensorId | str, kind: FaultKind | int,
