@@ -140,11 +140,21 @@ class AnalogueSensor(FaultState):
         if math.isinf(value) or math.isnan(value):
             value = self._hi if value > 0.0 else lo
         span, levels = self._span, self._levels
-        code = round((value - lo) / span * levels)
-        if code < 0:
-            code = 0
-        elif code > levels:
-            code = levels
+        q = (value - lo) / span * levels
+        if 0.0 < q < levels:
+            # round(q) inside the range (the usual case), written out: in a compiled build
+            # round() is a call through the builtins module. Exact: the fraction of
+            # 0 < q < 2**24 is exact, and ties go to the even code as round()'s do.
+            code = int(q)
+            frac = q - code
+            if frac > 0.5 or (frac == 0.5 and code & 1):
+                code += 1
+        else:
+            code = round(q)
+            if code < 0:
+                code = 0
+            elif code > levels:
+                code = levels
         reading = lo + code * span / levels
         self._last = reading
         return reading
