@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from sva.config.schema import BAR, DEG_TO_RAD, RPM, PlantParams
+from sva.config.schema import BAR, DEG_TO_RAD, RPM, LoadParams, PlantParams
 from sva.plant import friction
 from sva.plant.kinematics import Kinematics
 
@@ -115,25 +115,35 @@ class PlantModel:
         self.orifice_dp_tr = fs.orifice_transition_bar * BAR
         self.g_vent = fs.vent_conductance
         self.preloaded_pressure = p.preloaded_pressure
-        self.load = p.load
-        # The load's numbers step() reads, as plain attributes (a compiled build reads those
-        # directly; the configuration's dataclasses stay Python): what sva.plant.load computes
-        # from them, the same operations on the same values.
-        self.coulomb = p.load.coulomb
-        self.seat_factor = p.load.seat_factor
-        self.seat_torque = p.load.coulomb * p.load.seat_factor
-        self.seat_width = p.load.seat_width_deg * DEG_TO_RAD  # (math.radians, exactly)
-        self.proc_torque = p.load.process_torque
-        self.load_viscous = p.load.viscous
+        self.load = p.load  # (and its numbers, see the setter)
         self.valve_inertia = p.kinematics.valve_inertia
-        self.breakaway_ratio = p.load.breakaway_ratio
-        self.dwell_time_constant = p.load.dwell_time_constant
         #: exp(-dt / tau) of the motor's speed loop, per step length.
         self.decays: dict[float, float] = {}
         # The last step length's decay, kept out of the dict: every step has the same length.
         self.decay_dt = math.nan
         self.decay = 1.0
         self._held: tuple[float, float, float, tuple[float, float, float]] | None = None
+
+    @property
+    def load(self) -> LoadParams:
+        return self._load
+
+    @load.setter
+    def load(self, load: LoadParams) -> None:
+        # The load's numbers step() reads, as plain attributes (a compiled build reads those
+        # directly; the configuration's dataclasses stay Python): what sva.plant.load computes
+        # from them, the same operations on the same values. Set with the load, so that a
+        # model given another load (a test jamming the valve) steps with it.
+        self._load = load
+        self.coulomb = load.coulomb
+        self.seat_factor = load.seat_factor
+        self.seat_torque = load.coulomb * load.seat_factor
+        self.seat_width = load.seat_width_deg * DEG_TO_RAD  # (math.radians, exactly)
+        self.proc_torque = load.process_torque
+        self.load_viscous = load.viscous
+        self.breakaway_ratio = load.breakaway_ratio
+        self.dwell_time_constant = load.dwell_time_constant
+        self._held = None  # (its memo holds the old load's friction)
 
     def running_friction(self, theta: float) -> float:
         """:func:`sva.plant.load.running_friction` of this model's load (the same number)."""
