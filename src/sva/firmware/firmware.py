@@ -86,13 +86,28 @@ def with_settings(config: ActuatorConfig, changes: dict[str, float], creep_desig
     return dataclasses.replace(config, controller=ctl, detector=det)
 
 
+class _Values:
+    """The configuration's values the firmware reads every period, as plain attributes (a
+    compiled build reads those directly; the configuration's dataclasses stay Python): made
+    at the start and after every live settings change."""
+
+    def __init__(self, cfg: ActuatorConfig) -> None:
+        e = cfg.estimator
+        self.rest_settle = cfg.detector.rest_settle_time
+        self.stroke_timeout = cfg.controller.stroke_timeout
+        self.observe_seats = e.observe_seats
+        self.settle_time = e.settle_time
+        self.min_speed = e.min_speed_rpm * RPM
+        self.steady_min, self.steady_max = e.steady_min_deg, e.steady_max_deg
+
+
 class Firmware:
     """The controller: redundancy channels, twin, estimators, state machine, position control."""
 
     def __init__(self, config: ActuatorConfig | None = None) -> None:
         cfg = config or ActuatorConfig()
         self.config = cfg
-        self._read_config()
+        self._values = _Values(cfg)
         self.dt = cfg.controller.period
         self.twin = DigitalTwin(cfg.plant, cfg.twin)
         self.controller = PositionController(cfg.controller)
@@ -125,19 +140,6 @@ class Firmware:
                            (self.est_open, self.est_close, self.est_friction),
                            self._push_parameters)
         self.uncertainty = self.trust.uncertainty
-
-    def _read_config(self) -> None:
-        """The configuration's values read every period, as plain attributes (a compiled
-        build reads those directly; the configuration's dataclasses stay Python): at the
-        start and after every live settings change."""
-        cfg = self.config
-        e = cfg.estimator
-        self._rest_settle = cfg.detector.rest_settle_time
-        self._stroke_timeout = cfg.controller.stroke_timeout
-        self._observe_seats = e.observe_seats
-        self._settle_time = e.settle_time
-        self._min_speed = e.min_speed_rpm * RPM
-        self._steady_min, self._steady_max = e.steady_min_deg, e.steady_max_deg
 
     # ---- boot and step -------------------------------------------------------------------------
     def boot(self, readings: Readings) -> Status:
@@ -279,7 +281,7 @@ class Firmware:
         config = with_settings(self.config, changes, self._creep_design)
         self._freeze_status()
         self.config = config
-        self._read_config()
+        self._values = _Values(config)
         ctl, det = self.config.controller, self.config.detector
         self.supervisor.config = self.config
         self.controller.params = ctl
@@ -311,7 +313,7 @@ class Firmware:
         twin_deg = twin_out.angle * RAD_TO_DEG
         self.trust.track()
         state = self.fsm.state
-        at_rest = state in _REST_STATES and t - self.fsm.since >= self._rest_settle
+        at_rest = state in _REST_STATES and t - self.fsm.since >= self._values.rest_settle
         feedback, torque = self.trust.update(r, dt, twin_deg, twin_out.torque, at_rest)
         self._estimate(state, r, twin_deg)
         self.trust.anchor_at_rest(r, at_rest)
@@ -349,14 +351,15 @@ class Firmware:
         if stroking:
             # The twin models the seats: their zones are observed too (the seat friction), with
             # the seat term at the vouched sensor's angle (an untrained twin lags by degrees).
+            v = self._values
             seat = 0.0
-            if self._observe_seats:
+            if v.observe_seats:
                 seat = twin.seat_proximity(r.position * DEG_TO_RAD if pos_ok else None)
             # Steady motion (the load's torque is what the load module describes), away from
             # the seats or in a seat zone the twin models.
-            steady = (t - self._motion_start >= self._settle_time
-                      and abs(r.motor_speed) >= self._min_speed
-                      and (self._steady_min <= twin_deg <= self._steady_max or seat > 0.0))
+            steady = (t - self._motion_start >= v.settle_time
+                      and abs(r.motor_speed) >= v.min_speed
+                      and (v.steady_min <= twin_deg <= v.steady_max or seat > 0.0))
             direction = 1.0 if twin.speed > 0.0 else -1.0 if twin.speed < 0.0 else 0.0
             self.est_friction.sample(t, r.torque, direction, twin.viscous * twin.speed, tq_ok,
                                      steady, proximity=seat)
@@ -406,7 +409,7 @@ class Firmware:
                 events = (sup.end_event(state, self.target),)
             elif stalled:
                 events = (self._on_stall(state, t, feedback),)
-            elif t - self.fsm.since >= self._stroke_timeout:
+            elif t - self.fsm.since >= self._values.stroke_timeout:
                 events = (Event.STROKE_FAULT,)
         else:
             events = sup.rest_events(state, t - self.fsm.since, feedback, r)
