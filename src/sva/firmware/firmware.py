@@ -20,11 +20,10 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from collections.abc import Callable, Sequence
+from typing import Any, Final, NamedTuple
 
-from sva.config.schema import BAR, RPM, ActuatorConfig
+from sva.config.schema import BAR, DEG_TO_RAD, RAD_TO_DEG, RPM, ActuatorConfig
 from sva.control.controller import PositionController
 from sva.control.fsm import Event, GuardContext, StateMachine, Transition
 from sva.firmware.io import DriveCommand, Readings
@@ -41,8 +40,16 @@ from sva.twin.wear import WearMonitor
 log = logging.getLogger(__name__)
 
 S = State
-# Read every period: module constants (an enum member looked up on its class costs ~75 ns).
-_OPENING, _CLOSING = S.S10_OPENING, S.S9_CLOSING
+# Read every period: module constants (an enum member looked up on its class costs ~75 ns;
+# Final: a compiled build keeps them in C statics, not in the module's dict).
+_OPENING: Final = S.S10_OPENING
+_CLOSING: Final = S.S9_CLOSING
+_STROKE_STATES: Final = STROKE_STATES
+_REST_STATES: Final = REST_STATES
+# The estimator flags as ints (an IntFlag's | is a Python method: _build_status ors ints).
+_OPEN_FROZEN: Final = int(EstimatorFlags.OPEN_FROZEN)
+_CLOSE_FROZEN: Final = int(EstimatorFlags.CLOSE_FROZEN)
+_FRICTION_FROZEN: Final = int(EstimatorFlags.FRICTION_FROZEN)
 
 #: ``(t, state before, transition)`` after every transition.
 TransitionListener = Callable[[float, State, Transition], None]
@@ -79,12 +86,28 @@ def with_settings(config: ActuatorConfig, changes: dict[str, float], creep_desig
     return dataclasses.replace(config, controller=ctl, detector=det)
 
 
+class _Values:
+    """The configuration's values the firmware reads every period, as plain attributes (a
+    compiled build reads those directly; the configuration's dataclasses stay Python): made
+    at the start and after every live settings change."""
+
+    def __init__(self, cfg: ActuatorConfig) -> None:
+        e = cfg.estimator
+        self.rest_settle = cfg.detector.rest_settle_time
+        self.stroke_timeout = cfg.controller.stroke_timeout
+        self.observe_seats = e.observe_seats
+        self.settle_time = e.settle_time
+        self.min_speed = e.min_speed_rpm * RPM
+        self.steady_min, self.steady_max = e.steady_min_deg, e.steady_max_deg
+
+
 class Firmware:
     """The controller: redundancy channels, twin, estimators, state machine, position control."""
 
     def __init__(self, config: ActuatorConfig | None = None) -> None:
         cfg = config or ActuatorConfig()
         self.config = cfg
+        self._values = _Values(cfg)
         self.dt = cfg.controller.period
         self.twin = DigitalTwin(cfg.plant, cfg.twin)
         self.controller = PositionController(cfg.controller)
@@ -258,6 +281,7 @@ class Firmware:
         config = with_settings(self.config, changes, self._creep_design)
         self._freeze_status()
         self.config = config
+        self._values = _Values(config)
         ctl, det = self.config.controller, self.config.detector
         self.supervisor.config = self.config
         self.controller.params = ctl
@@ -286,11 +310,10 @@ class Firmware:
         if anchor:
             twin.anchor(r.position)
             self.uncertainty.anchor(self.trust.sigma_position)
-        twin_deg = math.degrees(twin_out.angle)
+        twin_deg = twin_out.angle * RAD_TO_DEG
         self.trust.track()
         state = self.fsm.state
-        at_rest = state in REST_STATES and \
-            t - self.fsm.since >= self.config.detector.rest_settle_time
+        at_rest = state in _REST_STATES and t - self.fsm.since >= self._values.rest_settle
         feedback, torque = self.trust.update(r, dt, twin_deg, twin_out.torque, at_rest)
         self._estimate(state, r, twin_deg)
         self.trust.anchor_at_rest(r, at_rest)
@@ -322,20 +345,21 @@ class Firmware:
                                   twin.absorbed, twin.leak_time)
         # Frozen = estimation suspended because its sensor is not healthy (0x2200 sub 9).
         # (at rest: frozen while a detector objects, not while the rest reference is built)
-        pos_usable = pos_ok if state in STROKE_STATES else self.channels["position"].ok_now
+        stroking = state in _STROKE_STATES
+        pos_usable = pos_ok if stroking else self.channels["position"].ok_now
         self.est_open.filter.frozen = self.est_close.filter.frozen = not pos_usable
-        if state in STROKE_STATES:
-            e = self.config.estimator
+        if stroking:
             # The twin models the seats: their zones are observed too (the seat friction), with
             # the seat term at the vouched sensor's angle (an untrained twin lags by degrees).
+            v = self._values
             seat = 0.0
-            if e.observe_seats:
-                seat = twin.seat_proximity(math.radians(r.position) if pos_ok else None)
+            if v.observe_seats:
+                seat = twin.seat_proximity(r.position * DEG_TO_RAD if pos_ok else None)
             # Steady motion (the load's torque is what the load module describes), away from
             # the seats or in a seat zone the twin models.
-            steady = (t - self._motion_start >= e.settle_time
-                      and abs(r.motor_speed) >= e.min_speed_rpm * RPM
-                      and (e.steady_min_deg <= twin_deg <= e.steady_max_deg or seat > 0.0))
+            steady = (t - self._motion_start >= v.settle_time
+                      and abs(r.motor_speed) >= v.min_speed
+                      and (v.steady_min <= twin_deg <= v.steady_max or seat > 0.0))
             direction = 1.0 if twin.speed > 0.0 else -1.0 if twin.speed < 0.0 else 0.0
             self.est_friction.sample(t, r.torque, direction, twin.viscous * twin.speed, tq_ok,
                                      steady, proximity=seat)
@@ -378,15 +402,15 @@ class Firmware:
         sup = self.supervisor
         state = self.fsm.state
         t = r.t
-        events: list[Event] = []
-        if state in STROKE_STATES:
+        events: Sequence[Event] = ()
+        if state in _STROKE_STATES:
             stalled = sup.stalled(t, r)  # every period: it times the stall
             if reached:
-                events.append(sup.end_event(state, self.target))
+                events = (sup.end_event(state, self.target),)
             elif stalled:
-                events.append(self._on_stall(state, t, feedback))
-            elif t - self.fsm.since >= self.config.controller.stroke_timeout:
-                events.append(Event.STROKE_FAULT)
+                events = (self._on_stall(state, t, feedback),)
+            elif t - self.fsm.since >= self._values.stroke_timeout:
+                events = (Event.STROKE_FAULT,)
         else:
             events = sup.rest_events(state, t - self.fsm.since, feedback, r)
         if not events:
@@ -416,7 +440,7 @@ class Firmware:
 
     # ---- transitions and strokes -----------------------------------------------------------
     def _piston(self, deg: float) -> float:
-        return self.twin.kin.position(math.radians(deg))
+        return self.twin.kin.position(deg * DEG_TO_RAD)
 
     def _push_parameters(self) -> None:
         tw = self.twin
@@ -476,26 +500,28 @@ class Firmware:
 def _build_status(fw: Firmware, r: Readings, feedback: float, torque: float,
                   twin_torque: float) -> Status:
     """The Status a period ended with: ``fw`` as the period left it, and what the period
-    computed (built when read: see :attr:`Firmware.status`)."""
+    computed (built when read: see :attr:`Firmware.status`).
+
+    Built positionally, in Status's field order, with the tuple's own constructor: a
+    simulation with a faulty sensor reads it every period, and the NamedTuple's keyword
+    constructor (a Python function of 42 arguments) costs several times more
+    (tests/firmware/test_status_fields.py checks every field against its source)."""
     pos_ch, tq_ch = fw.channels["position"], fw.channels["torque"]
     eo, ec, ef = fw.est_open, fw.est_close, fw.est_friction
     fvar = ef.filter.variance
-    flags = (EstimatorFlags.OPEN_FROZEN if eo.filter.frozen else 0) \
-        | (EstimatorFlags.CLOSE_FROZEN if ec.filter.frozen else 0) \
-        | (EstimatorFlags.FRICTION_FROZEN if ef.filter.frozen else 0)
-    return Status(
-        t=r.t, state=fw.fsm.state, last_refusal=fw.last_refusal,
-        last_command=fw.last_command, target=fw.target,
-        position=feedback, position_source=pos_ch.source, position_sensor=r.position,
-        position_twin=fw.twin.angle_deg,
-        torque=torque, torque_source=tq_ch.source, torque_sensor=r.torque,
-        torque_twin=twin_torque,
-        p_a=r.p_a, p_b=r.p_b, p_spring=r.p_spring, p_comp=r.p_comp,
-        oil_temperature=r.oil_temperature,
-        motor_speed_rpm=r.motor_speed / RPM,
-        motor_current=r.motor_current,
-        eta_open=eo.eta, eta_open_var=eo.variance, eta_close=ec.eta,
-        eta_close_var=ec.variance, coulomb=ef.coulomb, coulomb_var=float(fvar[0]),
-        process_torque=ef.process_torque, process_torque_var=float(fvar[1]),
-        estimator_flags=int(flags), position_flags=pos_ch.flags(),
-        torque_flags=tq_ch.flags(), **fw.wear.status_fields(eo, ec, ef))
+    flags = (_OPEN_FROZEN if eo.filter.frozen else 0) \
+        | (_CLOSE_FROZEN if ec.filter.frozen else 0) \
+        | (_FRICTION_FROZEN if ef.filter.frozen else 0)
+    w = fw.wear.status_fields(eo, ec, ef)
+    return tuple.__new__(Status, (
+        r.t, fw.fsm.state, fw.last_refusal, fw.last_command, fw.target,
+        feedback, pos_ch.source, r.position, fw.twin.angle_deg,
+        torque, tq_ch.source, r.torque, twin_torque,
+        r.p_a, r.p_b, r.p_spring, r.p_comp, r.oil_temperature, r.motor_speed / RPM,
+        r.motor_current,
+        eo.eta, eo.variance, ec.eta, ec.variance, ef.coulomb, float(fvar[0]),
+        ef.process_torque, float(fvar[1]),
+        flags, pos_ch.flags(), tq_ch.flags(),
+        w["seat_torque"], w["seat_torque_var"], w["eta_open_trend"], w["eta_close_trend"],
+        w["coulomb_trend"], w["strokes"], w["wear_flags"], w["open_steps"], w["close_steps"],
+        w["last_open_step"], w["last_close_step"]))
