@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import errno
 import os
+import threading
 from typing import Any
 
 import can
@@ -85,3 +86,28 @@ def test_svanode_enters_the_policy_before_the_bus_starts_its_threads(
     monkeypatch.setattr(svanode, "_open_bus", bus)
     assert svanode.main(["--realtime", "15", "-q"]) == 1
     assert order == [(0, os.SCHED_FIFO, 15), "bus"]
+
+
+def test_another_refusal_names_the_option(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(os, "sched_setscheduler",
+                        _recorder([], OSError(errno.EINVAL, "Invalid argument")))
+    with pytest.raises(OSError) as info:
+        enter_realtime(5)
+    assert info.value.errno == errno.EINVAL
+    assert info.value.strerror == "--realtime 5: Invalid argument"
+
+
+def test_threads_started_before_are_named_in_a_warning(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    monkeypatch.setattr(os, "sched_setscheduler", _recorder([]))
+    stop = threading.Event()
+    early = threading.Thread(target=stop.wait, daemon=True)
+    early.start()
+    try:
+        with caplog.at_level("WARNING", logger="sva.cli.common"):
+            enter_realtime(5)
+    finally:
+        stop.set()
+        early.join(timeout=5)
+    assert any("already running keep the ordinary policy" in r.getMessage()
+               for r in caplog.records)

@@ -117,7 +117,7 @@ def test_a_moved_cob_id_is_routed_to_its_node_and_the_old_one_no_more(
     assert field_rig.field.unrouted_frames == 1
 
 
-def test_a_stopped_set_routes_nothing_and_leaves_no_hook(
+def test_a_stopped_set_routes_nothing_leaves_no_hook_and_routes_again_when_restarted(
         bus_factory: Callable[[], can.BusABC]) -> None:
     clock = FakeClock()
     field = NodeSet(bus_factory(), clock=clock)
@@ -128,6 +128,11 @@ def test_a_stopped_set_routes_nothing_and_leaves_no_hook(
     field.stop()
     assert field._routes == {}
     assert all(n.device.listener.on_change is None for n in field)
+    field.start(thread=False)  # a set started again routes again
+    try:
+        assert field._routes[0x600 + 0x22] == (field.node(0x22),)
+    finally:
+        field.stop()
 
 
 def test_nmt_broadcast_reaches_every_node_and_addressed_nmt_one(field_rig: FieldRig) -> None:

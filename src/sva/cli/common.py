@@ -25,6 +25,7 @@ import functools
 import logging
 import os
 import sys
+import threading
 from collections.abc import Sequence
 from typing import Any, Protocol
 
@@ -359,11 +360,18 @@ def enter_realtime(priority: int) -> None:
     if setter is None:
         raise OSError(errno.ENOSYS, "--realtime needs Linux's sched_setscheduler, which this "
                       "system does not have")
+    log = logging.getLogger(__name__)
+    if threading.active_count() > 1:  # started before: they keep the ordinary policy
+        log.warning("--realtime: %d thread(s) already running keep the ordinary policy",
+                    threading.active_count() - 1)
     try:
         setter(0, os.SCHED_FIFO, os.sched_param(priority))
     except PermissionError as exc:
         raise PermissionError(
             errno.EPERM, f"--realtime {priority}: not permitted ({exc.strerror}); it needs "
             "root, CAP_SYS_NICE (docker run --cap-add SYS_NICE) or an RLIMIT_RTPRIO of at "
-            f"least {priority} (ulimit -r)") from None
-    logging.getLogger(__name__).info("real-time: SCHED_FIFO priority %d", priority)
+            f"least {priority} (ulimit -r), and a cgroup with real-time runtime where the "
+            "kernel schedules real-time by group") from None
+    except OSError as exc:
+        raise OSError(exc.errno, f"--realtime {priority}: {exc.strerror}") from None
+    log.info("real-time: SCHED_FIFO priority %d", priority)

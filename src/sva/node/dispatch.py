@@ -98,6 +98,13 @@ class FrameDispatcher(can.Listener):
             self._remote = {}
             self._changed()
 
+    def watch(self, hook: Callable[[frozenset[int]], None]) -> None:
+        """Make ``hook`` the :attr:`on_change` and call it once with the table as it is, under
+        the subscription lock: no change on another thread slips in between the two."""
+        with self._subscriptions:
+            self.on_change = hook
+            hook(self.can_ids)
+
     @property
     def data_ids(self) -> frozenset[int]:
         """The CAN-IDs a handler takes data frames on (for one receiver that routes the
@@ -271,8 +278,7 @@ class ReceiveFilters:
 
     def attach(self) -> None:
         self._saved = self.bus.filters
-        self._dispatcher.on_change = self._follow
-        self._follow(self._dispatcher.can_ids)
+        self._dispatcher.watch(self._follow)
 
     def detach(self) -> None:
         self._dispatcher.on_change = None

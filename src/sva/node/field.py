@@ -345,9 +345,7 @@ class NodeSet:
     # -- routes --------------------------------------------------------------------------
     def _watch(self, node: ActuatorNode) -> None:
         """Follow ``node``'s subscription table from now on (routes; filters while set)."""
-        listener = node.device.listener
-        listener.on_change = functools.partial(self._table_changed, node)
-        self._table_changed(node, listener.can_ids)
+        node.device.listener.watch(functools.partial(self._table_changed, node))
 
     def _unwatch(self) -> None:
         for node in self._nodes:
