@@ -32,6 +32,16 @@ def running_friction(coulomb: float, seat_torque: float, proximity: float) -> fl
     return coulomb + seat_torque * proximity
 
 
+def load_running_friction(theta: float, coulomb: float, seat_factor: float,
+                          seat_width: float) -> float:
+    """Running friction magnitude of a valve load at ``theta``, Nm: ``coulomb`` away from the
+    seats, plus ``seat_factor * coulomb`` times the seat proximity within ``seat_width`` rad of
+    a seat (the plant's law; :mod:`sva.plant.load` and the plant model both evaluate it)."""
+    if seat_factor == 0.0:  # no seat term: no proximity to compute
+        return coulomb
+    return running_friction(coulomb, coulomb * seat_factor, seat_proximity(theta, seat_width))
+
+
 def breakaway_friction(running: float, breakaway_ratio: float, rest_time: float,
                        dwell_time_constant: float) -> float:
     """Static friction magnitude after ``rest_time`` s at rest, Nm.

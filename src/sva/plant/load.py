@@ -21,11 +21,8 @@ __all__ = ["breakaway_friction", "running_friction", "seat_proximity", "steady_t
 
 def running_friction(theta: float, load: LoadParams) -> float:
     """Coulomb (running) friction torque magnitude at angle theta, Nm."""
-    if load.seat_factor == 0.0:
-        return load.coulomb
-    return friction.running_friction(
-        load.coulomb, load.coulomb * load.seat_factor,
-        seat_proximity(theta, math.radians(load.seat_width_deg)))
+    return friction.load_running_friction(theta, load.coulomb, load.seat_factor,
+                                          math.radians(load.seat_width_deg))
 
 
 def breakaway_friction(theta: float, rest_time: float, load: LoadParams) -> float:

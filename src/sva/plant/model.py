@@ -137,7 +137,6 @@ class PlantModel:
         self._load = load
         self.coulomb = load.coulomb
         self.seat_factor = load.seat_factor
-        self.seat_torque = load.coulomb * load.seat_factor
         self.seat_width = load.seat_width_deg * DEG_TO_RAD  # (math.radians, exactly)
         self.proc_torque = load.process_torque
         self.load_viscous = load.viscous
@@ -146,11 +145,9 @@ class PlantModel:
         self._held = None  # (its memo holds the old load's friction)
 
     def running_friction(self, theta: float) -> float:
-        """:func:`sva.plant.load.running_friction` of this model's load (the same number)."""
-        if self.seat_factor == 0.0:
-            return self.coulomb
-        return friction.running_friction(self.coulomb, self.seat_torque,
-                                         friction.seat_proximity(theta, self.seat_width))
+        """:func:`sva.plant.load.running_friction` of this model's load (the same law)."""
+        return friction.load_running_friction(theta, self.coulomb, self.seat_factor,
+                                              self.seat_width)
 
     def breakaway_friction(self, theta: float, rest_time: float) -> float:
         """:func:`sva.plant.load.breakaway_friction` of this model's load (the same number)."""
