@@ -152,6 +152,7 @@ class NodeSet:
         self._clock = clock
         self.max_lag = max_lag
         self._nodes: tuple[ActuatorNode, ...] = ()
+        self._order: dict[ActuatorNode, int] = {}  # each node's place in the set (routes)
         self._router = _Router(self)
         self._notifier: can.Notifier | None = None
         self._stop = threading.Event()
@@ -211,6 +212,7 @@ class NodeSet:
             if abs(other.period - node.period) > 1e-12:
                 raise ValueError("every node of a set runs the same control period and speed")
         port.owner = node
+        self._order[node] = len(self._nodes)
         self._nodes = (*self._nodes, node)
         return node
 
@@ -364,7 +366,6 @@ class NodeSet:
         with self._table_lock:
             old = self._data_ids.get(node, frozenset())
             if data_ids != old:
-                order = {n: k for k, n in enumerate(self._nodes)}
                 routes = dict(self._routes)
                 for can_id in old - data_ids:
                     rest = tuple(n for n in routes[can_id] if n is not node)
@@ -374,7 +375,7 @@ class NodeSet:
                         del routes[can_id]
                 for can_id in data_ids - old:
                     routes[can_id] = tuple(sorted((*routes.get(can_id, ()), node),
-                                                  key=order.__getitem__))
+                                                  key=self._order.__getitem__))
                 self._data_ids[node] = data_ids
                 self._routes = routes
             self._can_ids[node] = can_ids
