@@ -274,6 +274,35 @@ class RestCusum(Detector):
         return OK
 
 
+class _Ring:
+    """The last ``size`` values, in a list used as a ring: a compiled build indexes a list
+    natively, where a deque's methods it calls by name."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: list[float] = []
+        self._pos = 0  # the next to overwrite: the oldest once full
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def clear(self) -> None:
+        self._items.clear()
+        self._pos = 0
+
+    def push(self, value: float) -> float:
+        """Append ``value``: the oldest value it displaced if the ring was full, else 0.0."""
+        items, pos = self._items, self._pos
+        old = 0.0
+        if len(items) == self.size:
+            old = items[pos]
+            items[pos] = value
+        else:
+            items.append(value)
+        self._pos = pos + 1 if pos + 1 < self.size else 0
+        return old
+
+
 class TwinAgreement(Detector):
     """The mean residual (reading - twin) over a window, within n_sigma of what the twin's
     error and the sensor's noise explain."""
@@ -289,10 +318,7 @@ class TwinAgreement(Detector):
         #: After an offset fault of size b the sensor can only be vouched for by a twin that
         #: would still see it: twin_sigma <= b / vouch_sigmas (inf: no such fault).
         self.vouch_limit = math.inf
-        # The window's residuals: a ring (_pos: the next to overwrite, the oldest once full),
-        # a list, which a compiled build indexes natively (a deque's methods it calls by name).
-        self._r: list[float] = []
-        self._pos = 0
+        self._r = _Ring(window)  # the window's residuals
         self._sum = 0.0
         self._small_since = 0.0
         self._last_sigma = math.inf
@@ -301,7 +327,6 @@ class TwinAgreement(Detector):
 
     def reset(self) -> None:
         self._r.clear()
-        self._pos = 0
         self._sum = 0.0
 
     def forget(self) -> None:
@@ -321,16 +346,12 @@ class TwinAgreement(Detector):
             self.reset()
         self._last_sigma = twin_sigma
         r = obs.value - obs.twin
-        buf, window = self._r, self.window
+        window = self.window
         total = self._sum
-        n = len(buf)
-        pos = self._pos
+        n = len(self._r)
+        old = self._r.push(r)
         if n == window:
-            total -= buf[pos]  # the oldest
-            buf[pos] = r
-        else:
-            buf.append(r)
-        self._pos = pos + 1 if pos + 1 < window else 0
+            total -= old  # the oldest
         total += r
         self._sum = total
         if n + 1 < window:
@@ -367,13 +388,11 @@ class _Slope:
         self._scale = 1.0 / (dt * n * (n * n - 1) / 12.0)
         #: Std of the slope (per unit noise std) for white noise: 1 / sqrt(dt^2 sum((i-c)^2)).
         self.noise_gain = math.sqrt(12.0 / (n * (n * n - 1))) / dt
-        self._r: list[float] = []  # a ring, as TwinAgreement's
-        self._pos = 0
+        self._r = _Ring(n)
         self.reset()
 
     def reset(self) -> None:
         self._r.clear()
-        self._pos = 0
         self._i = -1
         self._s0 = self._s1 = 0.0
 
@@ -383,15 +402,10 @@ class _Slope:
         buf, n = self._r, self.n
         s0, s1 = self._s0, self._s1
         full = len(buf) == n
-        pos = self._pos
-        if full:
-            old = buf[pos]  # the oldest
+        old = buf.push(r)
+        if full:  # the oldest left
             s0 -= old
             s1 -= (i - n) * old
-            buf[pos] = r
-        else:
-            buf.append(r)
-        self._pos = pos + 1 if pos + 1 < n else 0
         s0 += r
         s1 += i * r
         self._s0, self._s1 = s0, s1
